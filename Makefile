@@ -1,0 +1,28 @@
+# The two commands the README promises: `make demo` and `make test`.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test bench scenarios clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/swarm sim configs/sim/hourglass_9_4_4.yaml --set beams=1500
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python bench/bench_core.py
+
+scenarios: $(STAMP)
+	$(BIN)/swarm scenarios generate
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

@@ -1,0 +1,9 @@
+# Thesis method: the cross_9_4_4 pattern (THESIS.md §6), fitted at every position; the
+# placement with the lowest heuristic cost K is measured, then the plume is reconstructed.
+name: cross_9_4_4
+seed: 1
+beams: 6000
+scenario: {map: M0-0, plume: centred}
+strategy:
+  kind: pattern
+  patterns: [cross_9_4_4]

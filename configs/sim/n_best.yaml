@@ -1,0 +1,7 @@
+# The thesis' suggested speed-up of best beam: pick the n best beams (greedily, each pick
+# counting as measured for the next), visit them in TSP order, then reconstruct.
+name: n_best
+seed: 1
+beams: 6000
+scenario: {map: M0-0, plume: centred}
+strategy: {kind: n_best, n: 10}

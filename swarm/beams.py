@@ -1,0 +1,199 @@
+"""Beams: voxel traversal, line of sight, sparse measurement rows.
+
+A beam runs from the rover's TDLAS (UGV pose) to the drone's reflector (UAV pose). Its
+measurement row holds, for every state voxel it crosses, the length attributed to that
+voxel: ``y = row @ x`` (Beer-Lambert line integral, THESIS.md §3).
+
+Two traversals:
+
+* ``bresenham`` (the thesis' model): the 3-D Bresenham line between the two voxel indices
+  (one voxel per step along the driving axis), each voxel weighted
+  ``l_cross = beam length / number of voxels``.
+* ``exact``: every voxel the segment really crosses with its chord length
+  (Amanatides & Woo's parametrisation: the crossings ``tMax + k*tDelta`` of the x, y and z
+  voxel planes; here merged by sorting for a whole batch at once instead of stepped).
+
+A beam that crosses an occupied voxel has no line of sight and is invalid; so is one longer
+than the sensor range.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from swarm.world import World
+
+TRAVERSALS = ("bresenham", "exact")
+_CHUNK = 8192
+_MIN_CHORD_M = 1e-9
+
+
+@dataclass(frozen=True)
+class BeamRows:
+    """A batch of beams as sparse measurement rows.
+
+    Attributes
+    ----------
+    rows : (B, n_state) scipy.sparse.csr_matrix
+        Length (m) per crossed state voxel; empty for invalid beams.
+    valid : (B,) bool
+        Line of sight and within range.
+    n_voxels : (B,) int
+        Voxels crossed (including occupied ones for invalid beams).
+    length_m : (B,) float
+        Beam length, metres.
+    """
+
+    rows: sp.csr_matrix
+    valid: np.ndarray
+    n_voxels: np.ndarray
+    length_m: np.ndarray
+
+
+def bresenham_voxels(a_ijk: np.ndarray, b_ijk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """3-D Bresenham lines between voxel indices, vectorised over a batch.
+
+    Parameters
+    ----------
+    a_ijk, b_ijk : (B, 3) int
+        Start and end voxel indices.
+
+    Returns
+    -------
+    voxels : (B, K, 3) int
+        Voxel indices along each line, padded after the end with the end voxel.
+    mask : (B, K) bool
+        True for real entries; line ``i`` has ``max|b-a| + 1`` of them.
+
+    Notes
+    -----
+    Equivalent to the integer error-accumulator form (Bresenham 1965, extended to 3-D):
+    along the driving axis with ``N = max|d|`` steps, the other axes move
+    ``sign(d) * floor((2 k |d| + N) / (2 N))`` after step ``k`` (ties round away from
+    the start, as the accumulator's ``err >= 0`` test does).
+
+    References
+    ----------
+    J. E. Bresenham, "Algorithm for computer control of a digital plotter",
+    IBM Systems Journal 4(1), 1965.
+    """
+    a = np.asarray(a_ijk, dtype=np.int64).reshape(-1, 3)
+    b = np.asarray(b_ijk, dtype=np.int64).reshape(-1, 3)
+    d = b - a
+    ad = np.abs(d)
+    steps = ad.max(axis=1)
+    k = np.arange(int(steps.max(initial=0)) + 1)
+    mask = k[None, :] <= steps[:, None]
+    kk = np.minimum(k[None, :], steps[:, None])
+    n = np.maximum(steps, 1)[:, None, None]
+    offs = (2 * kk[:, :, None] * ad[:, None, :] + n) // (2 * n)
+    offs = np.where(steps[:, None, None] == 0, 0, offs)
+    voxels = a[:, None, :] + np.sign(d)[:, None, :] * offs
+    return voxels, mask
+
+
+def exact_segments(p0_m: np.ndarray, p1_m: np.ndarray, shape: tuple[int, int, int],
+                   voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact voxel traversal with chord lengths, vectorised over a batch.
+
+    Parameters
+    ----------
+    p0_m, p1_m : (B, 3) float
+        Segment ends in the mission frame, metres, inside the grid.
+    shape : (nz, ny, nx)
+        Grid size in voxels.
+    voxel_m : float
+        Voxel edge, metres.
+
+    Returns
+    -------
+    voxels : (B, K, 3) int
+        Crossed voxel indices in order from ``p0``; padding entries are 0.
+    chord_m : (B, K) float
+        Length of the segment inside each voxel, metres; 0 on padding.
+
+    References
+    ----------
+    J. Amanatides and A. Woo, "A fast voxel traversal algorithm for ray tracing",
+    Eurographics 1987.
+    """
+    p0 = np.asarray(p0_m, dtype=np.float64).reshape(-1, 3)
+    p1 = np.asarray(p1_m, dtype=np.float64).reshape(-1, 3)
+    nz, ny, nx = shape
+    upper = np.array([nx, ny, nz]) - 1
+    d = p1 - p0
+    length = np.linalg.norm(d, axis=1)
+    ts = [np.zeros((len(p0), 1)), np.ones((len(p0), 1))]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for axis, n in enumerate((nx, ny, nz)):
+            planes = np.arange(n + 1) * voxel_m
+            t = (planes[None, :] - p0[:, axis:axis + 1]) / d[:, axis:axis + 1]
+            ts.append(np.where((t > 0) & (t < 1), t, 1.0))
+    t = np.sort(np.concatenate(ts, axis=1), axis=1)
+    dt = np.diff(t, axis=1)
+    mid = 0.5 * (t[:, 1:] + t[:, :-1])
+    pts = p0[:, None, :] + mid[:, :, None] * d[:, None, :]
+    voxels = np.clip(np.floor(pts / voxel_m).astype(np.int64), 0, upper)
+    chord = dt * length[:, None]
+    keep = chord > _MIN_CHORD_M
+    # compact the kept segments to the front of each row
+    order = np.argsort(~keep, axis=1, kind="stable")
+    voxels = np.take_along_axis(voxels, order[:, :, None], axis=1)
+    chord = np.where(np.take_along_axis(keep, order, axis=1),
+                     np.take_along_axis(chord, order, axis=1), 0.0)
+    width = max(int(keep.sum(axis=1).max(initial=0)), 1)
+    voxels = np.where(chord[:, :width, None] > 0, voxels[:, :width], 0)
+    return voxels, chord[:, :width]
+
+
+def beam_rows(world: World, ugv_m: np.ndarray, uav_m: np.ndarray, traversal: str = "bresenham",
+              max_range_m: float = 100.0) -> BeamRows:
+    """Measurement rows of a batch of beams, with line of sight and range checks.
+
+    Parameters
+    ----------
+    world : World
+    ugv_m, uav_m : (B, 3) float
+        Beam ends (sensor on the rover, reflector on the drone), mission frame, metres.
+    traversal : {"bresenham", "exact"}
+    max_range_m : float
+        Sensor range; longer beams are invalid.
+
+    Returns
+    -------
+    BeamRows
+    """
+    ugv = np.asarray(ugv_m, dtype=np.float64).reshape(-1, 3)
+    uav = np.asarray(uav_m, dtype=np.float64).reshape(-1, 3)
+    if traversal not in TRAVERSALS:
+        raise ValueError(f"traversal {traversal!r}, expected one of {TRAVERSALS}")
+    if len(ugv) <= _CHUNK:
+        return BeamRows(*_rows_chunk(world, ugv, uav, traversal, max_range_m))
+    parts = [_rows_chunk(world, ugv[i:i + _CHUNK], uav[i:i + _CHUNK], traversal, max_range_m)
+             for i in range(0, len(ugv), _CHUNK)]
+    rows = sp.vstack([p[0] for p in parts], format="csr")
+    cat = [np.concatenate([p[k] for p in parts]) for k in (1, 2, 3)]
+    return BeamRows(rows, cat[0], cat[1], cat[2])
+
+
+def _rows_chunk(world, ugv, uav, traversal, max_range_m):
+    length = np.linalg.norm(uav - ugv, axis=1)
+    if traversal == "bresenham":
+        voxels, mask = bresenham_voxels(world.voxel_of(ugv), world.voxel_of(uav))
+        n_vox = mask.sum(axis=1)
+        weight = np.broadcast_to((length / n_vox)[:, None], mask.shape)
+    else:
+        voxels, weight = exact_segments(ugv, uav, world.shape, world.voxel_m)
+        mask = weight > 0
+        n_vox = mask.sum(axis=1)
+    cols = world.state_of_voxel[world.flat(voxels)]
+    blocked = ((cols < 0) & mask).any(axis=1)
+    valid = ~blocked & (length <= max_range_m) & (length > 0)
+    keep = mask & valid[:, None]
+    counts = keep.sum(axis=1)
+    indptr = np.concatenate([[0], np.cumsum(counts)])
+    rows = sp.csr_matrix((weight[keep], cols[keep], indptr), shape=(len(ugv), world.n_state))
+    return rows, valid, n_vox, length

@@ -1,0 +1,244 @@
+"""Configuration: YAML -> validated, typed models; dotted ``--set`` overrides.
+
+Every key has a default, so a config file names only what differs. Unknown keys, wrong
+types and out-of-range values raise :class:`swarm.errors.InputError` with the dotted key and
+what was expected.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from swarm.errors import InputError
+from swarm.plan.patterns import PatternSpec
+
+MAPS = ("M0-0", "M1-1", "M0-2", "M2-0", "M2-2")
+PLUMES = ("centred", "side", "double", "layered", "layered_double")
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SCENARIO_DIR = REPO_ROOT / "configs" / "scenarios"
+
+PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+PosInt = Annotated[int, Field(gt=0)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+class ScenarioConfig(_Strict):
+    map: str = "M0-0"
+    """A thesis map name (M0-0 ... M2-2) or a path to a .png map."""
+    plume: str = "centred"
+    """A thesis plume name or a path to a .npy plume."""
+    dir: str | None = None
+    """Folder holding maps/ and plumes/; default: the repository's configs/scenarios."""
+
+    @field_validator("map")
+    @classmethod
+    def _map(cls, v: str) -> str:
+        if v not in MAPS and not v.endswith(".png"):
+            raise ValueError(f"expected one of {', '.join(MAPS)} or a path to a .png map")
+        return v
+
+    @field_validator("plume")
+    @classmethod
+    def _plume(cls, v: str) -> str:
+        if v not in PLUMES and not v.endswith(".npy"):
+            raise ValueError(f"expected one of {', '.join(PLUMES)} or a path to a .npy plume")
+        return v
+
+    def map_path(self) -> Path:
+        base = Path(self.dir) if self.dir else SCENARIO_DIR
+        return Path(self.map) if self.map.endswith(".png") else base / "maps" / f"{self.map}.png"
+
+    def plume_path(self) -> Path:
+        base = Path(self.dir) if self.dir else SCENARIO_DIR
+        return Path(self.plume) if self.plume.endswith(".npy") else base / "plumes" / f"{self.plume}.npy"
+
+
+class WorldConfig(_Strict):
+    size_m: tuple[PosFloat, PosFloat, PosFloat] = (20.0, 20.0, 10.0)
+    """Area extent x, y, z in metres."""
+    voxel_m: PosFloat = 1.0
+    uav_min_layer: Annotated[int, Field(ge=1)] = 1
+    """Lowest voxel layer the drone may use (safe altitude)."""
+
+
+class ReconstructionConfig(_Strict):
+    r: PosFloat = 1.0
+    traversal: Literal["bresenham", "exact"] = "bresenham"
+    atol: PosFloat = 1e-6
+    btol: PosFloat = 1e-6
+    iter_lim: PosInt = 2000
+
+
+class SensorConfig(_Strict):
+    """The simulated TDLAS."""
+
+    max_range_m: PosFloat = 100.0
+    noise_std: NonNegFloat = 0.0
+    """Additive Gaussian noise on each reading (concentration x m)."""
+    model: Literal["matched", "exact"] = "matched"
+    """matched: readings use the reconstruction's own beam model (as the thesis simulated);
+    exact: readings are exact chord-length integrals of the true plume."""
+
+
+class CostConfig(_Strict):
+    c: NonNegFloat = 3000.0
+    d: NonNegFloat = 0.2
+    m: NonNegFloat = 2.0
+    v: NonNegFloat = 0.0
+
+
+class StrategyConfig(_Strict):
+    kind: Literal["random", "pattern", "best_beam", "n_best"] = "pattern"
+    patterns: list[str] = ["hourglass_9_4_4"]
+    n: PosInt = 10
+    """Beams per decision for n_best."""
+    layer: int | None = None
+    """Drone layer for best_beam / n_best; default the top layer."""
+    ordering: Literal["pair", "ugv", "uav"] = "pair"
+
+    @field_validator("patterns")
+    @classmethod
+    def _patterns(cls, v: list[str]) -> list[str]:
+        if not v:
+            raise ValueError("expected at least one pattern name")
+        for name in v:
+            PatternSpec.parse(name)
+        return v
+
+
+class UGVConfig(_Strict):
+    speed_mps: PosFloat = 1.0
+    accel_mps2: PosFloat = 0.5
+    turn_rate_dps: PosFloat = 60.0
+
+
+class UAVConfig(_Strict):
+    speed_mps: PosFloat = 2.0
+    accel_mps2: PosFloat = 1.0
+    yaw_rate_dps: PosFloat = 60.0
+    flight_time_s: PosFloat | None = 1080.0
+    """Battery flight-time budget; null for unlimited."""
+    reserve_s: NonNegFloat = 120.0
+    """Flight time kept in reserve for the way home."""
+    swap_s: NonNegFloat = 120.0
+    """Time on the ground to swap a battery."""
+
+
+class TimeConfig(_Strict):
+    model: Literal["thesis", "kinematic"] = "kinematic"
+    dwell_s: NonNegFloat | None = None
+    """Time both vehicles hold still for one reading; default 0 (thesis) or 1 s (kinematic)."""
+
+    @model_validator(mode="after")
+    def _dwell(self) -> "TimeConfig":
+        if self.dwell_s is None:
+            object.__setattr__(self, "dwell_s", 0.0 if self.model == "thesis" else 1.0)
+        return self
+
+
+class FleetConfig(_Strict):
+    pairs: PosInt = 1
+    ugv_starts_m: list[tuple[float, float]] | None = None
+    """Rover start positions (x, y); default: free ground cells along the south edge."""
+
+
+class SimConfig(_Strict):
+    name: str = "sim"
+    seed: int = 1
+    beams: PosInt = 6000
+    scenario: ScenarioConfig = ScenarioConfig()
+    world: WorldConfig = WorldConfig()
+    reconstruction: ReconstructionConfig = ReconstructionConfig()
+    sensor: SensorConfig = SensorConfig()
+    cost: CostConfig = CostConfig()
+    strategy: StrategyConfig = StrategyConfig()
+    ugv: UGVConfig = UGVConfig()
+    uav: UAVConfig = UAVConfig()
+    time: TimeConfig = TimeConfig()
+    fleet: FleetConfig = FleetConfig()
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """Apply ``key.sub=value`` overrides; values are parsed as YAML scalars or lists."""
+    for item in overrides:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise InputError(f"--set {item!r}: expected KEY=VALUE, e.g. scenario.map=M1-1")
+        try:
+            value = yaml.safe_load(raw) if raw.strip() else ""
+        except yaml.YAMLError:
+            value = raw
+        node = data
+        parts = key.strip().split(".")
+        for part in parts[:-1]:
+            child = node.get(part)
+            if child is None:
+                child = node[part] = {}
+            if not isinstance(child, dict):
+                raise InputError(f"--set {key}: {part!r} is a value, not a section")
+            node = child
+        node[parts[-1]] = value
+    return data
+
+
+def _loc(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
+def validate(model: type[BaseModel], data: dict[str, Any], source: str) -> BaseModel:
+    """Validate a dict into ``model``; the first problem becomes a one-line InputError."""
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        errs = exc.errors()
+        e = errs[0]
+        key = _loc(e["loc"]) or "(top level)"
+        msg = e["msg"].removeprefix("Value error, ")
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        more = f" (and {len(errs) - 1} more problem(s))" if len(errs) > 1 else ""
+        got = "" if e["type"] in ("extra_forbidden", "missing") else f", got {e.get('input')!r}"
+        raise InputError(f"{source}: {key}: {msg}{got}{more}") from None
+
+
+def load_yaml(path: Path) -> dict[str, Any]:
+    try:
+        text = Path(path).read_text()
+    except FileNotFoundError:
+        raise InputError(f"config {path}: file not found") from None
+    except OSError as exc:
+        raise InputError(f"config {path}: cannot read ({exc.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark else ""
+        raise InputError(f"config {path}:{where}: not valid YAML") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise InputError(f"config {path}: expected a mapping of keys at the top level")
+    return data
+
+
+def load_sim_config(path: Path | None, overrides: list[str] = ()) -> SimConfig:
+    """Read a sim config file (or the defaults) and apply ``--set`` overrides."""
+    data = load_yaml(path) if path is not None else {}
+    data = apply_overrides(data, list(overrides))
+    return validate(SimConfig, data, f"config {path}" if path else "config")
+
+
+def dump(cfg: BaseModel) -> str:
+    """The resolved config as YAML."""
+    return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)

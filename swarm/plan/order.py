@@ -1,0 +1,55 @@
+"""Visiting order of a batch of beams: an open travelling-salesperson path (OR-Tools)."""
+
+from __future__ import annotations
+
+import numpy as np
+from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+_SCALE = 1000.0
+
+
+def tsp_order(start_cost: np.ndarray, cost: np.ndarray, time_limit_s: float = 0.0) -> list[int]:
+    """Order of the points that minimises the cost of an open path from the current position.
+
+    Parameters
+    ----------
+    start_cost : (n,) float
+        Cost from the vehicles' current position to each point (e.g. seconds).
+    cost : (n, n) float
+        Cost from point i to point j.
+    time_limit_s : float
+        With > 0, guided local search improves the first solution for this long.
+
+    Returns
+    -------
+    list of int
+        A permutation of ``range(n)``.
+    """
+    n = len(start_cost)
+    if n <= 1:
+        return list(range(n))
+    full = np.zeros((n + 2, n + 2))
+    full[0, 1:n + 1] = start_cost
+    full[1:n + 1, 1:n + 1] = cost
+    # node n+1 is the free end of the open path: reaching it costs nothing
+    full = np.rint(np.nan_to_num(full, posinf=1e9) * _SCALE).astype(np.int64).tolist()
+    manager = pywrapcp.RoutingIndexManager(n + 2, 1, [0], [n + 1])
+    routing = pywrapcp.RoutingModel(manager)
+
+    routing.SetArcCostEvaluatorOfAllVehicles(routing.RegisterTransitMatrix(full))
+    params = pywrapcp.DefaultRoutingSearchParameters()
+    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
+    if time_limit_s > 0:
+        params.local_search_metaheuristic = (
+            routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH)
+        params.time_limit.FromMilliseconds(int(time_limit_s * 1000))
+    solution = routing.SolveWithParameters(params)
+    if solution is None:
+        return list(range(n))
+    order, index = [], routing.Start(0)
+    while not routing.IsEnd(index):
+        node = manager.IndexToNode(index)
+        if 1 <= node <= n:
+            order.append(node - 1)
+        index = solution.Value(routing.NextVar(index))
+    return order
