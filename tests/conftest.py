@@ -1,0 +1,22 @@
+import numpy as np
+import pytest
+
+from sim.scenarios import map_heights
+from swarm.world import build_world
+
+
+@pytest.fixture(scope="session")
+def open_world():
+    """M0-0: the thesis area with only its border."""
+    return build_world(map_heights("M0-0"), (20.0, 20.0, 10.0), 1.0)
+
+
+@pytest.fixture(scope="session")
+def busy_world():
+    """M2-2: two small and two tall obstacles."""
+    return build_world(map_heights("M2-2"), (20.0, 20.0, 10.0), 1.0)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)

@@ -1,0 +1,112 @@
+"""Every bad input: one line naming the key or file and what was expected, exit 2, no run folder."""
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from swarm.cli import main
+
+
+def run_bad(capsys, tmp_path, *args):
+    out = tmp_path / "run"
+    code = main(["sim", *args, "-q", "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert not out.exists(), "a failed run must not leave a run folder"
+    assert len(err.splitlines()) == 1 and err.startswith("swarm: error: ")
+    return err
+
+
+def write(tmp_path, text):
+    p = tmp_path / "c.yaml"
+    p.write_text(text)
+    return str(p)
+
+
+def test_unknown_key(capsys, tmp_path):
+    err = run_bad(capsys, tmp_path, write(tmp_path, "beams: 10\nstrategy: {kind: pattern, pattrens: [x]}\n"))
+    assert "strategy.pattrens" in err and "unknown key" in err
+
+
+def test_unknown_key_from_set(capsys, tmp_path):
+    err = run_bad(capsys, tmp_path, "configs/sim/random.yaml", "--set", "ugv.sped_mps=2")
+    assert "ugv.sped_mps" in err
+
+
+def test_wrong_type(capsys, tmp_path):
+    err = run_bad(capsys, tmp_path, "configs/sim/random.yaml", "--set", "beams=many")
+    assert "beams" in err and "integer" in err
+
+
+@pytest.mark.parametrize("setting,key", [("ugv.speed_mps=-1", "ugv.speed_mps"),
+                                         ("uav.speed_mps=0", "uav.speed_mps"),
+                                         ("reconstruction.r=0", "reconstruction.r"),
+                                         ("reconstruction.r=-2", "reconstruction.r")])
+def test_out_of_range(capsys, tmp_path, setting, key):
+    err = run_bad(capsys, tmp_path, "configs/sim/random.yaml", "--set", setting)
+    assert key in err and "greater than 0" in err
+
+
+@pytest.mark.parametrize("pattern", ["hourglass_12_4_4", "cross_9_10_4", "cube_9_4_12"])
+def test_pattern_that_does_not_fit_the_area(capsys, tmp_path, pattern):
+    err = run_bad(capsys, tmp_path, "configs/sim/hourglass_9_4_4.yaml", "--set",
+                  f"strategy.patterns=[{pattern}]")
+    assert "strategy.patterns" in err and pattern in err and "does not fit" in err
+
+
+def test_malformed_pattern_name(capsys, tmp_path):
+    err = run_bad(capsys, tmp_path, "configs/sim/hourglass_9_4_4.yaml", "--set",
+                  "strategy.patterns=[hourglass_9]")
+    assert "strategy.patterns" in err and "<kind>_<height>_<yr>_<xr>" in err
+
+
+def test_map_png_of_the_wrong_size(capsys, tmp_path):
+    path = tmp_path / "small.png"
+    Image.fromarray(np.zeros((100, 120), np.uint8), mode="L").save(path)
+    err = run_bad(capsys, tmp_path, "configs/sim/random.yaml", "--set", f"scenario.map={path}")
+    assert str(path) in err and "120x100 px" in err and "expected 200x200" in err
+
+
+def test_map_png_of_the_wrong_mode(capsys, tmp_path):
+    path = tmp_path / "rgb.png"
+    Image.fromarray(np.zeros((200, 200, 3), np.uint8), mode="RGB").save(path)
+    err = run_bad(capsys, tmp_path, "configs/sim/random.yaml", "--set", f"scenario.map={path}")
+    assert str(path) in err and "'RGB'" in err and "grayscale" in err
+
+
+def test_plume_of_the_wrong_shape(capsys, tmp_path):
+    path = tmp_path / "p.npy"
+    np.save(path, np.ones((10, 20, 21)))
+    err = run_bad(capsys, tmp_path, "configs/sim/random.yaml", "--set", f"scenario.plume={path}")
+    assert str(path) in err and "(10, 20, 21)" in err and "expected (10, 20, 20)" in err
+
+
+def test_plume_not_3d(capsys, tmp_path):
+    path = tmp_path / "p.npy"
+    np.save(path, np.ones((20, 20)))
+    err = run_bad(capsys, tmp_path, "configs/sim/random.yaml", "--set", f"scenario.plume={path}")
+    assert "3-D" in err
+
+
+def test_missing_config_file(capsys, tmp_path):
+    err = run_bad(capsys, tmp_path, str(tmp_path / "nope.yaml"))
+    assert "nope.yaml" in err and "not found" in err
+
+
+def test_invalid_yaml(capsys, tmp_path):
+    err = run_bad(capsys, tmp_path, write(tmp_path, "beams: [1,\n"))
+    assert "not valid YAML" in err
+
+
+def test_unknown_map_name(capsys, tmp_path):
+    err = run_bad(capsys, tmp_path, "configs/sim/random.yaml", "--set", "scenario.map=M9-9")
+    assert "scenario.map" in err and "M0-0" in err
+
+
+def test_out_dir_that_is_not_empty(capsys, tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    code = main(["sim", "configs/sim/random.yaml", "--set", "beams=5", "-q", "--out", str(out)])
+    assert code == 2 and "not an empty folder" in capsys.readouterr().err
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]

@@ -1,0 +1,103 @@
+"""swarm sim and swarm scenarios end to end, as a user runs them."""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from swarm.cli import main
+from swarm.config import MAPS, PLUMES, SCENARIO_DIR
+from swarm.runlog import BEAM_COLUMNS
+
+REPO = Path(__file__).resolve().parents[1]
+SIM_CONFIGS = ["random", "hourglass_9_4_4", "cross_9_4_4", "inverted_pyramid_9_8_8",
+               "pyramid_9_8_8", "cube_9_8_8", "best_beam", "n_best"]
+
+
+def swarm(*args, cwd=REPO):
+    return subprocess.run([sys.executable, "-m", "swarm.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_sim_end_to_end_writes_the_thesis_run_folder(tmp_path):
+    out = tmp_path / "run"
+    p = swarm("sim", "configs/sim/hourglass_9_4_4.yaml", "--set", "beams=60", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    assert f"run folder: {out}" in p.stdout and "plume error:" in p.stdout
+    assert sorted(f.name for f in out.iterdir()) == ["beams.csv", "config.yaml", "messages.log",
+                                                     "summary.json"]
+    rows = list(csv.DictReader(open(out / "beams.csv")))
+    assert tuple(rows[0].keys()) == BEAM_COLUMNS
+    assert len(rows) == 60 and [int(r["beam"]) for r in rows] == list(range(1, 61))
+    times = [float(r["time_s"]) for r in rows]
+    assert times == sorted(times) and times[0] > 0
+    assert all(r["pattern"] == "hourglass_9_4_4" and r["ugv_id"] == "ugv0" for r in rows)
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("beams", "plume_error", "mission_time_s", "ugv_distance_m", "uav_distance_m",
+                "wall_time_s", "time_to_error_s"):
+        assert key in summary
+    assert summary["beams"] == 60
+    assert summary["plume_error"] == pytest.approx(float(rows[-1]["plume_error"]), abs=1e-6)
+    assert summary["mission_time_s"] == pytest.approx(times[-1], abs=1e-3)
+    assert set(summary["time_to_error_s"]) == {"0.5", "0.37", "0.3"}
+    assert "beams: 60" in (out / "config.yaml").read_text()
+    assert "beam 60/60" in (out / "messages.log").read_text()
+
+
+@pytest.mark.parametrize("name", SIM_CONFIGS)
+def test_every_shipped_sim_config_runs(name, tmp_path):
+    assert main(["sim", f"configs/sim/{name}.yaml", "--set", "beams=12", "-q",
+                 "--out", str(tmp_path / name)]) == 0
+    summary = json.loads((tmp_path / name / "summary.json").read_text())
+    assert summary["beams"] == 12 and 0 < summary["plume_error"] <= 1.0
+
+
+def test_same_config_and_seed_give_identical_beams_csv(tmp_path):
+    args = ["sim", "configs/sim/random.yaml", "--set", "beams=40", "-q",
+            "--set", "sensor.noise_std=0.05"]
+    for k in ("a", "b"):
+        assert main(args + ["--out", str(tmp_path / k)]) == 0
+    a = (tmp_path / "a" / "beams.csv").read_bytes()
+    assert a == (tmp_path / "b" / "beams.csv").read_bytes()
+    assert main(args + ["--set", "seed=2", "--out", str(tmp_path / "c")]) == 0
+    assert a != (tmp_path / "c" / "beams.csv").read_bytes()
+
+
+def test_set_overrides_reach_the_run(tmp_path):
+    out = tmp_path / "r"
+    assert main(["sim", "configs/sim/cross_9_4_4.yaml", "-q", "--out", str(out), "--set", "beams=10",
+                 "--set", "scenario.map=M1-1", "--set", "scenario.plume=layered",
+                 "--set", "reconstruction.r=0.5", "--set", "seed=7"]) == 0
+    cfg = (out / "config.yaml").read_text()
+    assert "map: M1-1" in cfg and "plume: layered" in cfg and "r: 0.5" in cfg and "seed: 7" in cfg
+    assert json.loads((out / "summary.json").read_text())["scenario"] == "M1-1/layered"
+
+
+def test_scenarios_list_shows_the_25_combinations():
+    p = swarm("scenarios", "list")
+    assert p.returncode == 0
+    lines = [line for line in p.stdout.splitlines()[1:] if line.strip()]
+    assert len(lines) == 25
+    assert all(line.rstrip().endswith("ok") for line in lines)
+
+
+def test_scenarios_generate_reproduces_the_committed_files(tmp_path):
+    p = swarm("scenarios", "generate", "--dir", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    for m in MAPS:
+        new = Image.open(tmp_path / "maps" / f"{m}.png")
+        assert new.mode == "L" and new.size == (200, 200)
+        assert np.array_equal(np.asarray(new), np.asarray(Image.open(SCENARIO_DIR / "maps" / f"{m}.png")))
+    for pl in PLUMES:
+        np.testing.assert_array_equal(np.load(tmp_path / "plumes" / f"{pl}.npy"),
+                                      np.load(SCENARIO_DIR / "plumes" / f"{pl}.npy"))
+
+
+def test_help_explains_the_commands():
+    p = swarm("sim", "--help")
+    assert p.returncode == 0 and "--set" in p.stdout and "run folder" in p.stdout

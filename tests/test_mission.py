@@ -1,0 +1,98 @@
+"""The mission core driven by the fast simulator: strategies, pairs, determinism."""
+
+import numpy as np
+import pytest
+
+from sim.fastsim import FastSim
+from swarm.build import build
+from swarm.config import load_sim_config
+from swarm.estimate import plume_error
+from swarm.plan.cost import CostWeights
+from swarm.plan.strategies import PlanState
+
+
+def run(*overrides):
+    rows = []
+    sim = FastSim(build(load_sim_config(None, list(overrides))), on_beam=rows.append)
+    return sim.run(), rows, sim
+
+
+def test_pattern_batches_are_measured_then_reconstructed():
+    summary, rows, sim = run("beams=27", "strategy.patterns=[hourglass_9_4_4]")
+    errs = [r["plume_error"] for r in rows]
+    # the estimate (and so the error) changes only after the 9th beam of each pattern
+    for i in range(len(errs)):
+        if i % 9 != 8 and i + 1 < len(errs):
+            assert errs[i] == errs[i + 1] or (i + 1) % 9 == 8
+    assert summary["beams"] == 27
+
+
+def test_measurements_shape_the_plan_toward_the_plume():
+    summary, rows, sim = run("beams=400", "strategy.kind=best_beam", "cost.c=30")
+    assert summary["plume_error"] < 0.95
+    values = np.array([r["value"] for r in rows])
+    # once gas has been seen, most beams go through it
+    assert (values[200:] > 0).mean() > 0.5
+
+
+def test_random_reference_improves_with_beams():
+    summary, rows, _ = run("beams=300", "strategy.kind=random")
+    assert rows[-1]["plume_error"] < rows[30]["plume_error"] < 1.0
+
+
+def test_two_pairs_share_one_reconstruction():
+    summary, rows, sim = run("beams=60", "fleet.pairs=2", "strategy.patterns=[cross_9_2_2]")
+    assert summary["beams"] == 60
+    assert {r["ugv_id"] for r in rows} == {"ugv0", "ugv1"}
+    assert {r["uav_id"] for r in rows} == {"uav0", "uav1"}
+    # one shared estimate: its error matches the rows' final figure
+    assert plume_error(sim.mission.estimate, sim.setup.truth) == pytest.approx(summary["plume_error"])
+    times = [r["time_s"] for r in rows]
+    assert times == sorted(times)
+
+
+def test_more_pairs_than_start_positions_is_a_clear_error():
+    from swarm.errors import InputError
+
+    with pytest.raises(InputError, match="fleet.pairs: 500 pairs"):
+        build(load_sim_config(None, ["fleet.pairs=500"]))
+
+
+@pytest.mark.parametrize("strategy", ["random", "best_beam", "n_best", "pattern"])
+def test_every_strategy_is_deterministic(strategy):
+    a = run("beams=20", f"strategy.kind={strategy}")[1]
+    b = run("beams=20", f"strategy.kind={strategy}")[1]
+    assert a == b
+
+
+def test_exact_sensor_and_traversal_run():
+    summary, rows, _ = run("beams=30", "reconstruction.traversal=exact", "sensor.model=exact",
+                           "sensor.noise_std=0.01")
+    assert summary["beams"] == 30
+
+
+def test_variance_term_steers_the_planner():
+    setup = build(load_sim_config(None, ["strategy.patterns=[cross_9_2_2]"]))
+    world, planner = setup.world, setup.planner
+    n = world.n_state
+    centre = np.array([10.5, 10.5, 0.5])
+    # high variance (= cheap under eq. 3.5) only in the north-east corner columns
+    ijk = np.stack(np.unravel_index(world.voxel_of_state, world.shape), axis=1)  # (iz, iy, ix)
+    variance = np.where((ijk[:, 2] >= 14) & (ijk[:, 1] >= 14), 100.0, 0.0)
+    state = PlanState(np.zeros(n), np.zeros(n), centre, centre + [0, 0, 9], variance)
+    rng = np.random.default_rng(0)
+    plain = planner.plan(state, rng, 100)
+    planner.weights = CostWeights(c=3000, d=0.2, m=2, v=1e5)
+    steered = planner.plan(state, rng, 100)
+    assert np.mean([b.ugv_m[:2] for b in plain], axis=0) == pytest.approx([10.5, 10.5], abs=1.01)
+    assert (np.mean([b.ugv_m[:2] for b in steered], axis=0) > 14).all()
+
+
+def test_mission_hands_the_variance_to_the_planner_when_v_is_set():
+    summary, rows, sim = run("beams=10", "strategy.patterns=[cross_9_2_2]", "cost.v=10")
+    assert sim.mission.use_variance and summary["beams"] == 10
+
+
+def test_obstacle_maps_only_measure_valid_beams():
+    summary, rows, _ = run("beams=100", "scenario.map=M2-2", "strategy.kind=random")
+    assert summary["beams"] == 100 and len(rows) == 100
