@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/swarm sim configs/sim/hourglass_9_4_4.yaml --set beams=1500
+	$(BIN)/swarm sim configs/sim/hourglass_9_4_4.yaml
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -84,9 +84,13 @@ class Reconstruction:
         """Update and return the estimate (n_state,), warm-started from the last one."""
         if not self._dirty:
             return self.x
-        a = sp.vstack([self.matrix(), sp.identity(self.n_state, format="csr") * self.r],
-                      format="csr")
-        b = np.concatenate([self.values(), np.zeros(self.n_state)])
+        n, nnz = self.n_state, self._nnz
+        # [M; r I] assembled straight from the row buffers (no copy through vstack)
+        a = sp.csr_matrix((np.concatenate([self._data[:nnz], np.full(n, self.r)]),
+                           np.concatenate([self._cols[:nnz], np.arange(n, dtype=np.int32)]),
+                           np.concatenate([np.asarray(self._indptr), nnz + np.arange(1, n + 1)])),
+                          shape=(self.n_beams + n, n))
+        b = np.concatenate([self.values(), np.zeros(n)])
         out = lsqr(a, b, atol=self.atol, btol=self.btol, iter_lim=self.iter_lim, x0=self.x)
         self.x = out[0]
         self.iterations += int(out[2])

@@ -8,7 +8,7 @@ from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 _SCALE = 1000.0
 
 
-def tsp_order(start_cost: np.ndarray, cost: np.ndarray, time_limit_s: float = 0.0) -> list[int]:
+def tsp_order(start_cost: np.ndarray, cost: np.ndarray, solution_limit: int = 100) -> list[int]:
     """Order of the points that minimises the cost of an open path from the current position.
 
     Parameters
@@ -17,8 +17,10 @@ def tsp_order(start_cost: np.ndarray, cost: np.ndarray, time_limit_s: float = 0.
         Cost from the vehicles' current position to each point (e.g. seconds).
     cost : (n, n) float
         Cost from point i to point j.
-    time_limit_s : float
-        With > 0, guided local search improves the first solution for this long.
+    solution_limit : int
+        Local search stops after this many improving solutions. A count, not a time
+        limit, so the order (and with it the whole run) stays deterministic; it bounds the
+        cube pattern's 801-point tours to about 2 s at a few per cent above the local optimum.
 
     Returns
     -------
@@ -39,10 +41,7 @@ def tsp_order(start_cost: np.ndarray, cost: np.ndarray, time_limit_s: float = 0.
     routing.SetArcCostEvaluatorOfAllVehicles(routing.RegisterTransitMatrix(full))
     params = pywrapcp.DefaultRoutingSearchParameters()
     params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
-    if time_limit_s > 0:
-        params.local_search_metaheuristic = (
-            routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH)
-        params.time_limit.FromMilliseconds(int(time_limit_s * 1000))
+    params.solution_limit = solution_limit
     solution = routing.SolveWithParameters(params)
     if solution is None:
         return list(range(n))

@@ -117,6 +117,9 @@ class _Candidates:
         used, self.group = np.unique(group, return_inverse=True)
         self.labels = [labels[g] for g in used]
         self.anchor_m = anchor_m[used]
+        # candidates share few distinct anchors (ground cells): measure D once per anchor
+        self._anchors, self._anchor_of = np.unique(self.anchor_m[:, :2], axis=0, return_inverse=True)
+        self._anchor_of = self._anchor_of.ravel()
         n_groups = len(used)
         self.singletons = n_groups == len(self.group)
         self.groups = None if self.singletons else sp.csr_matrix(
@@ -128,7 +131,7 @@ class _Candidates:
 
     def costs(self, weights: CostWeights, state: PlanState) -> np.ndarray:
         w = voxel_weights(weights, state.estimate, state.crossings, state.variance)
-        dist = np.linalg.norm(self.anchor_m[:, :2] - state.ugv_m[None, :2], axis=1)
+        dist = np.linalg.norm(self._anchors - state.ugv_m[None, :2], axis=1)[self._anchor_of]
         return candidate_costs(self.incidence, self.groups, self.n_crossed, dist, w, weights.d)
 
     def beams(self, g: int) -> list[PlannedBeam]:
