@@ -93,6 +93,11 @@ class FastSim:
         self.time_to_error: dict[float, float | None] = {t: None for t in ERROR_THRESHOLDS}
         self.wall_s = 0.0
         self.interrupted = False
+        self._stop = False
+
+    def request_stop(self) -> None:
+        """Stop after the event being processed (safe to call from a signal handler)."""
+        self._stop = True
 
     # -- scheduling -------------------------------------------------------------------
     def _schedule(self, task: BeamTask) -> None:
@@ -146,9 +151,10 @@ class FastSim:
         try:
             for task in self.mission.start():
                 self._schedule(task)
-            while self._heap and not self.mission.done:
+            while self._heap and not self.mission.done and not self._stop:
                 ev = heapq.heappop(self._heap)
                 self._handle(ev)
+            self.interrupted = self._stop
         except KeyboardInterrupt:
             self.interrupted = True
         finally:

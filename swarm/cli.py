@@ -28,10 +28,14 @@ def _cmd_sim(args) -> int:
         def on_progress(beam, target, err, t_s):
             update(beam, err, t_s)
             if beam % max(1, target // 10) == 0:
-                run.log.info("beam %d/%d  plume error %.4f  mission time %.0f s", beam, target, err, t_s)
+                line = f"beam {beam}/{target}  plume error {err:.4f}  mission time {t_s:.0f} s"
+                run.log.info(line)
+                if not args.quiet and not sys.stderr.isatty():
+                    print(line, file=sys.stderr, flush=True)
 
         sim = FastSim(setup, on_beam=run.beam, on_progress=on_progress, log=run.log)
-        summary = sim.run()
+        with _stop_on_sigint(sim.request_stop):
+            summary = sim.run()
     run.finish(summary)
     print(f"run folder: {out}")
     print(f"plume error: {summary['plume_error']:.4f} after {summary['beams']} beams; "
@@ -42,8 +46,31 @@ def _cmd_sim(args) -> int:
     return 0
 
 
+class _stop_on_sigint:
+    """First Ctrl-C: finish the current event, then stop cleanly. Second: abort."""
+
+    def __init__(self, request_stop):
+        self.request_stop = request_stop
+
+    def __enter__(self):
+        import signal
+
+        def handler(signum, frame):
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            self.request_stop()
+
+        self._old = signal.signal(signal.SIGINT, handler)
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        signal.signal(signal.SIGINT, self._old)
+        return False
+
+
 class _progress:
-    """A rich progress bar on stderr (silent with --quiet or when stderr is not a terminal)."""
+    """A rich progress bar on stderr when it is a terminal (else a line every 10 %)."""
 
     def __init__(self, total: int, quiet: bool):
         self.total, self.enabled = total, not quiet and sys.stderr.isatty()
@@ -92,6 +119,7 @@ def parser() -> argparse.ArgumentParser:
         prog="swarm",
         description="plume-swarm: 3-D gas-plume tomography with rovers (TDLAS) and drones "
                     "(retro-reflector). See README.md and docs/.")
+    ap.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     sim = sub.add_parser("sim", help="run one mission in the fast simulator",
@@ -115,6 +143,15 @@ def parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("plume-swarm")
+    except PackageNotFoundError:
+        return "unknown"
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
@@ -122,6 +159,9 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"swarm: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("swarm: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

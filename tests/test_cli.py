@@ -101,3 +101,37 @@ def test_scenarios_generate_reproduces_the_committed_files(tmp_path):
 def test_help_explains_the_commands():
     p = swarm("sim", "--help")
     assert p.returncode == 0 and "--set" in p.stdout and "run folder" in p.stdout
+
+
+def test_ctrl_c_leaves_a_complete_run_folder(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "swarm.cli", "sim", "configs/sim/random.yaml",
+                             "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline:  # wait until it is measuring
+        if (out / "messages.log").exists() and "beam 600/6000" in (out / "messages.log").read_text():
+            break
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] is True and 600 <= summary["beams"] < 6000
+    rows = list(csv.DictReader(open(out / "beams.csv")))
+    assert len(rows) == summary["beams"]
+    assert not (out / "summary.json.tmp").exists()
+
+
+def test_progress_lines_when_not_a_terminal(tmp_path):
+    p = swarm("sim", "configs/sim/cross_9_4_4.yaml", "--set", "beams=50", "--out", str(tmp_path / "r"))
+    assert p.returncode == 0
+    assert "beam 50/50" in p.stderr and "beam 5/50" in p.stderr
+
+
+def test_version():
+    p = swarm("--version")
+    assert p.returncode == 0 and p.stdout.startswith("swarm ")

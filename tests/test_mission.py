@@ -96,3 +96,18 @@ def test_mission_hands_the_variance_to_the_planner_when_v_is_set():
 def test_obstacle_maps_only_measure_valid_beams():
     summary, rows, _ = run("beams=100", "scenario.map=M2-2", "strategy.kind=random")
     assert summary["beams"] == 100 and len(rows) == 100
+
+
+def test_a_set_of_patterns_is_chosen_among():
+    summary, rows, _ = run("beams=200", "strategy.patterns=[hourglass_9_4_4,cross_9_2_2,pyramid_9_3_3]",
+                           "cost.c=30")
+    assert len({r["pattern"] for r in rows}) >= 2
+
+
+def test_world_size_and_voxel_edge_are_configurable():
+    setup = build(load_sim_config(None, ["world.voxel_m=0.5", "strategy.patterns=[cross_18_4_4]"]))
+    assert setup.world.shape == (20, 40, 40)
+    # the 1 m plume sampled at 0.5 m: 8 times the voxels, same sphere
+    assert (setup.truth > 0).sum() == pytest.approx(8 * 280, rel=0.01)
+    summary, rows, _ = run("beams=20", "world.voxel_m=0.5", "strategy.patterns=[cross_18_4_4]")
+    assert summary["beams"] == 20
