@@ -99,8 +99,7 @@ def test_obstacle_maps_only_measure_valid_beams():
 
 
 def test_a_set_of_patterns_is_chosen_among():
-    summary, rows, _ = run("beams=200", "strategy.patterns=[hourglass_9_4_4,cross_9_2_2,pyramid_9_3_3]",
-                           "cost.c=30")
+    summary, rows, _ = run("beams=300", "strategy.patterns=[hourglass_9_4_4,cross_9_2_2,pyramid_9_3_3]")
     assert len({r["pattern"] for r in rows}) >= 2
 
 
