@@ -74,7 +74,7 @@ def bench_decision(repeats: int) -> dict:
     from swarm.plan.strategies import PlanState
 
     setup = build(load_sim_config(REPO / "configs/sim/best_beam.yaml"))
-    planner = setup.planner
+    planner = setup.planners[None]
     n = setup.world.n_state
     rng = np.random.default_rng(0)
     times = []

@@ -1,16 +1,16 @@
 """The fast discrete-event simulator: the mission core driven as fast as the CPU allows.
 
-Each (rover, drone) pair carries out its tasks one after another; the simulator computes
-each move's duration with the configured time model (``sim.kinematics``), the drone's
-battery swaps, and the measurement dwell, and feeds the readings of the simulated TDLAS to
-:class:`swarm.mission.Mission` in the order of the mission clock.
+Every vehicle works through the dispatches the mission core gives it. A dispatched vehicle
+moves at once (the configured time model, ``sim.kinematics``); a beam is measured once both
+of its vehicles have arrived, after the dwell; then the mission core is told, and its new
+dispatches are scheduled. Drones drain their battery whenever airborne (flying, hovering,
+waiting) and swap at the reserve. Events are processed in mission-clock order.
 """
 
 from __future__ import annotations
 
 import heapq
 import itertools
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -20,7 +20,7 @@ from sim.kinematics import Battery, Motion, Unreachable
 from sim.tdlas import SimTDLAS
 from swarm.build import Setup, make_mission
 from swarm.estimate import plume_error
-from swarm.mission import BeamTask, Measurement
+from swarm.mission import Dispatch, Measurement
 
 ERROR_THRESHOLDS = (0.5, 0.37, 0.3)
 
@@ -31,7 +31,7 @@ class _Vehicle:
     pos_m: np.ndarray
     heading_rad: float = 0.0
     distance_m: float = 0.0
-    free_at_s: float = 0.0
+    used: bool = False
 
 
 @dataclass
@@ -39,13 +39,15 @@ class _Drone(_Vehicle):
     home_m: np.ndarray = None
     battery: Battery = None
     airborne: bool = False
+    mark_s: float = 0.0
+    """Mission time up to which airborne time has been drained from the battery."""
 
 
 @dataclass(order=True)
 class _Event:
     time_s: float
     seq: int
-    task: BeamTask = field(compare=False)
+    task_id: int = field(compare=False)
     reached: bool = field(compare=False, default=True)
 
 
@@ -63,6 +65,7 @@ class FastSim:
     on_beam : callable(dict) or None
         Called with each valid beam's row (the beams.csv columns).
     on_progress : callable(beams, target, plume_error, time_s) or None
+    log : logging.Logger or None
     """
 
     def __init__(self, setup: Setup, on_beam=None, on_progress=None, log=None):
@@ -80,12 +83,11 @@ class FastSim:
         self.uav_motion = Motion(setup.world, setup.uav_graph, model, cfg.uav.speed_mps,
                                  cfg.uav.accel_mps2, cfg.uav.yaw_rate_dps, ground=False)
         self.dwell_s = cfg.time.dwell_s
-        self.ugvs, self.uavs = {}, {}
-        for ugv_id, uav_id, g, a in setup.pairs:
-            self.ugvs[ugv_id] = _Vehicle(ugv_id, np.array(g))
-            self.uavs[uav_id] = _Drone(uav_id, np.array(a), home_m=np.array(a),
-                                       battery=Battery(cfg.uav.flight_time_s, cfg.uav.reserve_s,
-                                                       cfg.uav.swap_s))
+        self.ugvs = {i: _Vehicle(i, np.array(p)) for i, p in setup.ugvs.items()}
+        self.uavs = {i: _Drone(i, np.array(p), home_m=np.array(p),
+                               battery=Battery(cfg.uav.flight_time_s, cfg.uav.reserve_s, cfg.uav.swap_s))
+                     for i, p in setup.uavs.items()}
+        self._arrivals: dict[int, dict[str, float]] = {}
         self._heap: list[_Event] = []
         self._seq = itertools.count()
         self.mission_time_s = 0.0
@@ -99,61 +101,78 @@ class FastSim:
         """Stop after the event being processed (safe to call from a signal handler)."""
         self._stop = True
 
-    # -- scheduling -------------------------------------------------------------------
-    def _schedule(self, task: BeamTask) -> None:
-        ugv, uav = self.ugvs[task.ugv_id], self.uavs[task.uav_id]
-        t0 = max(ugv.free_at_s, uav.free_at_s)
-        goal_g, goal_a = np.array(task.ugv_goal_m), np.array(task.uav_goal_m)
-        try:
-            g_leg = self.ugv_motion.leg(ugv.pos_m, goal_g, ugv.heading_rad)
-            pre_s, pre_m, start, yaw = 0.0, 0.0, uav.pos_m, uav.heading_rad
-            lift = self.uav_motion.vertical_s(float(uav.home_m[2]))
-            if not uav.airborne:
-                pre_s, pre_m = lift, float(uav.home_m[2])
-            a_leg = self.uav_motion.leg(start, goal_a, yaw, face_m=goal_g)
-            back = self.uav_motion.leg(goal_a, uav.home_m, a_leg.heading_rad)
-            task_s = max(g_leg.duration_s, pre_s + a_leg.duration_s) + self.dwell_s
-            swap = uav.airborne and not uav.battery.affords(task_s + back.duration_s + lift)
-            if swap:
-                home = self.uav_motion.leg(uav.pos_m, uav.home_m, yaw)
-                uav.battery.drain(home.duration_s + lift)
-                uav.battery.swap()
+    # -- vehicles ---------------------------------------------------------------------
+    def _move_ugv(self, v: _Vehicle, goal: np.ndarray, now: float) -> float:
+        leg = self.ugv_motion.leg(v.pos_m, goal, v.heading_rad)
+        v.pos_m, v.heading_rad = goal, leg.heading_rad
+        v.distance_m += leg.distance_m
+        return now + leg.duration_s
+
+    def _move_uav(self, v: _Drone, goal: np.ndarray, face: np.ndarray, now: float) -> float:
+        lift_m = float(v.home_m[2])
+        lift = self.uav_motion.vertical_s(lift_m)
+        if v.airborne:
+            v.battery.drain(now - v.mark_s)  # hovered idle since the last event
+            leg = self.uav_motion.leg(v.pos_m, goal, v.heading_rad, face_m=face)
+            back = self.uav_motion.leg(goal, v.home_m, leg.heading_rad)
+            if not v.battery.affords(leg.duration_s + self.dwell_s + back.duration_s + lift):
+                home = self.uav_motion.leg(v.pos_m, v.home_m, v.heading_rad)
+                v.battery.drain(home.duration_s + lift)
+                v.battery.swap()
+                t_down = now + home.duration_s + lift
                 if self.log:
-                    self.log.info("%s: battery swap at t=%.1f s (%d so far)", uav.id,
-                                  t0 + home.duration_s, uav.battery.swaps)
-                pre_s = home.duration_s + 2 * lift + uav.battery.swap_s
-                pre_m = home.distance_m + 2 * float(uav.home_m[2])
-                a_leg = self.uav_motion.leg(uav.home_m, goal_a, home.heading_rad, face_m=goal_g)
-                task_s = max(g_leg.duration_s, pre_s + a_leg.duration_s) + self.dwell_s
-                if not uav.battery.affords(task_s - pre_s + back.duration_s + lift + lift):
-                    raise RuntimeError(f"{uav.id}: one task and the way home exceed a full "
-                                       f"battery (uav.flight_time_s, uav.reserve_s)")
-                uav.battery.drain(task_s - pre_s + lift)
+                    self.log.info("%s: battery swap at t=%.1f s (%d so far)", v.id, t_down, v.battery.swaps)
+                v.distance_m += home.distance_m + lift_m
+                v.pos_m, v.heading_rad = v.home_m, home.heading_rad
+                v.airborne = False
+                now = t_down + v.battery.swap_s
+        if not v.airborne:
+            leg = self.uav_motion.leg(v.home_m, goal, v.heading_rad, face_m=face)
+            back = self.uav_motion.leg(goal, v.home_m, leg.heading_rad)
+            if not v.battery.affords(lift + leg.duration_s + self.dwell_s + back.duration_s + lift):
+                raise RuntimeError(f"{v.id}: one task and the way home exceed a full battery "
+                                   f"(uav.flight_time_s, uav.reserve_s)")
+            v.battery.drain(lift)
+            v.distance_m += lift_m
+            now += lift
+            v.airborne = True
+        v.battery.drain(leg.duration_s)
+        v.pos_m, v.heading_rad = goal, leg.heading_rad
+        v.distance_m += leg.distance_m
+        v.mark_s = now + leg.duration_s
+        return v.mark_s
+
+    def _dispatch(self, d: Dispatch, now: float) -> None:
+        task = d.task
+        try:
+            if d.is_ugv:
+                v = self.ugvs[d.vehicle_id]
+                arrive = self._move_ugv(v, np.array(task.ugv_goal_m), now)
             else:
-                uav.battery.drain(task_s)
+                v = self.uavs[d.vehicle_id]
+                arrive = self._move_uav(v, np.array(task.uav_goal_m), np.array(task.ugv_goal_m), now)
         except Unreachable as exc:
             if self.log:
-                self.log.warning("task %d unreachable: %s", task.task_id, exc)
-            heapq.heappush(self._heap, _Event(t0, next(self._seq), task, reached=False))
+                self.log.warning("task %d: %s unreachable: %s", task.task_id, d.vehicle_id, exc)
+            self._arrivals.pop(task.task_id, None)
+            heapq.heappush(self._heap, _Event(now, next(self._seq), task.task_id, reached=False))
             return
-        uav.airborne = True
-        ugv.pos_m, ugv.heading_rad = goal_g, g_leg.heading_rad
-        ugv.distance_m += g_leg.distance_m
-        uav.pos_m, uav.heading_rad = goal_a, a_leg.heading_rad
-        uav.distance_m += pre_m + a_leg.distance_m
-        ugv.free_at_s = uav.free_at_s = t0 + task_s
-        heapq.heappush(self._heap, _Event(t0 + task_s, next(self._seq), task))
+        v.used = True
+        arr = self._arrivals.setdefault(task.task_id, {})
+        arr[d.vehicle_id] = arrive
+        if len(arr) == 2:
+            heapq.heappush(self._heap, _Event(max(arr.values()) + self.dwell_s, next(self._seq),
+                                              task.task_id))
 
     # -- main loop --------------------------------------------------------------------
     def run(self) -> dict:
-        """Run to the end of the mission (or until interrupted) and return the summary."""
+        """Run to the end of the mission (or until stopped) and return the summary."""
         t_wall = time.perf_counter()
         try:
-            for task in self.mission.start():
-                self._schedule(task)
+            for d in self.mission.start():
+                self._dispatch(d, 0.0)
             while self._heap and not self.mission.done and not self._stop:
-                ev = heapq.heappop(self._heap)
-                self._handle(ev)
+                self._handle(heapq.heappop(self._heap))
             self.interrupted = self._stop
         except KeyboardInterrupt:
             self.interrupted = True
@@ -163,18 +182,23 @@ class FastSim:
         return self.summary()
 
     def _handle(self, ev: _Event) -> None:
-        task = ev.task
+        t = ev.time_s
+        self._arrivals.pop(ev.task_id, None)
+        task = self.mission.task(ev.task_id)
         ugv, uav = self.ugvs[task.ugv_id], self.uavs[task.uav_id]
         value = self.sensor.measure(ugv.pos_m, uav.pos_m) if ev.reached else None
+        if ev.reached:
+            uav.battery.drain(t - uav.mark_s)  # hovered while waiting and measuring
+            uav.mark_s = t
         if value is None:
-            new = self.mission.on_failed(task.task_id, "no line of sight" if ev.reached else "unreachable")
+            new = self.mission.on_failed(ev.task_id, t, "no line of sight" if ev.reached else "unreachable")
         else:
-            m = Measurement(task.task_id, tuple(ugv.pos_m), tuple(uav.pos_m), value)
+            m = Measurement(ev.task_id, tuple(ugv.pos_m), tuple(uav.pos_m), value, t)
             rec, new = self.mission.on_measurement(m)
             if rec.valid:
-                self._row(ev.time_s, task, rec, value, ugv, uav)
-        for t in new:
-            self._schedule(t)
+                self._row(t, task, rec, value, ugv, uav)
+        for d in new:
+            self._dispatch(d, t)
 
     def _row(self, t_s, task, rec, value, ugv, uav) -> None:
         self.mission_time_s = t_s
@@ -184,16 +208,7 @@ class FastSim:
             if self.time_to_error[thr] is None and err <= thr:
                 self.time_to_error[thr] = t_s
         if self.on_beam:
-            self.on_beam({
-                "beam": rec.beam, "time_s": round(t_s, 3),
-                "ugv_distance_m": round(ugv.distance_m, 3), "uav_distance_m": round(uav.distance_m, 3),
-                "value": round(value, 6), "n_voxels": rec.n_voxels,
-                "beam_length_m": round(rec.length_m, 4), "plume_error": round(err, 6),
-                "pattern": task.pattern,
-                "ugv_x": ugv.pos_m[0], "ugv_y": ugv.pos_m[1], "ugv_z": ugv.pos_m[2],
-                "uav_x": uav.pos_m[0], "uav_y": uav.pos_m[1], "uav_z": uav.pos_m[2],
-                "ugv_id": ugv.id, "uav_id": uav.id,
-            })
+            self.on_beam(beam_row(rec, t_s, value, err, task.pattern, ugv, uav))
         if self.on_progress:
             self.on_progress(rec.beam, self.cfg.beams, err, t_s)
 
@@ -203,6 +218,9 @@ class FastSim:
             "name": cfg.name,
             "scenario": f"{cfg.scenario.map}/{cfg.scenario.plume}",
             "strategy": cfg.strategy.kind if cfg.strategy.kind != "pattern" else ",".join(cfg.strategy.patterns),
+            "mode": cfg.swarm.mode,
+            "ugvs": len(self.ugvs),
+            "uavs": len(self.uavs),
             "seed": cfg.seed,
             "beams": self.mission.measured,
             "beams_target": cfg.beams,
@@ -218,3 +236,17 @@ class FastSim:
             "time_model": cfg.time.model,
             "interrupted": self.interrupted,
         }
+
+
+def beam_row(rec, t_s, value, err, pattern, ugv, uav) -> dict:
+    """One beams.csv row (``ugv``/``uav`` have ``id``, ``pos_m``, ``distance_m``)."""
+    return {
+        "beam": rec.beam, "time_s": round(t_s, 3),
+        "ugv_distance_m": round(ugv.distance_m, 3), "uav_distance_m": round(uav.distance_m, 3),
+        "value": round(value, 6), "n_voxels": rec.n_voxels,
+        "beam_length_m": round(rec.length_m, 4), "plume_error": round(err, 6),
+        "pattern": pattern,
+        "ugv_x": float(ugv.pos_m[0]), "ugv_y": float(ugv.pos_m[1]), "ugv_z": float(ugv.pos_m[2]),
+        "uav_x": float(uav.pos_m[0]), "uav_y": float(uav.pos_m[1]), "uav_z": float(uav.pos_m[2]),
+        "ugv_id": ugv.id, "uav_id": uav.id,
+    }

@@ -1,10 +1,11 @@
-"""Composition of the core from a config: world, truth, graphs, planner, mission.
+"""Composition of the core from a config: world, truth, graphs, planners, mission.
 
 Everything that can be wrong with the input is checked here, before any run folder exists.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -16,7 +17,7 @@ from swarm.mission import Mission
 from swarm.plan.cost import CostWeights
 from swarm.plan.paths import GridGraph
 from swarm.plan.patterns import PatternSpec
-from swarm.plan.strategies import BeamPlanner, Orderer, PatternPlanner, RandomPlanner
+from swarm.plan.strategies import BeamPlanner, Orderer, PatternPlanner, RandomPlanner, Travel
 from swarm.world import MAP_PIXEL_M, World, build_world, load_map_png, load_plume_npy
 
 
@@ -30,36 +31,46 @@ class Setup:
     """(n_state,) ground-truth concentration."""
     ugv_graph: GridGraph
     uav_graph: GridGraph
-    pairs: list[tuple[str, str, np.ndarray, np.ndarray]]
-    """(ugv_id, uav_id, ugv_start_m, uav_home_m) per pair; the drone's home is the hover
-    point above its launch pad, in its lowest layer."""
-    planner: object
+    ugvs: dict
+    """Rover id -> start position (3,), metres."""
+    uavs: dict
+    """Drone id -> home (3,): the hover point above its launch pad, in its lowest layer."""
+    pairs: list[tuple[str, str]]
+    """Fixed (rover, drone) pairs; empty in free mode."""
+    planners: dict
+    """{rover id: planner} in sections mode, else {None: planner}."""
+    travel: Travel
+    sections: dict
+    """Rover id -> (ny, nx) bool ground mask of its section (sections mode only)."""
 
 
-def vehicle_starts(world: World, cfg: SimConfig) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Start positions (ugv_m, uav_home_m) of every pair."""
-    n = cfg.fleet.pairs
-    layer = cfg.world.uav_min_layer
-    if cfg.fleet.ugv_starts_m is not None:
-        if len(cfg.fleet.ugv_starts_m) != n:
-            raise InputError(f"fleet.ugv_starts_m: {len(cfg.fleet.ugv_starts_m)} positions, "
-                             f"expected one per pair ({n})")
-        cells = [world.voxel_of([x, y, 0.0])[:2] for x, y in cfg.fleet.ugv_starts_m]
-        for (x, y), c in zip(cfg.fleet.ugv_starts_m, cells):
-            if not (world.ugv_free[c[1], c[0]] and world.uav_free[layer, c[1], c[0]]):
-                raise InputError(f"fleet.ugv_starts_m: ({x}, {y}) is not a free ground cell "
+def start_cells(world: World, cfg: SimConfig) -> list[np.ndarray]:
+    """Ground cells (ix, iy) to start from: one per rover, and one per drone pad."""
+    sw, layer = cfg.swarm, cfg.world.uav_min_layer
+    ok = world.ugv_free & world.uav_free[layer]
+    n = max(sw.ugvs, sw.uavs)
+    if sw.ugv_starts_m is not None:
+        if len(sw.ugv_starts_m) != sw.ugvs:
+            raise InputError(f"swarm.ugv_starts_m: {len(sw.ugv_starts_m)} positions, "
+                             f"expected one per rover ({sw.ugvs})")
+        cells = []
+        for x, y in sw.ugv_starts_m:
+            c = world.voxel_of([x, y, 0.0])[:2]
+            if not ok[c[1], c[0]]:
+                raise InputError(f"swarm.ugv_starts_m: ({x}, {y}) is not a free ground cell "
                                  f"with free air above it")
+            cells.append(c)
     else:
-        ny, nx = world.ugv_free.shape
-        ok = world.ugv_free & world.uav_free[layer]
-        # south edge first, every other cell, then the rows above it
-        order = [(ix, iy) for iy in range(ny) for ix in range(nx) if ok[iy, ix]]
-        spaced = [c for c in order if (c[0] % 2 == 1 and c[1] % 2 == 1)]
-        if len(spaced) < n:
-            raise InputError(f"fleet.pairs: {n} pairs, but the map has room for only "
-                             f"{len(spaced)} start positions")
-        cells = [np.array(c) for c in spaced[:n]]
-    return [(world.centre_m([c[0], c[1], 0]), world.centre_m([c[0], c[1], layer])) for c in cells]
+        cells = []
+    ny, nx = ok.shape
+    # further cells from the south-west corner, every other cell, row by row
+    spaced = [np.array((ix, iy)) for iy in range(1, ny, 2) for ix in range(1, nx, 2)
+              if ok[iy, ix] and not any((c == (ix, iy)).all() for c in cells)]
+    cells += spaced[:max(0, n - len(cells))]
+    if len(cells) < n:
+        raise InputError(f"swarm: {sw.ugvs} rovers and {sw.uavs} drones need {n} start cells, "
+                         f"but the map has room for only {len(cells)}")
+    return cells
 
 
 def _reachable(graph: GridGraph, node: int) -> np.ndarray:
@@ -67,8 +78,26 @@ def _reachable(graph: GridGraph, node: int) -> np.ndarray:
     return np.isfinite(d).reshape(graph.shape)
 
 
-def build(cfg: SimConfig) -> Setup:
-    """Load the scenario and build every core object the config names."""
+def section_masks(shape_yx: tuple[int, int], n: int) -> list[np.ndarray]:
+    """Split the ground into ``n`` near-square rectangular sections (row-major)."""
+    ny, nx = shape_yx
+    rows = max(1, int(math.floor(math.sqrt(n))))
+    while n % rows:
+        rows -= 1
+    cols = n // rows
+    ys = np.linspace(0, ny, rows + 1).round().astype(int)
+    xs = np.linspace(0, nx, cols + 1).round().astype(int)
+    masks = []
+    for r in range(rows):
+        for c in range(cols):
+            m = np.zeros((ny, nx), bool)
+            m[ys[r]:ys[r + 1], xs[c]:xs[c + 1]] = True
+            masks.append(m)
+    return masks
+
+
+def load_world(cfg: SimConfig) -> tuple[World, np.ndarray]:
+    """The voxel world and the true plume on its state vector."""
     sx, sy, sz = cfg.world.size_m
     px = (int(round(sy / MAP_PIXEL_M)), int(round(sx / MAP_PIXEL_M)))
     heights = load_map_png(cfg.scenario.map_path(), px)
@@ -80,53 +109,74 @@ def build(cfg: SimConfig) -> Setup:
     truth = world.truth_state(plume)
     if not np.any(truth > 0):
         raise InputError(f"plume {cfg.scenario.plume_path()}: no gas in any free voxel")
-    starts = vehicle_starts(world, cfg)
+    return world, truth
+
+
+def build(cfg: SimConfig) -> Setup:
+    """Load the scenario and build every core object the config names."""
+    world, truth = load_world(cfg)
+    layer = cfg.world.uav_min_layer
+    cells = start_cells(world, cfg)
     # restrict free space to what the vehicles can reach from their starts
     g0 = GridGraph(world.ugv_free, world.voxel_m)
     a0 = GridGraph(world.uav_free, world.voxel_m)
-    u_ijk, a_ijk = world.voxel_of(starts[0][0]), world.voxel_of(starts[0][1])
-    ugv_free = world.ugv_free & _reachable(g0, g0.node((u_ijk[1], u_ijk[0])))
-    uav_free = world.uav_free & _reachable(a0, a0.node((a_ijk[2], a_ijk[1], a_ijk[0])))
+    c0 = cells[0]
+    ugv_free = world.ugv_free & _reachable(g0, g0.node((c0[1], c0[0])))
+    uav_free = world.uav_free & _reachable(a0, a0.node((layer, c0[1], c0[0])))
     world = replace(world, ugv_free=ugv_free, uav_free=uav_free)
     ugv_graph = GridGraph(ugv_free, world.voxel_m)
     uav_graph = GridGraph(uav_free, world.voxel_m)
-    planner = make_planner(cfg, world, ugv_graph, uav_graph)
-    pairs = [(f"ugv{i}", f"uav{i}", g, a) for i, (g, a) in enumerate(starts)]
-    return Setup(cfg, world, truth, ugv_graph, uav_graph, pairs, planner)
+    sw = cfg.swarm
+    ugvs = {f"ugv{i}": world.centre_m([cells[i][0], cells[i][1], 0]) for i in range(sw.ugvs)}
+    uavs = {f"uav{j}": world.centre_m([cells[j][0], cells[j][1], layer]) for j in range(sw.uavs)}
+    pairs = [] if sw.mode == "free" else [(f"ugv{i}", f"uav{i}") for i in range(sw.ugvs)]
+    travel = Travel(world, ugv_graph, uav_graph, cfg.ugv.speed_mps, cfg.uav.speed_mps)
+    sections, planners = {}, {}
+    if sw.mode == "sections":
+        for i, mask in enumerate(section_masks(world.ugv_free.shape, sw.ugvs)):
+            sub = replace(world, ugv_free=world.ugv_free & mask,
+                          uav_free=world.uav_free & mask[None, :, :])
+            sections[f"ugv{i}"] = mask
+            planners[f"ugv{i}"] = make_planner(cfg, sub, travel, where=f" in section {i}")
+    else:
+        planners[None] = make_planner(cfg, world, travel)
+    return Setup(cfg, world, truth, ugv_graph, uav_graph, ugvs, uavs, pairs, planners, travel,
+                 sections)
 
 
-def make_planner(cfg: SimConfig, world: World, ugv_graph: GridGraph, uav_graph: GridGraph):
+def make_planner(cfg: SimConfig, world: World, travel: Travel, where: str = ""):
     s, rc = cfg.strategy, cfg.reconstruction
     weights = CostWeights(cfg.cost.c, cfg.cost.d, cfg.cost.m, cfg.cost.v)
-    orderer = Orderer(world, ugv_graph, uav_graph, s.ordering, cfg.ugv.speed_mps, cfg.uav.speed_mps)
-    if s.kind == "random":
-        return RandomPlanner(world, rc.traversal, cfg.sensor.max_range_m)
-    if s.kind == "pattern":
-        specs = [PatternSpec.parse(n) for n in s.patterns]
-        nz, ny, nx = world.shape
-        for spec in specs:
-            if spec.height >= nz or 2 * spec.xr + 1 > nx or 2 * spec.yr + 1 > ny:
-                raise InputError(
-                    f"strategy.patterns: {spec.name} does not fit the area: expected height "
-                    f"< {nz} and radii with 2r+1 <= {nx} (x) / {ny} (y) voxels")
-        try:
-            return PatternPlanner(world, specs, weights, orderer, rc.traversal, cfg.sensor.max_range_m)
-        except ValueError as exc:
-            raise InputError(f"strategy.patterns: {exc}") from None
-    layer = s.layer
-    if layer is not None and not (cfg.world.uav_min_layer <= layer < world.shape[0]):
-        raise InputError(f"strategy.layer: {layer}, expected {cfg.world.uav_min_layer} .. "
-                         f"{world.shape[0] - 1}")
-    n = 1 if s.kind == "best_beam" else s.n
+    orderer = Orderer(travel, s.ordering)
     try:
+        if s.kind == "random":
+            return RandomPlanner(world, rc.traversal, cfg.sensor.max_range_m)
+        if s.kind == "pattern":
+            specs = [PatternSpec.parse(n) for n in s.patterns]
+            nz, ny, nx = world.shape
+            for spec in specs:
+                if spec.height >= nz or 2 * spec.xr + 1 > nx or 2 * spec.yr + 1 > ny:
+                    raise InputError(
+                        f"strategy.patterns: {spec.name} does not fit the area: expected height "
+                        f"< {nz} and radii with 2r+1 <= {nx} (x) / {ny} (y) voxels")
+            return PatternPlanner(world, specs, weights, orderer, rc.traversal, cfg.sensor.max_range_m)
+        layer = s.layer
+        if layer is not None and not (cfg.world.uav_min_layer <= layer < world.shape[0]):
+            raise InputError(f"strategy.layer: {layer}, expected {cfg.world.uav_min_layer} .. "
+                             f"{world.shape[0] - 1}")
+        n = 1 if s.kind == "best_beam" else s.n
         return BeamPlanner(world, weights, orderer, rc.traversal, cfg.sensor.max_range_m, n, layer)
+    except InputError:
+        raise
     except ValueError as exc:
-        raise InputError(f"strategy: {exc}") from None
+        key = "strategy.patterns" if s.kind == "pattern" else "strategy"
+        raise InputError(f"{key}: {exc}{where}") from None
 
 
 def make_mission(setup: Setup, rng: np.random.Generator) -> Mission:
     cfg = setup.cfg
     recon = Reconstruction(setup.world.n_state, cfg.reconstruction.r, cfg.reconstruction.atol,
                            cfg.reconstruction.btol, cfg.reconstruction.iter_lim)
-    return Mission(setup.world, setup.planner, recon, cfg.beams, setup.pairs, rng,
+    return Mission(setup.world, setup.planners, recon, cfg.beams, setup.ugvs, setup.uavs,
+                   cfg.swarm.mode, setup.pairs, setup.travel, cfg.time.dwell_s, rng,
                    cfg.reconstruction.traversal, cfg.sensor.max_range_m, cfg.cost.v > 0)

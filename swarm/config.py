@@ -144,10 +144,22 @@ class TimeConfig(_Strict):
         return self
 
 
-class FleetConfig(_Strict):
-    pairs: PosInt = 1
+class SwarmConfig(_Strict):
+    """How many vehicles, and how beams are shared among them."""
+
+    mode: Literal["pairs", "sections", "free"] = "pairs"
+    ugvs: PosInt = 1
+    uavs: PosInt = 1
     ugv_starts_m: list[tuple[float, float]] | None = None
-    """Rover start positions (x, y); default: free ground cells along the south edge."""
+    """Rover start positions (x, y); default: free ground cells from the south-west corner,
+    every other cell. Drone j launches below the hover point above start cell j."""
+
+    @model_validator(mode="after")
+    def _pairs(self) -> "SwarmConfig":
+        if self.mode != "free" and self.ugvs != self.uavs:
+            raise ValueError(f"mode {self.mode} pairs rovers with drones: expected as many "
+                             f"uavs as ugvs ({self.ugvs}), got {self.uavs}")
+        return self
 
 
 class SimConfig(_Strict):
@@ -163,7 +175,7 @@ class SimConfig(_Strict):
     ugv: UGVConfig = UGVConfig()
     uav: UAVConfig = UAVConfig()
     time: TimeConfig = TimeConfig()
-    fleet: FleetConfig = FleetConfig()
+    swarm: SwarmConfig = SwarmConfig()
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:

@@ -1,9 +1,22 @@
 """The mission core: one brain for the fast simulator and the distributed runtime.
 
 It consumes events (a beam was measured between these actual poses, a task failed) and
-emits beam tasks for (rover, drone) pairs. It owns the shared reconstruction and the
-planner; it knows nothing of time, transport or the true plume. The fast simulator calls it
-directly; the allocator agent calls it from its message loop.
+emits dispatches: "vehicle V, carry out your part of task T now". It owns the shared
+reconstruction, the planner(s) and the allocation of beams to vehicles; it knows nothing
+of transport or of the true plume, and of time only the mission clock that events carry.
+
+Allocation (``mode``):
+
+* ``pairs``: fixed (rover, drone) pairs over the whole area; each beam goes to the pair
+  that is estimated to finish it first.
+* ``sections``: the area is split into one section per pair; each pair plans and measures
+  only in its own section.
+* ``free``: any rover with any drone; each beam goes to the rover and the drone that can
+  complete it earliest, given where they are and what they already have to do.
+
+Every vehicle works through its own FIFO queue; tasks enter the queues in one global order,
+so the lowest pending task is at the head of both its vehicles' queues and the swarm never
+deadlocks. Estimates use the thesis time model (:class:`swarm.plan.strategies.Travel`).
 """
 
 from __future__ import annotations
@@ -15,15 +28,17 @@ import numpy as np
 
 from swarm.beams import beam_rows
 from swarm.estimate import Reconstruction
-from swarm.plan.strategies import PlannedBeam, PlanState
+from swarm.plan.strategies import PlannedBeam, PlanState, Travel
 from swarm.world import World
 
 MAX_CONSECUTIVE_FAILURES = 200
+MODES = ("pairs", "sections", "free")
+_SAME_POINT_M = 0.5
 
 
 @dataclass(frozen=True)
 class BeamTask:
-    """Send rover ``ugv_id`` and drone ``uav_id`` to measure one beam (mission frame, m)."""
+    """Rover ``ugv_id`` and drone ``uav_id`` measure one beam (mission frame, m)."""
 
     task_id: int
     batch_id: int
@@ -35,13 +50,31 @@ class BeamTask:
 
 
 @dataclass(frozen=True)
+class Dispatch:
+    """Vehicle ``vehicle_id`` should now go to its end of ``task``."""
+
+    vehicle_id: str
+    task: BeamTask
+
+    @property
+    def is_ugv(self) -> bool:
+        return self.vehicle_id == self.task.ugv_id
+
+    @property
+    def goal_m(self) -> tuple[float, float, float]:
+        return self.task.ugv_goal_m if self.is_ugv else self.task.uav_goal_m
+
+
+@dataclass(frozen=True)
 class Measurement:
-    """A TDLAS reading for a task, taken between the vehicles' actual poses (m)."""
+    """A TDLAS reading for a task, taken between the vehicles' actual poses (m) at
+    mission time ``time_s``."""
 
     task_id: int
     ugv_m: tuple[float, float, float]
     uav_m: tuple[float, float, float]
     value: float
+    time_s: float
 
 
 @dataclass(frozen=True)
@@ -55,27 +88,49 @@ class Recorded:
 
 
 @dataclass
-class _Pair:
-    ugv_id: str
-    uav_id: str
-    ugv_m: np.ndarray
-    uav_m: np.ndarray
+class _Vehicle:
+    id: str
+    ground: bool
+    pos_m: np.ndarray
     queue: deque = field(default_factory=deque)
-    active: BeamTask | None = None
+    active: int | None = None
+    """Task dispatched to it and not yet finished."""
+    plan_pos_m: np.ndarray = None
+    """Where it will be after its queue."""
+    plan_free_s: float = 0.0
+    """When it is estimated to finish its queue (mission clock)."""
+
+    def __post_init__(self):
+        self.plan_pos_m = self.pos_m.copy()
+
+
+@dataclass
+class _Task:
+    task: BeamTask
+    beam: PlannedBeam
 
 
 class Mission:
-    """Plan, assign and reconstruct until ``beams`` valid beams have been measured.
+    """Plan, allocate and reconstruct until ``beams`` valid beams have been measured.
 
     Parameters
     ----------
     world : World
-    planner : object with ``plan(PlanState, rng, limit) -> list[PlannedBeam]``
+    planners : dict
+        ``{ugv_id: planner}`` in ``sections`` mode, else ``{None: planner}``; a planner has
+        ``plan(PlanState, rng, limit) -> list[PlannedBeam]``.
     reconstruction : Reconstruction
         The shared estimate; grows with every valid beam.
     beams : int
         Valid beams to measure.
-    pairs : list of (ugv_id, uav_id, ugv_start_m, uav_start_m)
+    ugvs, uavs : dict of id -> (3,) start position, metres
+    mode : {"pairs", "sections", "free"}
+    pairs : list of (ugv_id, uav_id)
+        Fixed pairs (``pairs`` and ``sections`` modes).
+    travel : Travel
+        Travel-time estimates for allocation.
+    dwell_s : float
+        Time per reading, for the estimates.
     rng : numpy.random.Generator
     traversal : str
         Beam model used for rows built from actual poses.
@@ -84,23 +139,32 @@ class Mission:
         Compute the estimate's variance for the planner (cost weight v > 0).
     """
 
-    def __init__(self, world: World, planner, reconstruction: Reconstruction, beams: int,
-                 pairs, rng: np.random.Generator, traversal: str, max_range_m: float,
+    def __init__(self, world: World, planners: dict, reconstruction: Reconstruction, beams: int,
+                 ugvs: dict, uavs: dict, mode: str, pairs: list[tuple[str, str]], travel: Travel,
+                 dwell_s: float, rng: np.random.Generator, traversal: str, max_range_m: float,
                  use_variance: bool = False):
-        self.world, self.planner, self.recon = world, planner, reconstruction
-        self.target = beams
-        self.rng = rng
-        self.traversal, self.max_range_m = traversal, max_range_m
+        if mode not in MODES:
+            raise ValueError(f"mode {mode!r}, expected one of {MODES}")
+        self.world, self.planners, self.recon = world, planners, reconstruction
+        self.target, self.mode, self.travel, self.dwell_s = beams, mode, travel, dwell_s
+        self.rng, self.traversal, self.max_range_m = rng, traversal, max_range_m
         self.use_variance = use_variance
-        self.pairs = {ugv: _Pair(ugv, uav, np.asarray(g, float), np.asarray(a, float))
-                      for ugv, uav, g, a in pairs}
+        self.vehicles: dict[str, _Vehicle] = {}
+        for vid, p in ugvs.items():
+            self.vehicles[vid] = _Vehicle(vid, True, np.asarray(p, float))
+        for vid, p in uavs.items():
+            self.vehicles[vid] = _Vehicle(vid, False, np.asarray(p, float))
+        self.ugv_ids, self.uav_ids = list(ugvs), list(uavs)
+        self.pair_of = dict(pairs)
+        self._tasks: dict[int, _Task] = {}
         self._pending = np.zeros(world.n_state)
-        self._planned: dict[int, PlannedBeam] = {}
         self._next_task = 0
         self._next_batch = 0
+        self.now_s = 0.0
         self.failures = 0
         self._consecutive_failures = 0
 
+    # -- public -----------------------------------------------------------------------
     @property
     def measured(self) -> int:
         return self.recon.n_beams
@@ -111,85 +175,142 @@ class Mission:
 
     @property
     def done(self) -> bool:
-        return self.measured >= self.target or (
-            not self._planned and all(p.active is None and not p.queue for p in self.pairs.values())
-            and self._remaining() <= 0)
+        return self.measured >= self.target or (not self._tasks and self._remaining() <= 0)
 
-    def start(self) -> list[BeamTask]:
-        """First task for every pair."""
-        return [t for p in self.pairs.values() if (t := self._next_for(p)) is not None]
+    def start(self) -> list[Dispatch]:
+        """Plan the first batches and dispatch the first task of every vehicle."""
+        self._refill()
+        return self._dispatch_idle()
 
-    def on_measurement(self, m: Measurement) -> tuple[Recorded, list[BeamTask]]:
-        """Record a reading and return the next task for the pair that took it."""
-        pair = self._finish(m.task_id)
-        pair.ugv_m, pair.uav_m = np.asarray(m.ugv_m, float), np.asarray(m.uav_m, float)
-        rows = beam_rows(self.world, pair.ugv_m[None], pair.uav_m[None], self.traversal,
+    def on_measurement(self, m: Measurement) -> tuple[Recorded, list[Dispatch]]:
+        """Record a reading; return what the freed vehicles (and any idle ones) do next."""
+        self.now_s = max(self.now_s, m.time_s)
+        t = self._tasks.get(m.task_id)
+        if t is None:
+            raise KeyError(f"unknown or finished task {m.task_id}")
+        ugv, uav = self.vehicles[t.task.ugv_id], self.vehicles[t.task.uav_id]
+        ugv.pos_m, uav.pos_m = np.asarray(m.ugv_m, float), np.asarray(m.uav_m, float)
+        self._finish(m.task_id)
+        rows = beam_rows(self.world, ugv.pos_m[None], uav.pos_m[None], self.traversal,
                          self.max_range_m)
         valid = bool(rows.valid[0])
         if valid:
             self.recon.add(rows.rows, m.value)
             self._consecutive_failures = 0
         else:
-            self._failed()
+            self._count_failure()
         rec = Recorded(self.measured if valid else 0, valid, int(rows.n_voxels[0]),
                        float(rows.length_m[0]))
-        nxt = self._next_for(pair)
         if self.done:
             self.recon.solve()
-        return rec, [nxt] if nxt else []
+            return rec, []
+        self._refill()
+        return rec, self._dispatch_idle()
 
-    def on_failed(self, task_id: int, reason: str = "") -> list[BeamTask]:
-        """A task could not be carried out (unreachable, timed out, ...)."""
-        pair = self._finish(task_id)
-        self._failed()
-        nxt = self._next_for(pair)
-        return [nxt] if nxt else []
+    def on_failed(self, task_id: int, time_s: float, reason: str = "") -> list[Dispatch]:
+        """A task could not be carried out (unreachable, timed out, no line of sight)."""
+        self.now_s = max(self.now_s, time_s)
+        self._finish(task_id)
+        self._count_failure()
+        self._refill()
+        return self._dispatch_idle()
 
-    # -- internals -------------------------------------------------------------------
-    def _failed(self):
+    def task(self, task_id: int) -> BeamTask:
+        return self._tasks[task_id].task
+
+    # -- internals --------------------------------------------------------------------
+    def _count_failure(self):
         self.failures += 1
         self._consecutive_failures += 1
         if self._consecutive_failures > MAX_CONSECUTIVE_FAILURES:
             raise RuntimeError(f"{self._consecutive_failures} beams in a row failed; "
                                f"the planner's targets cannot be measured")
 
-    def _finish(self, task_id: int) -> _Pair:
-        planned = self._planned.pop(task_id, None)
-        if planned is None:
+    def _finish(self, task_id: int) -> _Task:
+        t = self._tasks.pop(task_id, None)
+        if t is None:
             raise KeyError(f"unknown or finished task {task_id}")
-        self._pending[planned.cols] -= 1.0
-        for p in self.pairs.values():
-            if p.active is not None and p.active.task_id == task_id:
-                p.active = None
-                return p
-        raise KeyError(f"task {task_id} is not active on any pair")
+        self._pending[t.beam.cols] -= 1.0
+        for vid in (t.task.ugv_id, t.task.uav_id):
+            v = self.vehicles[vid]
+            if v.active == task_id:
+                v.active = None
+            elif task_id in v.queue:
+                v.queue.remove(task_id)
+            if not v.queue and v.active is None:
+                v.plan_free_s = self.now_s
+                v.plan_pos_m = v.pos_m.copy()
+        return t
 
     def _remaining(self) -> int:
-        return self.target - self.measured - len(self._planned) - sum(
-            len(p.queue) for p in self.pairs.values())
+        return self.target - self.measured - len(self._tasks)
 
-    def _next_for(self, pair: _Pair) -> BeamTask | None:
-        if not pair.queue and self._remaining() > 0:
-            self._plan(pair)
-        if not pair.queue:
-            return None
-        batch_id, beam = pair.queue.popleft()
-        task = BeamTask(self._next_task, batch_id, pair.ugv_id, pair.uav_id,
-                        tuple(map(float, beam.ugv_m)), tuple(map(float, beam.uav_m)), beam.pattern)
-        self._next_task += 1
-        self._planned[task.task_id] = beam
-        self._pending[beam.cols] += 1.0
-        pair.active = task
-        return task
+    def _dispatch_idle(self) -> list[Dispatch]:
+        out = []
+        for v in self.vehicles.values():
+            if v.active is None and v.queue:
+                v.active = v.queue.popleft()
+                out.append(Dispatch(v.id, self._tasks[v.active].task))
+        return out
 
-    def _plan(self, pair: _Pair) -> None:
+    def _refill(self) -> None:
+        """Plan for every rover with nothing left to do (once each)."""
+        for ugv_id in self.ugv_ids:
+            v = self.vehicles[ugv_id]
+            if v.queue or v.active is not None or self._remaining() <= 0:
+                continue
+            planner = self.planners.get(ugv_id if self.mode == "sections" else None)
+            uav = self.vehicles[self.pair_of[ugv_id]] if self.mode != "free" else \
+                min((self.vehicles[u] for u in self.uav_ids), key=lambda a: a.plan_free_s)
+            batch = self._plan(planner, v.plan_pos_m, uav.plan_pos_m)
+            for beam in batch[:self._remaining()]:
+                self._assign(beam, ugv_id)
+            self._next_batch += 1
+
+    def _plan(self, planner, ugv_m, uav_m) -> list[PlannedBeam]:
         self.recon.solve()
         variance = self.recon.variance() if self.use_variance else None
-        queued = [b for p in self.pairs.values() for _, b in p.queue]
-        crossings = self.recon.crossings + self._pending
-        for b in queued:
-            crossings[b.cols] += 1.0
-        state = PlanState(self.recon.x, crossings, pair.ugv_m, pair.uav_m, variance)
-        batch = self.planner.plan(state, self.rng, self._remaining())
-        pair.queue.extend((self._next_batch, b) for b in batch[:self._remaining()])
-        self._next_batch += 1
+        state = PlanState(self.recon.x, self.recon.crossings + self._pending, ugv_m, uav_m, variance)
+        return planner.plan(state, self.rng, self._remaining())
+
+    def _candidates(self, beam: PlannedBeam, planning_ugv: str) -> list[tuple[str, str]]:
+        if self.mode == "sections":
+            return [(planning_ugv, self.pair_of[planning_ugv])]
+        if self.mode == "pairs":
+            combos = list(self.pair_of.items())
+        else:
+            combos = [(g, a) for g in self.ugv_ids for a in self.uav_ids]
+        # a point already claimed by one vehicle stays with it (no two drones at one point)
+        for kind_ids, goal, idx in ((self.uav_ids, beam.uav_m, 1), (self.ugv_ids, beam.ugv_m, 0)):
+            owner = self._owner_of(kind_ids, goal, idx)
+            if owner is not None:
+                combos = [c for c in combos if c[idx] == owner] or combos
+        return combos
+
+    def _owner_of(self, ids, goal, idx) -> str | None:
+        for t in self._tasks.values():
+            g = t.task.uav_goal_m if idx == 1 else t.task.ugv_goal_m
+            if np.linalg.norm(np.asarray(g) - goal) < _SAME_POINT_M:
+                return t.task.uav_id if idx == 1 else t.task.ugv_id
+        return None
+
+    def _assign(self, beam: PlannedBeam, planning_ugv: str) -> None:
+        best, best_t = None, np.inf
+        for g_id, a_id in self._candidates(beam, planning_ugv):
+            g, a = self.vehicles[g_id], self.vehicles[a_id]
+            t_g = max(g.plan_free_s, self.now_s) + self.travel.ugv_s(g.plan_pos_m, beam.ugv_m)
+            t_a = max(a.plan_free_s, self.now_s) + self.travel.uav_s(a.plan_pos_m, beam.uav_m)
+            done = max(t_g, t_a) + self.dwell_s
+            if done < best_t - 1e-9:
+                best, best_t = (g_id, a_id), done
+        g_id, a_id = best
+        task = BeamTask(self._next_task, self._next_batch, g_id, a_id,
+                        tuple(map(float, beam.ugv_m)), tuple(map(float, beam.uav_m)), beam.pattern)
+        self._next_task += 1
+        self._tasks[task.task_id] = _Task(task, beam)
+        self._pending[beam.cols] += 1.0
+        for vid, goal in ((g_id, beam.ugv_m), (a_id, beam.uav_m)):
+            v = self.vehicles[vid]
+            v.queue.append(task.task_id)
+            v.plan_free_s = best_t
+            v.plan_pos_m = np.asarray(goal, float)

@@ -41,7 +41,7 @@ def test_random_reference_improves_with_beams():
 
 
 def test_two_pairs_share_one_reconstruction():
-    summary, rows, sim = run("beams=60", "fleet.pairs=2", "strategy.patterns=[cross_9_2_2]")
+    summary, rows, sim = run("beams=60", "swarm.ugvs=2", "swarm.uavs=2", "strategy.patterns=[cross_9_2_2]")
     assert summary["beams"] == 60
     assert {r["ugv_id"] for r in rows} == {"ugv0", "ugv1"}
     assert {r["uav_id"] for r in rows} == {"uav0", "uav1"}
@@ -54,8 +54,8 @@ def test_two_pairs_share_one_reconstruction():
 def test_more_pairs_than_start_positions_is_a_clear_error():
     from swarm.errors import InputError
 
-    with pytest.raises(InputError, match="fleet.pairs: 500 pairs"):
-        build(load_sim_config(None, ["fleet.pairs=500"]))
+    with pytest.raises(InputError, match="500 rovers and 500 drones need 500 start cells"):
+        build(load_sim_config(None, ["swarm.ugvs=500", "swarm.uavs=500"]))
 
 
 @pytest.mark.parametrize("strategy", ["random", "best_beam", "n_best", "pattern"])
@@ -73,7 +73,7 @@ def test_exact_sensor_and_traversal_run():
 
 def test_variance_term_steers_the_planner():
     setup = build(load_sim_config(None, ["strategy.patterns=[cross_9_2_2]"]))
-    world, planner = setup.world, setup.planner
+    world, planner = setup.world, setup.planners[None]
     n = world.n_state
     centre = np.array([10.5, 10.5, 0.5])
     # high variance (= cheap under eq. 3.5) only in the north-east corner columns

@@ -55,6 +55,38 @@ class PlanState:
     variance: np.ndarray | None = None
 
 
+class Travel:
+    """Travel estimates on the vehicles' grids: geodesic (A*-equal) distance / speed.
+
+    The thesis' time model (THESIS.md §7); the planner orders batches and the mission core
+    allocates tasks with it, whatever time model the vehicles then really follow.
+    """
+
+    def __init__(self, world: World, ugv_graph: GridGraph, uav_graph: GridGraph,
+                 ugv_speed_mps: float, uav_speed_mps: float):
+        self.world, self.ugv_graph, self.uav_graph = world, ugv_graph, uav_graph
+        self.ugv_speed, self.uav_speed = ugv_speed_mps, uav_speed_mps
+
+    def nodes(self, ground: bool, points_m) -> np.ndarray:
+        """Graph nodes of points (K, 3) in metres."""
+        ijk = self.world.voxel_of(np.asarray(points_m, float).reshape(-1, 3))
+        if ground:
+            return np.ravel_multi_index((ijk[:, 1], ijk[:, 0]), self.ugv_graph.shape)
+        return np.ravel_multi_index((ijk[:, 2], ijk[:, 1], ijk[:, 0]), self.uav_graph.shape)
+
+    def distance_m(self, ground: bool, sources_m, targets_m) -> np.ndarray:
+        """Geodesic distances (S, T) in metres between points (S, 3) and (T, 3)."""
+        graph = self.ugv_graph if ground else self.uav_graph
+        src, dst = self.nodes(ground, sources_m), self.nodes(ground, targets_m)
+        return graph.distances(src.tolist())[:, dst]
+
+    def ugv_s(self, a_m, b_m) -> float:
+        return float(self.distance_m(True, a_m, b_m)[0, 0]) / self.ugv_speed
+
+    def uav_s(self, a_m, b_m) -> float:
+        return float(self.distance_m(False, a_m, b_m)[0, 0]) / self.uav_speed
+
+
 class Orderer:
     """Orders a batch with OR-Tools over geodesic travel costs on the vehicles' grids.
 
@@ -63,41 +95,24 @@ class Orderer:
     thesis did; ``uav`` for the drone's distance only.
     """
 
-    def __init__(self, world: World, ugv_graph: GridGraph, uav_graph: GridGraph, mode: str,
-                 ugv_speed_mps: float, uav_speed_mps: float):
-        self.world, self.ugv_graph, self.uav_graph = world, ugv_graph, uav_graph
-        self.mode = mode
-        self.ugv_speed, self.uav_speed = ugv_speed_mps, uav_speed_mps
+    def __init__(self, travel: Travel, mode: str):
+        self.travel, self.mode = travel, mode
 
     def order(self, beams: list[PlannedBeam], ugv_m: np.ndarray, uav_m: np.ndarray) -> list[PlannedBeam]:
         if len(beams) <= 1:
             return beams
-        ug = self._nodes(self.ugv_graph, [b.ugv_m for b in beams], ground=True)
-        ua = self._nodes(self.uav_graph, [b.uav_m for b in beams], ground=False)
-        ug0 = self._nodes(self.ugv_graph, [ugv_m], ground=True)[0]
-        ua0 = self._nodes(self.uav_graph, [uav_m], ground=False)[0]
-        du = self.ugv_graph.distances(np.unique(np.r_[ug0, ug]).tolist())
-        da = self.uav_graph.distances(np.unique(np.r_[ua0, ua]).tolist())
-        su, sa = np.unique(np.r_[ug0, ug]), np.unique(np.r_[ua0, ua])
-        rows_u = {n: du[i] for i, n in enumerate(su)}
-        rows_a = {n: da[i] for i, n in enumerate(sa)}
-        cu = np.array([rows_u[a][ug] for a in ug])
-        ca = np.array([rows_a[a][ua] for a in ua])
-        s_u, s_a = rows_u[ug0][ug], rows_a[ua0][ua]
+        tr = self.travel
+        g = np.array([b.ugv_m for b in beams])
+        a = np.array([b.uav_m for b in beams])
+        du = tr.distance_m(True, np.vstack([ugv_m, g]), g)
+        da = tr.distance_m(False, np.vstack([uav_m, a]), a)
         if self.mode == "ugv":
-            cost, start = cu, s_u
+            cost = du
         elif self.mode == "uav":
-            cost, start = ca, s_a
+            cost = da
         else:
-            cost = np.maximum(cu / self.ugv_speed, ca / self.uav_speed)
-            start = np.maximum(s_u / self.ugv_speed, s_a / self.uav_speed)
-        return [beams[i] for i in tsp_order(start, cost)]
-
-    def _nodes(self, graph: GridGraph, points_m, ground: bool) -> np.ndarray:
-        ijk = self.world.voxel_of(np.asarray(points_m))
-        if ground:
-            return np.ravel_multi_index((ijk[:, 1], ijk[:, 0]), graph.shape)
-        return np.ravel_multi_index((ijk[:, 2], ijk[:, 1], ijk[:, 0]), graph.shape)
+            cost = np.maximum(du / tr.ugv_speed, da / tr.uav_speed)
+        return [beams[i] for i in tsp_order(cost[0], cost[1:])]
 
 
 class _Candidates:
