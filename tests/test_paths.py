@@ -66,3 +66,15 @@ def test_open_space_path_is_straight(open_world):
     g = GridGraph(open_world.ugv_free, 1.0)
     path, _ = g.astar(g.node((2, 2)), g.node((15, 9)))
     assert len(g.smooth(path)) == 2
+
+
+def test_distance_rows_survive_cache_eviction(open_world, monkeypatch):
+    import swarm.plan.paths as paths
+
+    monkeypatch.setattr(paths, "_MAX_ROWS", 3)
+    g = GridGraph(open_world.ugv_free, 1.0)
+    nodes = [g.node((2, i)) for i in range(2, 8)]
+    g.distances(nodes[:2])
+    d = g.distances(nodes[:4])  # overflows the cache while two rows are cached
+    ref = dijkstra(g.adj, indices=nodes[:4])
+    np.testing.assert_array_equal(d, ref)

@@ -152,6 +152,7 @@ class GridGraph:
         if missing:
             if len(self._dist_rows) + len(missing) > _MAX_ROWS:
                 self._dist_rows.clear()
+                missing = sorted(set(sources))
             rows = dijkstra(self.adj, directed=True, indices=np.asarray(missing))
             self._dist_rows.update(zip(missing, rows))
         return np.stack([self._dist_rows[s] for s in sources])
