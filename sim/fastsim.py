@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim.kinematics import Battery, Motion, Unreachable
+from sim.kinematics import Battery, Motion, Trajectory, Unreachable
 from sim.tdlas import SimTDLAS
 from swarm.build import Setup, make_mission
 from swarm.estimate import plume_error
@@ -32,6 +32,21 @@ class _Vehicle:
     heading_rad: float = 0.0
     distance_m: float = 0.0
     used: bool = False
+    traj: Trajectory | None = None
+    t0: float = 0.0
+
+    def pose_at(self, t: float) -> tuple[np.ndarray, float]:
+        if self.traj is None:
+            return self.pos_m, self.heading_rad
+        return self.traj.at(t - self.t0)
+
+    def follow(self, traj: Trajectory, t0: float) -> None:
+        """Start a new move at ``t0``; a move it has not finished is cut short there."""
+        if self.traj is not None:
+            pos, _ = self.traj.at(t0 - self.t0)
+            self.distance_m -= float(np.linalg.norm(self.traj._end_m - pos))
+        self.traj, self.t0 = traj, t0
+        self.distance_m += traj.distance_m
 
 
 @dataclass
@@ -83,6 +98,7 @@ class FastSim:
         self.uav_motion = Motion(setup.world, setup.uav_graph, model, cfg.uav.speed_mps,
                                  cfg.uav.accel_mps2, cfg.uav.yaw_rate_dps, ground=False)
         self.dwell_s = cfg.time.dwell_s
+        self.arrival_m = cfg.time.arrival_m
         self.ugvs = {i: _Vehicle(i, np.array(p)) for i, p in setup.ugvs.items()}
         self.uavs = {i: _Drone(i, np.array(p), home_m=np.array(p),
                                battery=Battery(cfg.uav.flight_time_s, cfg.uav.reserve_s, cfg.uav.swap_s))
@@ -103,31 +119,34 @@ class FastSim:
 
     # -- vehicles ---------------------------------------------------------------------
     def _move_ugv(self, v: _Vehicle, goal: np.ndarray, now: float) -> float:
-        leg = self.ugv_motion.leg(v.pos_m, goal, v.heading_rad)
-        v.pos_m, v.heading_rad = goal, leg.heading_rad
-        v.distance_m += leg.distance_m
-        return now + leg.duration_s
+        pos, heading = v.pose_at(now)
+        traj = self.ugv_motion.leg(pos, goal, heading)
+        v.follow(traj, now)
+        return now + traj.arrival_s(self.arrival_m)
 
     def _move_uav(self, v: _Drone, goal: np.ndarray, face: np.ndarray, now: float) -> float:
         lift_m = float(v.home_m[2])
         lift = self.uav_motion.vertical_s(lift_m)
         if v.airborne:
-            v.battery.drain(now - v.mark_s)  # hovered idle since the last event
-            leg = self.uav_motion.leg(v.pos_m, goal, v.heading_rad, face_m=face)
+            v.battery.drain(now - v.mark_s)  # hovered since the last event
+            v.mark_s = now
+            pos, heading = v.pose_at(now)
+            leg = self.uav_motion.leg(pos, goal, heading, face_m=face)
             back = self.uav_motion.leg(goal, v.home_m, leg.heading_rad)
             if not v.battery.affords(leg.duration_s + self.dwell_s + back.duration_s + lift):
-                home = self.uav_motion.leg(v.pos_m, v.home_m, v.heading_rad)
+                home = self.uav_motion.leg(pos, v.home_m, heading)
+                v.follow(home, now)
                 v.battery.drain(home.duration_s + lift)
                 v.battery.swap()
                 t_down = now + home.duration_s + lift
                 if self.log:
                     self.log.info("%s: battery swap at t=%.1f s (%d so far)", v.id, t_down, v.battery.swaps)
-                v.distance_m += home.distance_m + lift_m
-                v.pos_m, v.heading_rad = v.home_m, home.heading_rad
+                v.distance_m += lift_m
                 v.airborne = False
                 now = t_down + v.battery.swap_s
         if not v.airborne:
-            leg = self.uav_motion.leg(v.home_m, goal, v.heading_rad, face_m=face)
+            leg = self.uav_motion.leg(v.home_m, goal, v.heading_rad if v.traj is None else
+                                      v.traj.heading_rad, face_m=face)
             back = self.uav_motion.leg(goal, v.home_m, leg.heading_rad)
             if not v.battery.affords(lift + leg.duration_s + self.dwell_s + back.duration_s + lift):
                 raise RuntimeError(f"{v.id}: one task and the way home exceed a full battery "
@@ -136,11 +155,10 @@ class FastSim:
             v.distance_m += lift_m
             now += lift
             v.airborne = True
-        v.battery.drain(leg.duration_s)
-        v.pos_m, v.heading_rad = goal, leg.heading_rad
-        v.distance_m += leg.distance_m
-        v.mark_s = now + leg.duration_s
-        return v.mark_s
+            v.traj = None  # standing at the hover point: no unfinished move to cut short
+        v.follow(leg, now)
+        v.mark_s = now
+        return now + leg.arrival_s(self.arrival_m)
 
     def _dispatch(self, d: Dispatch, now: float) -> None:
         task = d.task
@@ -186,9 +204,11 @@ class FastSim:
         self._arrivals.pop(ev.task_id, None)
         task = self.mission.task(ev.task_id)
         ugv, uav = self.ugvs[task.ugv_id], self.uavs[task.uav_id]
+        ugv.pos_m, ugv.heading_rad = ugv.pose_at(t)
+        uav.pos_m, uav.heading_rad = uav.pose_at(t)
         value = self.sensor.measure(ugv.pos_m, uav.pos_m) if ev.reached else None
         if ev.reached:
-            uav.battery.drain(t - uav.mark_s)  # hovered while waiting and measuring
+            uav.battery.drain(t - uav.mark_s)  # flying the rest, hovering, measuring
             uav.mark_s = t
         if value is None:
             new = self.mission.on_failed(ev.task_id, t, "no line of sight" if ev.reached else "unreachable")

@@ -24,13 +24,129 @@ from swarm.plan.paths import GridGraph
 from swarm.world import World
 
 
-@dataclass(frozen=True)
-class Leg:
-    """One move: how long it takes, how far it goes, where the vehicle then points."""
+class Trajectory:
+    """A timed move: straight phases (trapezoidal speed, or constant speed) and turns.
 
-    duration_s: float
-    distance_m: float
-    heading_rad: float
+    ``at(t)`` gives the pose ``t`` seconds after the start; the vehicle starts and ends at
+    rest. Built by :meth:`Motion.leg`; the fast simulator and the simulated drivers both
+    follow it, so they move alike.
+
+    Attributes
+    ----------
+    duration_s : float
+        Until the vehicle stands at the goal facing its final heading.
+    distance_m : float
+        Length travelled.
+    heading_rad : float
+        Final heading (rover: direction of travel; drone: yaw, facing the rover).
+    """
+
+    def __init__(self, start_m, heading_rad: float, speed_mps: float, accel_mps2: float | None):
+        self.start_m = np.asarray(start_m, float)
+        self.h0 = heading_rad
+        self.speed, self.accel = speed_mps, accel_mps2
+        self._phases: list[tuple] = []  # (t0, t1, kind, p0, p1, h0, h1, length)
+        self.duration_s = 0.0
+        self.distance_m = 0.0
+        self.heading_rad = heading_rad
+        self._end_m = self.start_m.copy()
+        self._yaw: tuple | None = None  # (h0, h1, duration): drone yaw, concurrent with flight
+
+    def _move_time(self, length: float) -> float:
+        if self.accel is None:
+            return length / self.speed
+        return trapezoid_s(length, self.speed, self.accel)
+
+    def turn(self, heading_rad: float, rate_rps: float) -> None:
+        dh = wrap_rad(heading_rad - self.heading_rad)
+        if abs(dh) < 1e-12:
+            return
+        t = abs(dh) / rate_rps
+        self._phases.append((self.duration_s, self.duration_s + t, "turn", self._end_m, self._end_m,
+                             self.heading_rad, self.heading_rad + dh, 0.0))
+        self.duration_s += t
+        self.heading_rad = heading_rad
+
+    def move(self, to_m) -> None:
+        to_m = np.asarray(to_m, float)
+        length = float(np.linalg.norm(to_m - self._end_m))
+        if length < 1e-12:
+            return
+        t = self._move_time(length)
+        self._phases.append((self.duration_s, self.duration_s + t, "move", self._end_m, to_m,
+                             self.heading_rad, self.heading_rad, length))
+        self.duration_s += t
+        self.distance_m += length
+        self._end_m = to_m
+
+    def yaw_to(self, heading_rad: float, rate_rps: float) -> None:
+        """Drone: yaw to ``heading_rad`` while flying; waits at the end if it takes longer."""
+        dh = wrap_rad(heading_rad - self.h0)
+        t = abs(dh) / rate_rps
+        self._yaw = (self.h0, self.h0 + dh, t)
+        self.heading_rad = heading_rad
+        self.duration_s = max(self.duration_s, t)
+
+    def _s(self, tau: np.ndarray, length: float, t_total: float) -> np.ndarray:
+        """Distance along a straight phase ``tau`` s after its start."""
+        if self.accel is None:
+            return np.clip(tau * self.speed, 0, length)
+        a, v = self.accel, self.speed
+        if length <= v * v / a:  # triangle
+            th = t_total / 2
+            up = 0.5 * a * np.minimum(tau, th) ** 2
+            down = np.clip(tau - th, 0, th)
+            vpk = a * th
+            return np.clip(up + vpk * down - 0.5 * a * down ** 2, 0, length)
+        ta = v / a
+        cruise_t = t_total - 2 * ta
+        s1 = 0.5 * a * np.minimum(tau, ta) ** 2
+        s2 = v * np.clip(tau - ta, 0, cruise_t)
+        d = np.clip(tau - ta - cruise_t, 0, ta)
+        s3 = v * d - 0.5 * a * d ** 2
+        return np.clip(s1 + s2 + s3, 0, length)
+
+    def positions(self, t_s) -> np.ndarray:
+        """Positions (len(t_s), 3) at times after the start (clipped to the trajectory)."""
+        t = np.atleast_1d(np.asarray(t_s, float))
+        out = np.repeat(self.start_m[None], len(t), axis=0)
+        for t0, t1, kind, p0, p1, h0, h1, length in self._phases:
+            if kind != "move":
+                continue
+            m = t >= t0
+            frac = self._s(np.clip(t[m] - t0, 0, t1 - t0), length, t1 - t0) / length
+            out[m] = p0 + frac[:, None] * (p1 - p0)
+        return out
+
+    def heading(self, t_s: float) -> float:
+        if self._yaw is not None:
+            h0, h1, dur = self._yaw
+            f = 1.0 if dur <= 0 else min(max(t_s / dur, 0.0), 1.0)
+            return wrap_rad(h0 + f * (h1 - h0))
+        h = self.h0
+        for t0, t1, kind, p0, p1, ha, hb, _ in self._phases:
+            if t_s < t0:
+                break
+            if kind == "turn":
+                f = min((t_s - t0) / (t1 - t0), 1.0)
+                h = ha + f * (hb - ha)
+            else:
+                h = hb
+        return wrap_rad(h)
+
+    def at(self, t_s: float) -> tuple[np.ndarray, float]:
+        """Pose (position (3,), heading) ``t_s`` seconds after the start."""
+        return self.positions([t_s])[0], self.heading(t_s)
+
+    def arrival_s(self, tolerance_m: float) -> float:
+        """First time the vehicle is within ``tolerance_m`` of the goal (and done yawing)."""
+        yaw_done = self._yaw[2] if self._yaw is not None else 0.0
+        if tolerance_m <= 0 or self.duration_s == 0:
+            return self.duration_s
+        ts = np.append(np.arange(0.0, self.duration_s, 0.01), self.duration_s)
+        d = np.linalg.norm(self.positions(ts) - self._end_m, axis=1)
+        first = ts[int(np.argmax(d <= tolerance_m))]
+        return float(max(first, yaw_done))
 
 
 def trapezoid_s(length_m: float, speed_mps: float, accel_mps2: float) -> float:
@@ -84,8 +200,8 @@ class Motion:
             nodes = self.graph.smooth(nodes)
         return self.graph.positions_m(nodes)
 
-    def leg(self, start_m, goal_m, heading_rad: float, face_m=None) -> Leg:
-        """Move from ``start_m`` to ``goal_m`` (voxel centres, metres).
+    def leg(self, start_m, goal_m, heading_rad: float, face_m=None) -> Trajectory:
+        """The move from ``start_m`` to ``goal_m`` (metres), starting and ending at rest.
 
         ``face_m``: for the drone, the point to face on arrival (the rover).
         """
@@ -94,25 +210,33 @@ class Motion:
             nodes, length = self.graph.astar(self.node(start_m), self.node(goal_m))
             if not nodes:
                 raise Unreachable(f"no path from {np.round(start_m, 2)} to {np.round(goal_m, 2)}")
-            return Leg(length / self.speed, length, heading_rad)
-        pts = self.path(start_m, goal_m)
-        seg = np.diff(pts, axis=0)
-        lengths = np.linalg.norm(seg, axis=1)
-        t_move = sum(trapezoid_s(float(L), self.speed, self.accel) for L in lengths)
-        heading = heading_rad
-        if self.ground:
-            t_turn = 0.0
-            for d in seg:
-                target = math.atan2(d[1], d[0])
-                t_turn += abs(wrap_rad(target - heading)) / self.turn_rate
-                heading = target
-            return Leg(t_move + t_turn, float(lengths.sum()), heading)
-        if face_m is not None:
-            dx, dy = face_m[0] - goal_m[0], face_m[1] - goal_m[1]
-            if math.hypot(dx, dy) > 1e-9:
-                heading = math.atan2(dy, dx)
-        t_yaw = abs(wrap_rad(heading - heading_rad)) / self.turn_rate
-        return Leg(max(t_move, t_yaw), float(lengths.sum()), heading)
+            traj = Trajectory(start_m, heading_rad, self.speed, None)
+            for p in self._as_3d(self.graph.positions_m(nodes), start_m)[1:]:
+                traj.move(p)
+            traj.move(goal_m)
+            return traj
+        pts = self._as_3d(self.path(start_m, goal_m), start_m)
+        pts[0], pts[-1] = start_m, goal_m
+        traj = Trajectory(start_m, heading_rad, self.speed, self.accel)
+        for p in pts[1:]:
+            if self.ground:
+                d = p - traj._end_m
+                if np.hypot(d[0], d[1]) > 1e-12:
+                    traj.turn(math.atan2(d[1], d[0]), self.turn_rate)
+            traj.move(p)
+        if not self.ground:
+            heading = heading_rad
+            if face_m is not None:
+                dx, dy = face_m[0] - goal_m[0], face_m[1] - goal_m[1]
+                if math.hypot(dx, dy) > 1e-9:
+                    heading = math.atan2(dy, dx)
+            traj.yaw_to(heading, self.turn_rate)
+        return traj
+
+    def _as_3d(self, pts: np.ndarray, start_m: np.ndarray) -> np.ndarray:
+        if pts.shape[1] == 3:
+            return pts.copy()
+        return np.c_[pts, np.full(len(pts), start_m[2])]
 
     def vertical_s(self, height_m: float) -> float:
         """Take-off or landing over ``height_m``."""

@@ -135,12 +135,18 @@ class UAVConfig(_Strict):
 class TimeConfig(_Strict):
     model: Literal["thesis", "kinematic"] = "kinematic"
     dwell_s: NonNegFloat | None = None
-    """Time both vehicles hold still for one reading; default 0 (thesis) or 1 s (kinematic)."""
+    """Time from both vehicles' arrival to the reading; default 0 (thesis) or 1 s (kinematic)."""
+    arrival_m: NonNegFloat | None = None
+    """A vehicle has arrived within this distance of its goal (thesis: 1 m); default 0
+    (thesis time model: vehicles reach their goals exactly) or 1 m (kinematic)."""
 
     @model_validator(mode="after")
-    def _dwell(self) -> "TimeConfig":
+    def _defaults(self) -> "TimeConfig":
+        thesis = self.model == "thesis"
         if self.dwell_s is None:
-            object.__setattr__(self, "dwell_s", 0.0 if self.model == "thesis" else 1.0)
+            object.__setattr__(self, "dwell_s", 0.0 if thesis else 1.0)
+        if self.arrival_m is None:
+            object.__setattr__(self, "arrival_m", 0.0 if thesis else 1.0)
         return self
 
 

@@ -69,7 +69,8 @@ def _sim(*overrides):
 
 def test_kinematic_model_is_slower_than_the_thesis_estimate():
     thesis, _ = _sim("beams=90", "time.model=thesis", "uav.flight_time_s=null")
-    kin, _ = _sim("beams=90", "time.model=kinematic", "time.dwell_s=0", "uav.flight_time_s=null")
+    kin, _ = _sim("beams=90", "time.model=kinematic", "time.dwell_s=0", "time.arrival_m=0",
+                  "uav.flight_time_s=null")
     assert kin["mission_time_s"] > 1.2 * thesis["mission_time_s"]
     # same decisions, same beams: only the clock differs
     assert kin["plume_error"] == pytest.approx(thesis["plume_error"])
@@ -90,6 +91,34 @@ def test_battery_swaps_enter_the_mission_clock():
 
 
 def test_dwell_time_is_added_per_beam():
-    a, _ = _sim("beams=30", "time.dwell_s=0", "uav.flight_time_s=null")
-    b, _ = _sim("beams=30", "time.dwell_s=2", "uav.flight_time_s=null")
+    a, _ = _sim("beams=30", "time.dwell_s=0", "time.arrival_m=0", "uav.flight_time_s=null")
+    b, _ = _sim("beams=30", "time.dwell_s=2", "time.arrival_m=0", "uav.flight_time_s=null")
     assert b["mission_time_s"] == pytest.approx(a["mission_time_s"] + 30 * 2, rel=1e-9)
+
+
+def test_trajectory_poses_follow_the_profile(open_world):
+    g = GridGraph(open_world.ugv_free, 1.0)
+    m = Motion(open_world, g, "kinematic", 1.0, 0.5, 90.0, ground=True)
+    traj = m.leg([1.5, 1.5, 0.5], [9.5, 1.5, 0.5], heading_rad=math.pi / 2)
+    turn = 1.0  # 90 deg at 90 deg/s, on the spot
+    np.testing.assert_allclose(traj.at(turn)[0], [1.5, 1.5, 0.5])
+    assert traj.at(turn / 2)[1] == pytest.approx(math.pi / 4)
+    # accelerating at 0.5 m/s^2: 0.25 m after 1 s of driving
+    np.testing.assert_allclose(traj.at(turn + 1.0)[0], [1.75, 1.5, 0.5])
+    np.testing.assert_allclose(traj.at(traj.duration_s + 5)[0], [9.5, 1.5, 0.5])
+    # within 1 m of the goal: decelerating from 1 m/s over the last 1 m takes 2 s
+    assert traj.arrival_s(1.0) == pytest.approx(traj.duration_s - 2.0, abs=0.011)
+
+
+def test_vehicles_measure_from_where_they_actually_are():
+    rows = []
+    cfg = load_sim_config(None, ["beams=20", "time.arrival_m=1.0"])
+    FastSim(build(cfg), on_beam=rows.append).run()
+    # arrival within 1 m, then a 1 s dwell: close to but not exactly at the voxel centres
+    off = [abs(r["uav_x"] - (math.floor(r["uav_x"]) + 0.5)) + abs(r["uav_y"] - (math.floor(r["uav_y"]) + 0.5))
+           for r in rows]
+    assert max(off) > 1e-3
+    for r in rows:
+        for k in ("ugv", "uav"):
+            p = np.array([r[f"{k}_x"], r[f"{k}_y"], r[f"{k}_z"]])
+            assert np.linalg.norm(p - (np.floor(p) + 0.5)) <= 1.0 + 1e-9

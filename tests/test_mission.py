@@ -99,8 +99,23 @@ def test_obstacle_maps_only_measure_valid_beams():
 
 
 def test_a_set_of_patterns_is_chosen_among():
-    summary, rows, _ = run("beams=300", "strategy.patterns=[hourglass_9_4_4,cross_9_2_2,pyramid_9_3_3]")
-    assert len({r["pattern"] for r in rows}) >= 2
+    setup = build(load_sim_config(None, ["strategy.patterns=[hourglass_9_4_4,cross_9_2_2]"]))
+    planner = setup.planners[None]
+    c = planner.candidates
+    assert set(c.labels) == {"hourglass_9_4_4", "cross_9_2_2"}
+    n = setup.world.n_state
+    rng = np.random.default_rng(0)
+    for kind in ("hourglass_9_4_4", "cross_9_2_2"):
+        g = c.labels.index(kind) + 7  # some placement of this kind
+        while c.labels[g] != kind:
+            g += 1
+        cols = np.unique(np.concatenate([b.cols for b in c.beams(g)]))
+        crossings = np.full(n, 1e6)
+        crossings[cols] = 0.0  # only this placement's voxels are unexplored
+        state = PlanState(np.zeros(n), crossings, np.array([10.5, 10.5, 0.5]), np.array([10.5, 10.5, 9.5]))
+        chosen = planner.plan(state, rng, 100)
+        assert {b.pattern for b in chosen} == {kind}
+        assert np.array_equal(np.unique(np.concatenate([b.cols for b in chosen])), cols)
 
 
 def test_world_size_and_voxel_edge_are_configurable():
