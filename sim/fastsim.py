@@ -21,8 +21,8 @@ from sim.tdlas import SimTDLAS
 from swarm.build import Setup, make_mission
 from swarm.estimate import plume_error
 from swarm.mission import Dispatch, Measurement
+from swarm.runlog import ERROR_THRESHOLDS, beam_row
 
-ERROR_THRESHOLDS = (0.5, 0.37, 0.3)
 
 
 @dataclass
@@ -256,17 +256,3 @@ class FastSim:
             "time_model": cfg.time.model,
             "interrupted": self.interrupted,
         }
-
-
-def beam_row(rec, t_s, value, err, pattern, ugv, uav) -> dict:
-    """One beams.csv row (``ugv``/``uav`` have ``id``, ``pos_m``, ``distance_m``)."""
-    return {
-        "beam": rec.beam, "time_s": round(t_s, 3),
-        "ugv_distance_m": round(ugv.distance_m, 3), "uav_distance_m": round(uav.distance_m, 3),
-        "value": round(value, 6), "n_voxels": rec.n_voxels,
-        "beam_length_m": round(rec.length_m, 4), "plume_error": round(err, 6),
-        "pattern": pattern,
-        "ugv_x": float(ugv.pos_m[0]), "ugv_y": float(ugv.pos_m[1]), "ugv_z": float(ugv.pos_m[2]),
-        "uav_x": float(uav.pos_m[0]), "uav_y": float(uav.pos_m[1]), "uav_z": float(uav.pos_m[2]),
-        "ugv_id": ugv.id, "uav_id": uav.id,
-    }

@@ -95,6 +95,79 @@ class _progress:
         return False
 
 
+def _cmd_run(args) -> int:
+    import asyncio
+
+    from agents.launch import run_local, run_processes
+    from swarm.build import build
+    from swarm.config import load_sim_config
+    from swarm.runlog import default_run_dir
+
+    cfg = load_sim_config(Path(args.config), args.set or [])
+    if args.speedup is not None and args.speedup <= 0:
+        raise InputError(f"--speedup {args.speedup}: expected a number > 0")
+    setup = build(cfg)
+    out = Path(args.out) if args.out else default_run_dir(cfg.name)
+    speedup = args.speedup or cfg.runtime.speedup
+    n = 1 + len(setup.ugvs) * 2 + len(setup.uavs)
+    where = f"{n} processes and a router" if args.processes else "one process on one embedded Zenoh session"
+    print(f"swarm run: {len(setup.ugvs)} rovers, {len(setup.uavs)} drones ({cfg.swarm.mode}), "
+          f"{n} agents in {where}, speedup {speedup:g}", file=sys.stderr)
+    if args.processes:
+        summary = run_processes(setup, out, speedup)
+    else:
+        with _progress(cfg.beams, quiet=args.quiet) as update:
+            def on_progress(beam, target, err, t_s):
+                update(beam, err, t_s)
+                if not args.quiet and not sys.stderr.isatty() and beam % max(1, target // 10) == 0:
+                    print(f"beam {beam}/{target}  plume error {err:.4f}  mission time {t_s:.0f} s",
+                          file=sys.stderr, flush=True)
+
+            summary = asyncio.run(run_local(setup, out, speedup, on_progress))
+    print(f"run folder: {out}")
+    print(f"plume error: {summary.get('plume_error', float('nan')):.4f} after {summary.get('beams', 0)} beams; "
+          f"mission time {summary.get('mission_time_s', 0):.0f} s; wall {summary.get('wall_time_s', 0):.1f} s")
+    if summary.get("interrupted"):
+        print("interrupted: the run folder holds the beams measured so far", file=sys.stderr)
+        return 130
+    return 0
+
+
+def _cmd_agent(args) -> int:
+    import asyncio
+
+    from agents.launch import run_agent
+    from swarm.bus import config_from_args
+    from swarm.config import load_sim_config
+    from swarm.runlog import default_run_dir
+
+    cfg = load_sim_config(Path(args.config), args.set or [])
+    conf = config_from_args(args, default_mode="client" if args.connect else "peer")
+    out = Path(args.out) if args.out else (default_run_dir(cfg.name) if args.role == "allocator" else None)
+    code = asyncio.run(run_agent(args.role, args.id, cfg, conf, out, args.speedup))
+    if args.role == "allocator":
+        print(f"run folder: {out}")
+    return code
+
+
+def _cmd_router(args) -> int:
+    import time
+
+    from swarm.bus import config_from_args, open_session
+
+    if not args.listen:
+        args.listen = ["tcp/127.0.0.1:7447"]
+    session = open_session(config_from_args(args, default_mode="router"))
+    print(f"zenoh router listening on {', '.join(args.listen)} (Ctrl-C stops)", file=sys.stderr)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        session.close()
+
+
 def _cmd_scenarios(args) -> int:
     from swarm.config import MAPS, PLUMES, SCENARIO_DIR
 
@@ -133,6 +206,41 @@ def parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", metavar="DIR", help="run folder (default runs/<time>-<name>)")
     sim.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     sim.set_defaults(func=_cmd_sim)
+
+    from swarm.bus import add_zenoh_flags
+
+    run = sub.add_parser("run", help="run a mission on the Zenoh runtime (every agent, locally)",
+                         description="Start every agent the config names on this machine: by "
+                                     "default in this process on one embedded Zenoh session; with "
+                                     "--processes each agent in its own process, as a client of a "
+                                     "router this command starts. Writes the same run folder as "
+                                     "swarm sim, plus agents/<id>.log.")
+    run.add_argument("config", help="mission config YAML, e.g. configs/missions/pair.yaml")
+    run.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key")
+    run.add_argument("--out", metavar="DIR", help="run folder (default runs/<time>-<name>)")
+    run.add_argument("--speedup", type=float, help="mission clock / real time (default runtime.speedup, 20)")
+    run.add_argument("--processes", action="store_true", help="one OS process per agent, with a router")
+    run.add_argument("-q", "--quiet", action="store_true", help="no progress display")
+    run.set_defaults(func=_cmd_run)
+
+    ag = sub.add_parser("agent", help="run one agent (as on an onboard computer)",
+                        description="Run a single agent of a mission until the allocator stops "
+                                    "the mission. Without --connect it is a Zenoh peer; with "
+                                    "-e ENDPOINT a client of that router.")
+    ag.add_argument("role", choices=("ugv", "uav", "sensor", "allocator"))
+    ag.add_argument("--id", required=True, help="agent id, e.g. ugv0, uav1, tdlas_ugv0, allocator")
+    ag.add_argument("config", help="mission config YAML")
+    ag.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key")
+    ag.add_argument("--out", metavar="DIR", help="run folder (allocator) or log folder")
+    ag.add_argument("--speedup", type=float, help="allocator: mission clock / real time")
+    add_zenoh_flags(ag)
+    ag.set_defaults(func=_cmd_agent)
+
+    ro = sub.add_parser("router", help="run a Zenoh router (a Python session in router mode)",
+                        description="A Zenoh router for agents in client mode. Default listen "
+                                    "endpoint tcp/127.0.0.1:7447.")
+    add_zenoh_flags(ro)
+    ro.set_defaults(func=_cmd_router)
 
     sc = sub.add_parser("scenarios", help="generate or list the thesis scenarios",
                         description="The 5 thesis maps x 5 plumes. 'generate' writes the maps "

@@ -168,6 +168,19 @@ class SwarmConfig(_Strict):
         return self
 
 
+class RuntimeConfig(_Strict):
+    """The distributed runtime (``swarm run`` / ``swarm agent``)."""
+
+    speedup: PosFloat = 20.0
+    """Simulated drivers and the mission clock run this many times faster than real time."""
+    state_rate_hz: PosFloat = 10.0
+    """Vehicle state publications per second (wall clock)."""
+    startup_timeout_s: PosFloat = 30.0
+    """How long the allocator waits for every agent to come alive (wall clock)."""
+    task_timeout_s: PosFloat = 600.0
+    """Mission-clock seconds after which an unfinished task is given up."""
+
+
 class SimConfig(_Strict):
     name: str = "sim"
     seed: int = 1
@@ -182,6 +195,16 @@ class SimConfig(_Strict):
     uav: UAVConfig = UAVConfig()
     time: TimeConfig = TimeConfig()
     swarm: SwarmConfig = SwarmConfig()
+    runtime: RuntimeConfig = RuntimeConfig()
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        import re
+
+        if not re.match(r"^[A-Za-z0-9_-]{1,64}$", v):
+            raise ValueError("expected 1-64 letters, digits, '_' or '-' (it names the mission's keys)")
+        return v
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:

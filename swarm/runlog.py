@@ -23,6 +23,24 @@ BEAM_COLUMNS = ("beam", "time_s", "ugv_distance_m", "uav_distance_m", "value", "
                 "uav_x", "uav_y", "uav_z", "ugv_id", "uav_id")
 
 
+ERROR_THRESHOLDS = (0.5, 0.37, 0.3)
+"""Plume errors whose first crossing time summary.json reports (time_to_error_s)."""
+
+
+def beam_row(rec, t_s, value, err, pattern, ugv, uav) -> dict:
+    """One beams.csv row (``ugv``/``uav`` have ``id``, ``pos_m``, ``distance_m``)."""
+    return {
+        "beam": rec.beam, "time_s": round(t_s, 3),
+        "ugv_distance_m": round(ugv.distance_m, 3), "uav_distance_m": round(uav.distance_m, 3),
+        "value": round(value, 6), "n_voxels": rec.n_voxels,
+        "beam_length_m": round(rec.length_m, 4), "plume_error": round(err, 6),
+        "pattern": pattern,
+        "ugv_x": float(ugv.pos_m[0]), "ugv_y": float(ugv.pos_m[1]), "ugv_z": float(ugv.pos_m[2]),
+        "uav_x": float(uav.pos_m[0]), "uav_y": float(uav.pos_m[1]), "uav_z": float(uav.pos_m[2]),
+        "ugv_id": ugv.id, "uav_id": uav.id,
+    }
+
+
 def default_run_dir(name: str, root: Path = Path("runs")) -> Path:
     """``runs/<YYYYmmdd-HHMMSS>-<name>``, with a numeric suffix if that exists."""
     base = root / f"{time.strftime('%Y%m%d-%H%M%S')}-{name}"
@@ -36,13 +54,11 @@ def default_run_dir(name: str, root: Path = Path("runs")) -> Path:
 class RunFolder:
     """Writes one run's folder; create it only once the input has been validated."""
 
-    def __init__(self, path: Path, config_yaml: str, logger_name: str = "swarm"):
+    def __init__(self, path: Path, config_yaml: str | None, logger_name: str = "swarm"):
         path = Path(path)
-        if path.exists() and (not path.is_dir() or any(path.iterdir())):
-            raise InputError(f"--out {path}: exists and is not an empty folder")
-        path.mkdir(parents=True, exist_ok=True)
+        if config_yaml is not None:
+            RunFolder.prepare(path, config_yaml)
         self.path = path
-        (path / "config.yaml").write_text(config_yaml)
         self.log = logging.getLogger(f"{logger_name}.{path.name}")
         self.log.setLevel(logging.INFO)
         self.log.propagate = False
@@ -53,6 +69,20 @@ class RunFolder:
         self._csv = csv.DictWriter(self._csv_file, fieldnames=BEAM_COLUMNS)
         self._csv.writeheader()
         self._rows = 0
+
+    @staticmethod
+    def prepare(path: Path, config_yaml: str) -> None:
+        """Create the folder with its config.yaml; refuse a folder that is not empty."""
+        path = Path(path)
+        if path.exists() and (not path.is_dir() or any(path.iterdir())):
+            raise InputError(f"--out {path}: exists and is not an empty folder")
+        path.mkdir(parents=True, exist_ok=True)
+        (path / "config.yaml").write_text(config_yaml)
+
+    @classmethod
+    def open_existing(cls, path: Path) -> "RunFolder":
+        """Write into a folder :meth:`prepare` made (another process's)."""
+        return cls(path, None)
 
     def beam(self, row: dict) -> None:
         """Append one beam row."""

@@ -234,3 +234,17 @@ def build_world(heights_m: np.ndarray, size_m: tuple[float, float, float], voxel
     state_of_voxel[voxel_of_state] = np.arange(voxel_of_state.size)
     return World((nz, ny, nx), float(voxel_m), heights_m, occupied, ugv_free, uav_free,
                  state_of_voxel, voxel_of_state)
+
+
+@dataclass(frozen=True)
+class PoseEnu:
+    """A vehicle pose in the mission frame: position (m, ENU) and yaw (rad, 0 = east, CCW)."""
+
+    x_m: float
+    y_m: float
+    z_m: float
+    yaw_rad: float
+
+    @property
+    def pos_m(self) -> tuple[float, float, float]:
+        return (self.x_m, self.y_m, self.z_m)

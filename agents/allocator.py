@@ -1,0 +1,216 @@
+"""The allocator agent: drives the mission core over the bus and writes the run folder.
+
+It waits until every agent of the mission is alive, starts the mission clock, turns the
+core's dispatches into goals (to vehicles) and tasks (to the rover's sensor), and feeds
+measurements and failures back into the core. Handling is idempotent by (sensor, seq).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import numpy as np
+
+from agents.base import Agent, MissionClock
+from swarm import protocol
+from swarm.errors import InputError
+from swarm.estimate import plume_error
+from swarm.mission import Dispatch, Measurement
+from swarm.runlog import ERROR_THRESHOLDS, beam_row
+
+
+class _View:
+    """What the allocator last heard of a vehicle."""
+
+    def __init__(self, vid: str, pos_m):
+        self.id, self.pos_m, self.distance_m = vid, np.asarray(pos_m, float), 0.0
+        self.battery_swaps = 0
+
+
+class AllocatorAgent(Agent):
+    """Parameters
+    ----------
+    setup : swarm.build.Setup
+    mission : swarm.mission.Mission
+    run : swarm.runlog.RunFolder or None
+    expected : list of (role, id) that must be alive before the start
+    truth : (n_state,) or None
+        Ground truth, for the plume error column in simulated missions.
+    """
+
+    def __init__(self, bus, keys, setup, mission, run, expected, clock: MissionClock, speedup: float,
+                 log_dir=None, on_progress=None):
+        super().__init__("allocator", "allocator", bus, keys, log_dir)
+        self.setup, self.mission, self.run_folder = setup, mission, run
+        self.expected, self.clock, self.speedup = expected, clock, speedup
+        self.on_progress = on_progress
+        self.views = {v: _View(v, p) for v, p in {**setup.ugvs, **setup.uavs}.items()}
+        self._seen: set[tuple[str, int]] = set()
+        self._sent_tasks: set[int] = set()
+        self._dispatched: dict[int, float] = {}
+        self.mission_time_s = 0.0
+        self.plume_error = plume_error(mission.estimate, setup.truth)
+        self.time_to_error = {t: None for t in ERROR_THRESHOLDS}
+        self.interrupted = False
+        self.wall_s = 0.0
+
+    async def wait_for_agents(self, stop: asyncio.Event) -> None:
+        want = {self.keys.alive(role, aid) for role, aid in self.expected}
+        deadline = time.monotonic() + self.setup.cfg.runtime.startup_timeout_s
+        while not stop.is_set():
+            alive = set(await self.bus.alive(self.keys.alive_all()))
+            missing = want - alive
+            if not missing:
+                return
+            if time.monotonic() > deadline:
+                names = ", ".join(sorted("/".join(k.split("/")[-2:]) for k in missing))
+                raise InputError(f"allocator: agents not alive after "
+                                 f"{self.setup.cfg.runtime.startup_timeout_s:.0f} s: {names}")
+            await asyncio.sleep(0.05)
+
+    async def run(self, stop: asyncio.Event) -> dict:
+        t_wall = time.perf_counter()
+        await self.claim()
+        meas = self.subscribe(self.keys.measurement())
+        status = [self.subscribe(self.keys.status(k)) for k in ("ugv", "uav")]
+        states = [self.subscribe(self.keys.state(k), maxlen=8192) for k in ("ugv", "uav")]
+        done = asyncio.Event()
+        try:
+            await self.wait_for_agents(stop)
+            epoch = time.time() + 0.05
+            self.clock.start(epoch, self.speedup)
+            self.publish(self.keys.control(), protocol.Control("start", epoch, self.speedup, 0.0))
+            self.log.info("all %d agents alive; mission started at x%.1f", len(self.expected), self.speedup)
+            self._dispatch(self.mission.start())
+            loops = [asyncio.create_task(self._pump(meas, self._on_measurement, done))]
+            loops += [asyncio.create_task(self._pump(s, self._on_status, done)) for s in status]
+            loops += [asyncio.create_task(self._pump(s, self._on_state, done)) for s in states]
+            loops.append(asyncio.create_task(self._watchdog(done)))
+            stopper = asyncio.create_task(stop.wait())
+            finished = asyncio.create_task(done.wait())
+            await asyncio.wait([stopper, finished], return_when=asyncio.FIRST_COMPLETED)
+            self.interrupted = not done.is_set()
+            for t in loops + [stopper, finished]:
+                t.cancel()
+            await asyncio.gather(*loops, return_exceptions=True)
+        finally:
+            self.wall_s = time.perf_counter() - t_wall
+            self.publish(self.keys.control(), protocol.Control("stop", self.clock.epoch_s if
+                                                               np.isfinite(self.clock.epoch_s) else 0.0,
+                                                               self.speedup, self.clock.now_s()))
+            self.close()
+        self.plume_error = plume_error(self.mission.estimate, self.setup.truth)
+        return self.summary()
+
+    async def _pump(self, inbox, handler, done: asyncio.Event) -> None:
+        while not done.is_set():
+            for key, payload, _ in await inbox.batch():
+                handler(key, payload)
+                if self.mission.done:
+                    done.set()
+                    return
+
+    async def _watchdog(self, done: asyncio.Event) -> None:
+        """Give up tasks that take longer than runtime.task_timeout_s on the mission clock."""
+        limit = self.setup.cfg.runtime.task_timeout_s
+        while not done.is_set():
+            await asyncio.sleep(0.2)
+            now = self.clock.now_s()
+            for task_id, t0 in list(self._dispatched.items()):
+                if now - t0 > limit:
+                    self.log.warning("task %d timed out after %.0f s", task_id, now - t0)
+                    self._dispatched.pop(task_id, None)
+                    self._dispatch(self.mission.on_failed(task_id, now, "timeout"))
+            if self.mission.done:
+                done.set()
+
+    # -- handlers ---------------------------------------------------------------------
+    def _dispatch(self, dispatches: list[Dispatch]) -> None:
+        now = self.clock.now_s()
+        for d in dispatches:
+            t = d.task
+            if t.task_id not in self._sent_tasks:
+                self._sent_tasks.add(t.task_id)
+                self._dispatched[t.task_id] = now
+                self.publish(self.keys.task(t.ugv_id),
+                             protocol.Task(t.task_id, t.batch_id, t.ugv_id, t.uav_id, t.ugv_goal_m,
+                                           t.uav_goal_m, t.pattern, now))
+            kind = "ugv" if d.is_ugv else "uav"
+            face = None if d.is_ugv else t.ugv_goal_m
+            self.publish(self.keys.goal(kind, d.vehicle_id), protocol.Goal(t.task_id, d.goal_m, face, now))
+
+    def _on_state(self, key, payload) -> None:
+        msg = self.decode(protocol.VehicleState, key, payload)
+        if msg and msg.id in self.views:
+            v = self.views[msg.id]
+            v.distance_m = max(v.distance_m, msg.distance_m)
+
+    def _on_status(self, key, payload) -> None:
+        msg = self.decode(protocol.Status, key, payload)
+        if msg and msg.event == "failed" and msg.task_id in self._dispatched:
+            self.log.warning("task %d failed at %s: %s", msg.task_id, msg.id, msg.reason)
+            self._dispatched.pop(msg.task_id, None)
+            self._dispatch(self.mission.on_failed(msg.task_id, msg.time_s, msg.reason))
+
+    def _on_measurement(self, key, payload) -> None:
+        msg = self.decode(protocol.Measurement, key, payload)
+        if msg is None or (msg.sensor, msg.seq) in self._seen:
+            return
+        self._seen.add((msg.sensor, msg.seq))
+        if msg.task_id not in self._dispatched:
+            self.log.warning("measurement %s/%d for unknown or finished task %d ignored",
+                             msg.sensor, msg.seq, msg.task_id)
+            return
+        self._dispatched.pop(msg.task_id)
+        task = self.mission.task(msg.task_id)
+        if not msg.valid:
+            self._dispatch(self.mission.on_failed(msg.task_id, msg.time_s, "no line of sight"))
+            return
+        rec, new = self.mission.on_measurement(
+            Measurement(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s))
+        if rec.valid:
+            self._row(msg, task, rec)
+        self._dispatch(new)
+
+    def _row(self, msg, task, rec) -> None:
+        t = msg.time_s
+        self.mission_time_s = max(self.mission_time_s, t)
+        err = plume_error(self.mission.estimate, self.setup.truth)
+        self.plume_error = err
+        for thr in ERROR_THRESHOLDS:
+            if self.time_to_error[thr] is None and err <= thr:
+                self.time_to_error[thr] = t
+        ugv, uav = self.views[task.ugv_id], self.views[task.uav_id]
+        ugv.pos_m, uav.pos_m = np.array(msg.ugv_m), np.array(msg.uav_m)
+        if self.run_folder is not None:
+            self.run_folder.beam(beam_row(rec, t, msg.value, err, task.pattern, ugv, uav))
+        x = self.mission.estimate.astype("<f4").tobytes()
+        self.publish(self.keys.estimate(), protocol.Estimate(rec.beam, t, len(self.mission.estimate), x, err))
+        if self.on_progress:
+            self.on_progress(rec.beam, self.setup.cfg.beams, err, t)
+        if rec.beam % max(1, self.setup.cfg.beams // 10) == 0:
+            self.log.info("beam %d/%d  plume error %.4f  mission time %.0f s", rec.beam,
+                          self.setup.cfg.beams, err, t)
+
+    def summary(self) -> dict:
+        cfg = self.setup.cfg
+        ugvs = [self.views[v] for v in self.setup.ugvs]
+        uavs = [self.views[v] for v in self.setup.uavs]
+        return {
+            "name": cfg.name,
+            "scenario": f"{cfg.scenario.map}/{cfg.scenario.plume}",
+            "strategy": cfg.strategy.kind if cfg.strategy.kind != "pattern" else ",".join(cfg.strategy.patterns),
+            "mode": cfg.swarm.mode, "ugvs": len(ugvs), "uavs": len(uavs), "seed": cfg.seed,
+            "beams": self.mission.measured, "beams_target": cfg.beams,
+            "failed_beams": self.mission.failures, "plume_error": self.plume_error,
+            "mission_time_s": self.mission_time_s,
+            "ugv_distance_m": sum(v.distance_m for v in ugvs),
+            "uav_distance_m": sum(v.distance_m for v in uavs),
+            "time_to_error_s": {str(k): v for k, v in self.time_to_error.items()},
+            "lsqr_iterations": self.mission.recon.iterations,
+            "wall_time_s": self.wall_s, "time_model": cfg.time.model,
+            "runtime": "zenoh", "speedup": self.speedup,
+            "messages_rejected": self.rejected,
+            "interrupted": self.interrupted,
+        }

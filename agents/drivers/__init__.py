@@ -1,0 +1,1 @@
+"""Vehicle drivers behind one async interface (:class:`agents.drivers.base.Driver`)."""

@@ -1,0 +1,232 @@
+"""Starting agents: all in one process on one session, one per process, or just one.
+
+``run_local`` is what ``swarm run`` does by default: every agent of the config in this
+process on one embedded Zenoh session (no router, nothing else to start). ``run_processes``
+starts a router session here and each agent in its own spawned process as a client of it.
+``run_agent`` runs a single agent, as on an onboard computer.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import multiprocessing
+import signal
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agents.allocator import AllocatorAgent
+from agents.base import MissionClock
+from agents.drivers.simulated import SimDriver
+from agents.sensor import SensorAgent
+from agents.vehicle import VehicleAgent
+from sim.fastsim import seeded_rngs
+from sim.kinematics import Battery, Motion
+from sim.tdlas import SimTDLAS
+from swarm import protocol
+from swarm.build import Setup, build, make_mission
+from swarm.bus import Bus, open_session, zenoh_config
+from swarm.config import SimConfig, dump, validate
+from swarm.errors import InputError
+from swarm.runlog import RunFolder
+
+ROLES = ("allocator", "ugv", "uav", "sensor")
+
+
+def sensor_id(ugv_id: str) -> str:
+    return f"tdlas_{ugv_id}"
+
+
+def agent_list(setup: Setup) -> list[tuple[str, str]]:
+    """Every (role, id) a mission needs."""
+    out = [("allocator", "allocator")]
+    out += [("ugv", u) for u in setup.ugvs] + [("uav", a) for a in setup.uavs]
+    out += [("sensor", sensor_id(u)) for u in setup.ugvs]
+    return out
+
+
+def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys, log_dir: Path | None,
+               run: RunFolder | None = None, on_progress=None, speedup: float | None = None):
+    cfg = setup.cfg
+    clock = MissionClock()
+    if role in ("ugv", "uav"):
+        homes = setup.ugvs if role == "ugv" else setup.uavs
+        if aid not in homes:
+            raise InputError(f"--id {aid}: no {role} of that id in the config; expected one of "
+                             f"{', '.join(homes)}")
+        v = cfg.ugv if role == "ugv" else cfg.uav
+        ground = role == "ugv"
+        graph = setup.ugv_graph if ground else setup.uav_graph
+        motion = Motion(setup.world, graph, cfg.time.model, v.speed_mps, v.accel_mps2,
+                        v.turn_rate_dps if ground else v.yaw_rate_dps, ground=ground)
+        battery = None if ground else Battery(cfg.uav.flight_time_s, cfg.uav.reserve_s, cfg.uav.swap_s)
+        driver = SimDriver(motion, clock, homes[aid], battery)
+        return VehicleAgent(role, aid, bus, keys, driver, motion, cfg, setup.world, clock, log_dir)
+    if role == "sensor":
+        ugvs = {sensor_id(u): u for u in setup.ugvs}
+        if aid not in ugvs:
+            raise InputError(f"--id {aid}: no sensor of that id; expected one of {', '.join(ugvs)}")
+        index = list(ugvs).index(aid)
+        rng = np.random.default_rng(np.random.SeedSequence(cfg.seed).spawn(2)[1].spawn(len(ugvs))[index])
+        tdlas = SimTDLAS(setup.world, setup.truth, cfg.reconstruction.traversal, cfg.sensor.model,
+                         cfg.sensor.max_range_m, cfg.sensor.noise_std, rng)
+        return SensorAgent(aid, ugvs[aid], bus, keys, tdlas, cfg.time.dwell_s, clock, log_dir)
+    if role == "allocator":
+        plan_rng, _ = seeded_rngs(cfg.seed, 2)
+        mission = make_mission(setup, plan_rng)
+        return AllocatorAgent(bus, keys, setup, mission, run, [a for a in agent_list(setup) if a[0] != "allocator"],
+                              clock, speedup or cfg.runtime.speedup, log_dir, on_progress)
+    raise InputError(f"agent role {role!r}, expected one of {', '.join(ROLES)}")
+
+
+async def _supervise(agents: list, stop: asyncio.Event, allocator=None):
+    """Run agents until the allocator is done (or ``stop``); any agent's error stops all."""
+    tasks = {asyncio.create_task(a.run(stop)): a for a in agents}
+    summary = None
+    try:
+        pending = set(tasks)
+        while pending:
+            finished, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
+            for t in finished:
+                exc = t.exception()
+                if exc is not None:
+                    stop.set()
+                    raise exc
+                if tasks[t] is allocator:
+                    summary = t.result()
+                    stop.set()
+            if allocator is None and stop.is_set():
+                break
+        return summary
+    finally:
+        stop.set()
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        for a in agents:
+            a.close()
+
+
+def _install_sigint(stop: asyncio.Event):
+    loop = asyncio.get_running_loop()
+    try:
+        loop.add_signal_handler(signal.SIGINT, stop.set)
+        loop.add_signal_handler(signal.SIGTERM, stop.set)
+    except (NotImplementedError, RuntimeError):  # not the main thread
+        pass
+
+
+async def run_local(setup: Setup, out_dir: Path, speedup: float | None = None, on_progress=None,
+                    conf=None) -> dict:
+    """Every agent in this process on one embedded session; returns the summary."""
+    cfg = setup.cfg
+    run = RunFolder(out_dir, dump(cfg))
+    stop = asyncio.Event()
+    _install_sigint(stop)
+    session = open_session(conf or zenoh_config("peer"))
+    bus = Bus(session, asyncio.get_running_loop())
+    keys = protocol.Keys(cfg.name)
+    summary = None
+    try:
+        agents = [make_agent(role, aid, setup, bus, keys, out_dir / "agents", run, on_progress, speedup)
+                  for role, aid in agent_list(setup)]
+        allocator = agents[0]
+        run.log.info("swarm run: %d agents in one process, speedup %.1f", len(agents), allocator.speedup)
+        summary = await _supervise(agents, stop, allocator)
+        return summary
+    finally:
+        bus.close()
+        session.close()
+        if summary is None:
+            summary = {"interrupted": True, "beams": 0}
+        run.finish(summary)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _agent_process(role: str, aid: str, cfg_data: dict, endpoint: str, out_dir: str,
+                   speedup: float | None) -> None:
+    """Entry point of one spawned agent process."""
+    cfg = validate(SimConfig, cfg_data, "config")
+    conf = zenoh_config("client", connect=[endpoint])
+    out = Path(out_dir)
+    code = asyncio.run(run_agent(role, aid, cfg, conf, out if role != "allocator" else out,
+                                 speedup=speedup, own_folder=False))
+    raise SystemExit(code)
+
+
+async def run_agent(role: str, aid: str, cfg: SimConfig, conf, out_dir: Path | None,
+                    speedup: float | None = None, own_folder: bool = True) -> int:
+    """One agent until the mission stops. The allocator writes the run folder."""
+    setup = build(cfg)
+    stop = asyncio.Event()
+    _install_sigint(stop)
+    session = open_session(conf)
+    bus = Bus(session, asyncio.get_running_loop())
+    keys = protocol.Keys(cfg.name)
+    run = None
+    try:
+        log_dir = out_dir / "agents" if out_dir is not None else None
+        if role == "allocator":
+            run = RunFolder(out_dir, dump(cfg)) if own_folder else RunFolder.open_existing(out_dir)
+        agent = make_agent(role, aid, setup, bus, keys, log_dir, run, speedup=speedup)
+        summary = await _supervise([agent], stop, agent if role == "allocator" else None)
+        if run is not None:
+            run.finish(summary)
+            run = None
+        return 0
+    finally:
+        if run is not None:
+            run.finish({"interrupted": True, "beams": 0})
+        bus.close()
+        session.close()
+
+
+def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None) -> dict:
+    """A router here and each agent in its own spawned process (Zenoh clients)."""
+    import json
+
+    cfg = setup.cfg
+    RunFolder.prepare(out_dir, dump(cfg))
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_session(zenoh_config("router", listen=[endpoint]))
+    ctx = multiprocessing.get_context("spawn")
+    data = cfg.model_dump(mode="json")
+    procs = {}
+    try:
+        for role, aid in agent_list(setup):
+            p = ctx.Process(target=_agent_process, args=(role, aid, data, endpoint, str(out_dir), speedup),
+                            name=f"swarm-{role}-{aid}")
+            p.start()
+            procs[(role, aid)] = p
+        alloc = procs[("allocator", "allocator")]
+        try:
+            while alloc.is_alive():
+                alloc.join(0.2)
+                dead = [k for k, p in procs.items() if not p.is_alive() and p.exitcode not in (0, None)]
+                if dead:
+                    raise RuntimeError(f"agent process {dead[0][0]} {dead[0][1]} exited with code "
+                                       f"{procs[dead[0]].exitcode}; see {out_dir}/agents/")
+        except KeyboardInterrupt:
+            for p in procs.values():
+                if p.is_alive():
+                    p.join(10)
+        deadline = time.monotonic() + 10
+        for p in procs.values():
+            p.join(max(0.1, deadline - time.monotonic()))
+    finally:
+        for p in procs.values():
+            if p.is_alive():
+                p.terminate()
+                p.join(5)
+        router.close()
+    summary_path = out_dir / "summary.json"
+    if not summary_path.exists():
+        raise RuntimeError(f"the allocator wrote no summary; see {out_dir}/agents/allocator.log")
+    return json.loads(summary_path.read_text())

@@ -1,0 +1,125 @@
+"""The TDLAS sensor agent: one per rover, on the rover.
+
+It learns its rover's tasks, waits until both the rover and the task's drone report
+arrival, holds for the dwell time, then measures between the two vehicles' latest actual
+poses and publishes the reading (numbered per sensor).
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+
+from agents.base import Agent, MissionClock
+from swarm import protocol
+
+
+class SensorAgent(Agent):
+    """Sensor of rover ``ugv_id``.
+
+    Parameters
+    ----------
+    tdlas : object with ``measure(ugv_m, uav_m) -> float | None``
+        The instrument (here ``sim.tdlas.SimTDLAS``).
+    dwell_s : float
+        Mission seconds from both arrivals to the reading.
+    """
+
+    def __init__(self, sid: str, ugv_id: str, bus, keys, tdlas, dwell_s: float, clock: MissionClock,
+                 log_dir=None):
+        super().__init__("sensor", sid, bus, keys, log_dir)
+        self.ugv_id, self.tdlas, self.dwell_s, self.clock = ugv_id, tdlas, dwell_s, clock
+        self.seq = 0
+        self._tasks: dict[int, protocol.Task] = {}
+        self._arrived: set[tuple[str, int]] = set()
+        self._poses: dict[str, tuple[float, float, float]] = {}
+        self._measuring: set[int] = set()
+        self._jobs: set[asyncio.Task] = set()
+
+    async def run(self, stop: asyncio.Event) -> None:
+        await self.claim()
+        inboxes = [
+            (self.subscribe(self.keys.task(self.ugv_id)), self._on_task),
+            (self.subscribe(self.keys.status("ugv", self.ugv_id)), self._on_status),
+            (self.subscribe(self.keys.status("uav")), self._on_status),
+            (self.subscribe(self.keys.state("ugv", self.ugv_id), maxlen=64), self._on_state),
+            (self.subscribe(self.keys.state("uav"), maxlen=1024), self._on_state),
+            (self.subscribe(self.keys.control()), self._on_control),
+        ]
+        self._stop = stop
+        loops = [asyncio.create_task(self._pump(inbox, handler)) for inbox, handler in inboxes]
+        try:
+            await stop.wait()
+        finally:
+            for t in loops + list(self._jobs):
+                t.cancel()
+            await asyncio.gather(*loops, *self._jobs, return_exceptions=True)
+            self.close()
+
+    async def _pump(self, inbox, handler) -> None:
+        while True:
+            for key, payload, _ in await inbox.batch():
+                handler(key, payload)
+
+    def _on_control(self, key, payload) -> None:
+        msg = self.decode(protocol.Control, key, payload)
+        if msg and msg.command == "start":
+            self.clock.start(msg.epoch_s, msg.speedup)
+        elif msg and msg.command == "stop":
+            self._stop.set()
+
+    def _on_state(self, key, payload) -> None:
+        msg = self.decode(protocol.VehicleState, key, payload)
+        if msg:
+            self._poses[msg.id] = msg.pos_m
+
+    def _on_task(self, key, payload) -> None:
+        msg = self.decode(protocol.Task, key, payload)
+        if msg and msg.ugv_id == self.ugv_id:
+            self._tasks[msg.task_id] = msg
+            self._check(msg.task_id)
+
+    def _on_status(self, key, payload) -> None:
+        msg = self.decode(protocol.Status, key, payload)
+        if msg is None:
+            return
+        if msg.event == "arrived":
+            self._poses[msg.id] = msg.pos_m
+            self._arrived.add((msg.id, msg.task_id))
+            self._check(msg.task_id)
+        elif msg.task_id in self._tasks:
+            self._tasks.pop(msg.task_id, None)  # the allocator handles the failure
+
+    def _check(self, task_id: int) -> None:
+        t = self._tasks.get(task_id)
+        if t is None or task_id in self._measuring:
+            return
+        if (t.ugv_id, task_id) in self._arrived and (t.uav_id, task_id) in self._arrived:
+            self._measuring.add(task_id)
+            job = asyncio.create_task(self._measure(t))
+            self._jobs.add(job)
+            job.add_done_callback(self._jobs.discard)
+
+    async def _pose_now(self, kind: str, vid: str):
+        """The vehicle's pose now (queried), else the latest one heard."""
+        key = self.keys.state(kind, vid)
+        for payload in await self.bus.get(key, timeout_s=1.0):
+            msg = self.decode(protocol.VehicleState, key, payload)
+            if msg is not None:
+                self._poses[vid] = msg.pos_m
+        return self._poses[vid]
+
+    async def _measure(self, t: protocol.Task) -> None:
+        await self.clock.sleep(self.dwell_s)
+        ugv_m, uav_m = await self._pose_now("ugv", t.ugv_id), await self._pose_now("uav", t.uav_id)
+        value = self.tdlas.measure(np.array(ugv_m), np.array(uav_m))
+        self.seq += 1
+        msg = protocol.Measurement(self.id, self.seq, t.task_id, t.ugv_id, t.uav_id, ugv_m, uav_m,
+                                   0.0 if value is None else float(value), value is not None,
+                                   self.clock.now_s())
+        self.publish(self.keys.measurement(self.id, self.seq), msg)
+        self._tasks.pop(t.task_id, None)
+        self._arrived.discard((t.ugv_id, t.task_id))
+        self._arrived.discard((t.uav_id, t.task_id))
+        self._measuring.discard(t.task_id)

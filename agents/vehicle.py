@@ -1,0 +1,177 @@
+"""The rover and drone agents: goals in, state and arrival out, around one driver.
+
+Rover and drone share this loop; the drone adds take-off, facing the rover, and the battery
+rule of the fast simulator (before a goal: if the move, the dwell, the way home and the
+landing would end below the reserve, go home, land, swap, take off, then go).
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+
+from agents.base import Agent, MissionClock
+from agents.drivers.base import DriverError
+from swarm import protocol
+from swarm.config import SimConfig
+from swarm.world import World
+
+
+class VehicleAgent(Agent):
+    """One rover (``kind="ugv"``) or drone (``kind="uav"``).
+
+    Parameters
+    ----------
+    kind : {"ugv", "uav"}
+    vid : str
+    driver : agents.drivers.base.Driver
+    motion : sim.kinematics.Motion or None
+        Travel-time estimates for the drone's battery rule.
+    cfg : SimConfig
+    world : World
+        For the geofence: goals outside the area, in obstacles or below the drone's lowest
+        layer are refused, whatever the allocator says.
+    """
+
+    def __init__(self, kind: str, vid: str, bus, keys, driver, motion, cfg: SimConfig, world: World,
+                 clock: MissionClock, log_dir=None):
+        super().__init__(kind, vid, bus, keys, log_dir)
+        self.kind, self.driver, self.motion, self.cfg, self.world = kind, driver, motion, cfg, world
+        self.clock = clock
+        self.mode = "idle"
+        self.task_id: int | None = None
+        self._move: asyncio.Task | None = None
+        self.goals_refused = 0
+
+    # -- geofence ---------------------------------------------------------------------
+    def refuse(self, goal: protocol.Goal) -> str | None:
+        """Why a goal must not be flown, or None."""
+        p = np.asarray(goal.pos_m)
+        size = np.array(self.world.size_m)
+        if (p < 0).any() or (p >= size).any():
+            return f"goal {goal.pos_m} outside the area 0..{tuple(size)} m"
+        ix, iy, iz = self.world.voxel_of(p)
+        if self.kind == "ugv":
+            if iz != 0 or not self.world.ugv_free[iy, ix]:
+                return f"goal {goal.pos_m} is not a free ground cell"
+        elif not self.world.uav_free[iz, iy, ix]:
+            return f"goal {goal.pos_m} is in an obstacle or below the safe altitude"
+        return None
+
+    # -- loops ------------------------------------------------------------------------
+    async def run(self, stop: asyncio.Event) -> None:
+        await self.claim()
+        goals = self.subscribe(self.keys.goal(self.kind, self.id))
+        control = self.subscribe(self.keys.control())
+        # the current state on request: sensors read the pose at the instant they measure
+        self._entities.append(self.bus.queryable(self.keys.state(self.kind, self.id),
+                                                 lambda: protocol.encode(self.state())))
+        await self.driver.connect()
+        try:
+            await self._wait_start(control, stop)
+            self.log.info("mission started; clock x%.1f", self.clock.speedup)
+            loops = [asyncio.create_task(self._publish_state(stop)),
+                     asyncio.create_task(self._goals(goals)),
+                     asyncio.create_task(self._until_stop(control, stop))]
+            await stop.wait()
+            for t in loops + ([self._move] if self._move else []):
+                t.cancel()
+            await asyncio.gather(*loops, return_exceptions=True)
+        finally:
+            await self.driver.close()
+            self.close()
+
+    async def _wait_start(self, control, stop: asyncio.Event) -> None:
+        while not stop.is_set():
+            for key, payload, _ in await control.batch():
+                msg = self.decode(protocol.Control, key, payload)
+                if msg and msg.command == "start":
+                    self.clock.start(msg.epoch_s, msg.speedup)
+                    return
+                if msg and msg.command == "stop":
+                    stop.set()
+                    return
+
+    async def _until_stop(self, control, stop: asyncio.Event) -> None:
+        while True:
+            for key, payload, _ in await control.batch():
+                msg = self.decode(protocol.Control, key, payload)
+                if msg and msg.command == "stop":
+                    self.log.info("mission stopped at t=%.1f s", self.clock.now_s())
+                    stop.set()
+                    return
+
+    def state(self) -> protocol.VehicleState:
+        p = self.driver.pose()
+        return protocol.VehicleState(self.id, self.kind, self.clock.now_s(), p.pos_m, p.yaw_rad,
+                                     self.mode, self.task_id, self.driver.distance_m(),
+                                     self.driver.battery_s())
+
+    async def _publish_state(self, stop) -> None:
+        period = 1.0 / self.cfg.runtime.state_rate_hz
+        key = self.keys.state(self.kind, self.id)
+        while not stop.is_set():
+            self.publish(key, self.state())
+            await asyncio.sleep(period)
+
+    async def _goals(self, goals) -> None:
+        while True:
+            latest = None
+            for key, payload, _ in await goals.batch():
+                msg = self.decode(protocol.Goal, key, payload)
+                if msg is not None:
+                    latest = msg  # a newer goal replaces an older one
+            if latest is None:
+                continue
+            why = self.refuse(latest)
+            if why:
+                self.goals_refused += 1
+                self.log.warning("refused goal of task %d: %s", latest.task_id, why)
+                self._status(latest.task_id, "failed", f"geofence: {why}")
+                continue
+            if self._move is not None:
+                self._move.cancel()
+            self._move = asyncio.create_task(self._go(latest))
+
+    def _status(self, task_id: int, event: str, reason: str = "") -> None:
+        self.publish(self.keys.state(self.kind, self.id), self.state())
+        self.publish(self.keys.status(self.kind, self.id),
+                     protocol.Status(self.id, task_id, event, self.driver.pose().pos_m,
+                                     self.clock.now_s(), reason))
+
+    async def _go(self, goal: protocol.Goal) -> None:
+        self.task_id, self.mode = goal.task_id, "moving"
+        try:
+            if self.kind == "uav":
+                await self._battery_rule(goal)
+                await self.driver.arm_takeoff()
+                self.mode = "moving"
+            await self.driver.go_to(goal.pos_m, goal.face_m, self.cfg.time.arrival_m)
+        except DriverError as exc:
+            self.log.warning("task %d failed: %s", goal.task_id, exc)
+            self.mode = "idle"
+            self._status(goal.task_id, "failed", str(exc))
+            return
+        self.mode = "arrived"
+        self._status(goal.task_id, "arrived")
+
+    async def _battery_rule(self, goal: protocol.Goal) -> None:
+        d = self.driver
+        if not d.airborne:
+            return
+        here = d.pose()
+        lift = self.motion.vertical_s(float(d.home_m[2]))
+        face = None if goal.face_m is None else np.asarray(goal.face_m)
+        leg = self.motion.leg(np.array(here.pos_m), np.asarray(goal.pos_m), here.yaw_rad, face_m=face)
+        back = self.motion.leg(np.asarray(goal.pos_m), d.home_m, leg.heading_rad)
+        need = leg.duration_s + self.cfg.time.dwell_s + back.duration_s + lift
+        if d.battery_s() - need >= self.cfg.uav.reserve_s:
+            return
+        self.log.info("battery %.0f s left: home for a swap before task %d", d.battery_s(), goal.task_id)
+        self.mode = "returning"
+        await d.return_home()
+        await d.land()
+        self.mode = "landed"
+        await d.swap_battery()
+        self.log.info("battery swapped at t=%.1f s", self.clock.now_s())

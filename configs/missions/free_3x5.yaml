@@ -1,0 +1,9 @@
+# A free swarm: 3 rovers and 5 drones, any rover works with any drone; each beam goes to
+# the rover and drone that can complete it earliest.
+name: free_3x5
+seed: 1
+beams: 300
+scenario: {map: M0-0, plume: centred}
+strategy: {kind: pattern, patterns: [hourglass_9_4_4]}
+swarm: {mode: free, ugvs: 3, uavs: 5}
+runtime: {speedup: 20}

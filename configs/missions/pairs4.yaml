@@ -1,0 +1,9 @@
+# Four fixed rover-drone pairs over the whole area; each beam goes to the pair that can
+# finish it first.
+name: pairs4
+seed: 1
+beams: 400
+scenario: {map: M0-0, plume: centred}
+strategy: {kind: pattern, patterns: [hourglass_9_4_4]}
+swarm: {mode: pairs, ugvs: 4, uavs: 4}
+runtime: {speedup: 20}

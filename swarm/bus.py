@@ -1,0 +1,213 @@
+"""The thin Zenoh adapter: sessions from flags, and the hand-off into asyncio.
+
+zenoh-python is synchronous and runs callbacks on its own threads. :class:`Inbox` hands
+samples to the event loop in batches (one ``call_soon_threadsafe`` per burst) through a
+bounded buffer that drops the oldest sample when full. Nothing here calls Zenoh from inside
+a Zenoh callback.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import threading
+from collections import deque
+from pathlib import Path
+
+import zenoh
+
+from swarm.errors import InputError
+
+CONNECT_TIMEOUT_MS = 3000
+
+
+def zenoh_config(mode: str = "peer", connect=(), listen=(), config_file: str | None = None,
+                 cfg: list[str] = (), multicast: bool = False) -> zenoh.Config:
+    """A ``zenoh.Config`` from the usual command-line flags (as zenoh-python's examples).
+
+    Parameters
+    ----------
+    mode : {"peer", "client", "router"}
+    connect, listen : endpoints such as ``tcp/127.0.0.1:7447``
+    config_file : a Zenoh JSON5 config; the other flags are applied on top of it
+    cfg : ``KEY:VALUE`` pairs, VALUE in JSON5 (e.g. ``transport/link/tx/lease:2000``)
+    multicast : multicast scouting (off by default: endpoints are explicit)
+    """
+    try:
+        conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    except Exception as exc:
+        raise InputError(f"zenoh config {config_file}: {exc}") from None
+    if mode not in ("peer", "client", "router"):
+        raise InputError(f"--mode {mode!r}, expected peer, client or router")
+    conf.insert_json5("mode", json.dumps(mode))
+    if not config_file or multicast:
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
+    conf.insert_json5("scouting/delay", "0")
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        conf.insert_json5("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))
+        conf.insert_json5("connect/exit_on_failure", "true")
+    if listen or mode == "peer":
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    for item in cfg:
+        key, sep, value = item.partition(":")
+        if not sep:
+            raise InputError(f"--cfg {item!r}: expected KEY:VALUE, e.g. transport/link/tx/lease:2000")
+        try:
+            conf.insert_json5(key, value)
+        except Exception as exc:
+            raise InputError(f"--cfg {item!r}: {exc}") from None
+    return conf
+
+
+def open_session(conf: zenoh.Config) -> zenoh.Session:
+    """Open a session; an unreachable endpoint is a clear InputError (within ~3 s)."""
+    try:
+        return zenoh.open(conf)
+    except Exception as exc:
+        try:
+            endpoints = json.loads(conf.get_json("connect/endpoints"))
+        except Exception:
+            endpoints = []
+        where = f" {', '.join(endpoints)}" if endpoints else ""
+        first = str(exc).split(" at /")[0]
+        raise InputError(f"zenoh: cannot open a session to{where}: {first}") from None
+
+
+def add_zenoh_flags(ap) -> None:
+    """Zenoh's usual flags on an argparse parser."""
+    g = ap.add_argument_group("zenoh")
+    g.add_argument("--mode", choices=("peer", "client", "router"), help="session mode")
+    g.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    g.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to listen on (repeatable)")
+    g.add_argument("-c", "--config", dest="zenoh_config", metavar="FILE", help="Zenoh JSON5 config file")
+    g.add_argument("--cfg", action="append", default=[], metavar="KEY:VALUE",
+                   help="set a Zenoh config key (JSON5 value); repeatable")
+
+
+def config_from_args(args, default_mode: str) -> zenoh.Config:
+    if args.zenoh_config and not Path(args.zenoh_config).exists():
+        raise InputError(f"--config {args.zenoh_config}: file not found")
+    return zenoh_config(args.mode or default_mode, args.connect, args.listen, args.zenoh_config, args.cfg)
+
+
+class Inbox:
+    """Samples of one subscription, handed to asyncio in batches; drop-oldest when full.
+
+    Parameters
+    ----------
+    loop : asyncio event loop the consumer runs on
+    maxlen : int
+        Buffer bound; ``dropped`` counts samples lost to it.
+    """
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, maxlen: int = 4096):
+        self._loop = loop
+        self._buf: deque = deque(maxlen=maxlen)
+        self._lock = threading.Lock()
+        self._scheduled = False
+        self._event = asyncio.Event()
+        self.dropped = 0
+        self.subscriber = None
+
+    def on_sample(self, sample) -> None:
+        """Zenoh callback (Zenoh's thread)."""
+        item = (str(sample.key_expr), sample.payload.to_bytes(), sample.kind == zenoh.SampleKind.DELETE)
+        with self._lock:
+            if len(self._buf) == self._buf.maxlen:
+                self.dropped += 1
+            self._buf.append(item)
+            wake, self._scheduled = not self._scheduled, True
+        if wake:
+            try:
+                self._loop.call_soon_threadsafe(self._wake)
+            except RuntimeError:  # loop closed during shutdown
+                pass
+
+    def _wake(self) -> None:
+        with self._lock:
+            self._scheduled = False
+        self._event.set()
+
+    async def batch(self) -> list[tuple[str, bytes, bool]]:
+        """Wait for and return every buffered ``(key, payload, deleted)``."""
+        while True:
+            with self._lock:
+                if self._buf:
+                    items = list(self._buf)
+                    self._buf.clear()
+                    return items
+            self._event.clear()
+            await self._event.wait()
+
+
+class Bus:
+    """One Zenoh session shared by the agents of a process.
+
+    Publishers are declared once per key; subscriptions become :class:`Inbox` es.
+    """
+
+    def __init__(self, session: zenoh.Session, loop: asyncio.AbstractEventLoop):
+        self.session, self.loop = session, loop
+        self._publishers: dict[str, object] = {}
+        self._lock = threading.Lock()
+
+    def put(self, key: str, payload: bytes) -> None:
+        with self._lock:
+            pub = self._publishers.get(key)
+            if pub is None:
+                pub = self._publishers[key] = self.session.declare_publisher(key)
+        pub.put(payload)
+
+    def subscribe(self, keyexpr: str, maxlen: int = 4096) -> Inbox:
+        inbox = Inbox(self.loop, maxlen)
+        inbox.subscriber = self.session.declare_subscriber(keyexpr, inbox.on_sample)
+        return inbox
+
+    def liveliness(self, keyexpr: str, maxlen: int = 1024) -> Inbox:
+        """Arrivals (PUT) and departures (DELETE) of liveliness tokens, with history."""
+        inbox = Inbox(self.loop, maxlen)
+        inbox.subscriber = self.session.liveliness().declare_subscriber(keyexpr, inbox.on_sample,
+                                                                        history=True)
+        return inbox
+
+    def queryable(self, key: str, answer):
+        """Answer queries on ``key`` with ``answer() -> bytes`` (runs on Zenoh's thread;
+        it must only read local state)."""
+        def on_query(query):
+            try:
+                query.reply(key, answer())
+            except Exception:  # a failing answer must not take Zenoh's thread down
+                pass
+        return self.session.declare_queryable(key, on_query)
+
+    async def get(self, key: str, timeout_s: float = 1.0) -> list[bytes]:
+        """Payloads of every reply to a query on ``key``."""
+        def query():
+            return [r.ok.payload.to_bytes() for r in self.session.get(key, timeout=timeout_s)
+                    if r.ok is not None]
+        return await asyncio.to_thread(query)
+
+    def token(self, key: str):
+        return self.session.liveliness().declare_token(key)
+
+    async def alive(self, keyexpr: str, timeout_s: float = 1.0) -> list[str]:
+        """Keys of the liveliness tokens alive now."""
+        def query():
+            return [str(r.ok.key_expr) for r in self.session.liveliness().get(keyexpr, timeout=timeout_s)
+                    if r.ok is not None]
+        return await asyncio.to_thread(query)
+
+    def undeclare(self, *entities) -> None:
+        for e in entities:
+            try:
+                e.undeclare()
+            except Exception:
+                pass
+
+    def close(self) -> None:
+        for pub in self._publishers.values():
+            self.undeclare(pub)
+        self._publishers.clear()
