@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import multiprocessing
+import os
 import signal
 import socket
 import time
@@ -214,9 +215,12 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None) -> 
                     raise RuntimeError(f"agent process {dead[0][0]} {dead[0][1]} exited with code "
                                        f"{procs[dead[0]].exitcode}; see {out_dir}/agents/")
         except KeyboardInterrupt:
+            # a terminal's Ctrl-C reaches the children too; a lone SIGINT is passed on
             for p in procs.values():
                 if p.is_alive():
-                    p.join(10)
+                    os.kill(p.pid, signal.SIGINT)
+            for p in procs.values():
+                p.join(10)
         deadline = time.monotonic() + 10
         for p in procs.values():
             p.join(max(0.1, deadline - time.monotonic()))

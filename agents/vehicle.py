@@ -69,7 +69,13 @@ class VehicleAgent(Agent):
                                                  lambda: protocol.encode(self.state())))
         await self.driver.connect()
         try:
-            await self._wait_start(control, stop)
+            starter = asyncio.create_task(self._wait_start(control, stop))
+            stopper = asyncio.create_task(stop.wait())
+            await asyncio.wait({starter, stopper}, return_when=asyncio.FIRST_COMPLETED)
+            starter.cancel()
+            stopper.cancel()
+            if stop.is_set():
+                return
             self.log.info("mission started; clock x%.1f", self.clock.speedup)
             loops = [asyncio.create_task(self._publish_state(stop)),
                      asyncio.create_task(self._goals(goals)),

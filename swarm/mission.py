@@ -295,15 +295,17 @@ class Mission:
         return None
 
     def _assign(self, beam: PlannedBeam, planning_ugv: str) -> None:
-        best, best_t = None, np.inf
+        best, best_key = None, (np.inf, np.inf)
         for g_id, a_id in self._candidates(beam, planning_ugv):
             g, a = self.vehicles[g_id], self.vehicles[a_id]
             t_g = max(g.plan_free_s, self.now_s) + self.travel.ugv_s(g.plan_pos_m, beam.ugv_m)
             t_a = max(a.plan_free_s, self.now_s) + self.travel.uav_s(a.plan_pos_m, beam.uav_m)
-            done = max(t_g, t_a) + self.dwell_s
-            if done < best_t - 1e-9:
-                best, best_t = (g_id, a_id), done
+            # earliest completion first; among equals, the vehicles that get there soonest
+            key = (round(max(t_g, t_a) + self.dwell_s, 6), t_g + t_a)
+            if key < best_key:
+                best, best_key = (g_id, a_id), key
         g_id, a_id = best
+        best_t = best_key[0]
         task = BeamTask(self._next_task, self._next_batch, g_id, a_id,
                         tuple(map(float, beam.ugv_m)), tuple(map(float, beam.uav_m)), beam.pattern)
         self._next_task += 1

@@ -88,8 +88,7 @@ class RunFolder:
         """Append one beam row."""
         self._csv.writerow(row)
         self._rows += 1
-        if self._rows % 100 == 0:
-            self._csv_file.flush()
+        self._csv_file.flush()  # a crash or kill loses no written beam
 
     def finish(self, summary: dict) -> None:
         """Write summary.json atomically and close the files."""

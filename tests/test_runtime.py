@@ -1,0 +1,224 @@
+"""The distributed runtime on real Zenoh sessions over loopback (no mocks)."""
+
+import asyncio
+import csv
+import json
+import multiprocessing
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import msgpack
+import pytest
+import zenoh
+
+from agents.launch import make_agent, run_local, run_processes
+from sim.fastsim import FastSim
+from swarm import protocol
+from swarm.build import build
+from swarm.bus import Bus, open_session, zenoh_config
+from swarm.config import load_sim_config
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def setup_of(name, *overrides):
+    return build(load_sim_config(REPO / "configs" / "missions" / f"{name}.yaml", list(overrides)))
+
+
+def rows_of(out):
+    return list(csv.DictReader(open(out / "beams.csv")))
+
+
+async def test_two_pairs_complete_a_100_beam_mission_and_both_measure(tmp_path):
+    out = tmp_path / "run"
+    summary = await run_local(setup_of("pairs2", "beams=100"), out, speedup=100)
+    assert summary["beams"] == 100 and not summary["interrupted"]
+    rows = rows_of(out)
+    assert len(rows) == 100
+    assert Counter(r["ugv_id"] for r in rows).keys() == {"ugv0", "ugv1"}
+    assert {(r["ugv_id"], r["uav_id"]) for r in rows} <= {("ugv0", "uav0"), ("ugv1", "uav1")}
+    assert json.loads((out / "summary.json").read_text())["beams"] == 100
+    assert {p.name for p in (out / "agents").iterdir()} == {
+        "allocator.log", "ugv0.log", "ugv1.log", "uav0.log", "uav1.log", "tdlas_ugv0.log", "tdlas_ugv1.log"}
+
+
+async def test_free_swarm_of_3_rovers_and_5_drones_uses_every_vehicle(tmp_path):
+    out = tmp_path / "run"
+    summary = await run_local(setup_of("free_3x5", "beams=150"), out, speedup=100)
+    assert summary["beams"] == 150
+    rows = rows_of(out)
+    assert {r["ugv_id"] for r in rows} == {"ugv0", "ugv1", "ugv2"}
+    assert {r["uav_id"] for r in rows} == {f"uav{i}" for i in range(5)}
+
+
+def test_multi_process_mode_completes(tmp_path):
+    out = tmp_path / "run"
+    summary = run_processes(setup_of("pair", "beams=15"), out, speedup=100)
+    assert summary["beams"] == 15 and len(rows_of(out)) == 15
+    assert len(list((out / "agents").iterdir())) == 4
+    assert multiprocessing.active_children() == []
+
+
+async def test_runtime_and_fast_sim_agree(tmp_path):
+    """configs/missions/pair.yaml: same seed, 200 beams: mission time within 15 %, error within 0.05."""
+    setup = setup_of("pair")
+    sim = FastSim(setup).run()
+    out = tmp_path / "run"
+    run = await run_local(setup_of("pair"), out, speedup=50)
+    assert run["beams"] == sim["beams"] == 200
+    assert abs(run["mission_time_s"] - sim["mission_time_s"]) <= 0.15 * sim["mission_time_s"]
+    assert abs(run["plume_error"] - sim["plume_error"]) <= 0.05
+
+
+def test_clean_shutdown_leaves_no_threads(tmp_path):
+    """As swarm run does it: asyncio.run; afterwards no Zenoh, executor or agent thread."""
+    before = {t.ident for t in threading.enumerate()}
+    asyncio.run(run_local(setup_of("pair", "beams=5"), tmp_path / "run", speedup=100))
+    time.sleep(0.3)
+    left = [t.name for t in threading.enumerate() if t.ident not in before]
+    assert left == []
+    assert multiprocessing.active_children() == []
+
+
+async def test_malformed_messages_are_dropped_and_counted(tmp_path):
+    """A rogue session floods measurement and goal keys with junk; the mission completes."""
+    setup = setup_of("pair", "beams=20")
+    stop = threading.Event()
+
+    # the rogue is a separate session that connects to the mission's session
+    port = _free_port()
+    conf = zenoh_config("peer", listen=[f"tcp/127.0.0.1:{port}"])
+
+    def rogue_connected():
+        s = zenoh.open(zenoh_config("peer", connect=[f"tcp/127.0.0.1:{port}"]))
+        try:
+            while not stop.is_set():
+                s.put("swarm/pair/measurement/rogue/1", b"\xc1garbage")
+                s.put("swarm/pair/ugv/ugv0/goal", msgpack.packb({"v": 99, "type": "Goal"}))
+                s.put("swarm/pair/measurement/rogue/2", msgpack.packb({"v": 1, "type": "Measurement",
+                                                                      "value": float("nan")}))
+                time.sleep(0.01)
+        finally:
+            s.close()
+
+    th = threading.Thread(target=rogue_connected)
+    task = asyncio.create_task(run_local(setup, tmp_path / "run", speedup=100, conf=conf))
+    await asyncio.sleep(0.3)
+    th.start()
+    try:
+        summary = await task
+    finally:
+        stop.set()
+        th.join()
+    assert summary["beams"] == 20 and not summary["interrupted"]
+    assert summary["messages_rejected"] > 0
+    log = (tmp_path / "run" / "agents" / "allocator.log").read_text()
+    assert log.count("dropped a malformed Measurement") == 1  # logged once per sender
+    assert "dropped a malformed Goal" in (tmp_path / "run" / "agents" / "ugv0.log").read_text()
+
+
+def _free_port():
+    from agents.launch import free_port
+    return free_port()
+
+
+async def test_duplicate_agent_ids_are_refused(tmp_path):
+    setup = setup_of("pair")
+    session = open_session(zenoh_config("peer"))
+    bus = Bus(session, asyncio.get_running_loop())
+    keys = protocol.Keys("pair")
+    try:
+        first = make_agent("uav", "uav0", setup, bus, keys, None)
+        await first.claim()
+        second = make_agent("uav", "uav0", setup, bus, keys, None)
+        with pytest.raises(protocol.InputError, match="uav uav0: another agent with this id is alive"):
+            await second.claim()
+        first.close()
+        await asyncio.sleep(0.05)
+        await second.claim()  # free again once the first is gone
+        second.close()
+    finally:
+        session.close()
+
+
+def test_duplicate_agent_on_the_bus_via_the_cli(tmp_path):
+    port = _free_port()
+    router = subprocess.Popen([sys.executable, "-m", "swarm.cli", "router", "-l", f"tcp/127.0.0.1:{port}"],
+                              cwd=REPO, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(1.0)
+        args = [sys.executable, "-m", "swarm.cli", "agent", "ugv", "--id", "ugv0", "configs/missions/pair.yaml",
+                "-e", f"tcp/127.0.0.1:{port}"]
+        first = subprocess.Popen(args, cwd=REPO, stderr=subprocess.PIPE, text=True)
+        time.sleep(2.5)
+        second = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=60)
+        assert second.returncode == 2
+        assert "ugv ugv0: another agent with this id is alive" in second.stderr
+        assert len(second.stderr.strip().splitlines()) == 1
+        first.terminate()
+        first.wait(10)
+    finally:
+        router.terminate()
+        router.wait(10)
+
+
+@pytest.mark.parametrize("mode_args", [["-e"], ["--mode", "peer", "-e"]])
+def test_unreachable_endpoint_is_a_clear_error_within_5_s(mode_args):
+    port = _free_port()
+    t0 = time.monotonic()
+    p = subprocess.run([sys.executable, "-m", "swarm.cli", "agent", "uav", "--id", "uav0",
+                        "configs/missions/pair.yaml", *mode_args, f"tcp/127.0.0.1:{port}"],
+                       cwd=REPO, capture_output=True, text=True, timeout=60)
+    elapsed = time.monotonic() - t0
+    assert p.returncode == 2
+    assert f"cannot open a session to tcp/127.0.0.1:{port}" in p.stderr
+    assert elapsed < 5.0 + 3.0  # + interpreter start-up; the connect itself gives up at 3 s
+
+
+def test_more_vehicles_than_the_map_can_place(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "swarm.cli", "run", "configs/missions/free_3x5.yaml",
+                        "--set", "swarm.ugvs=300", "--out", str(tmp_path / "r")], cwd=REPO,
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "300 rovers and 5 drones need 300 start cells" in p.stderr
+    assert not (tmp_path / "r").exists()
+
+
+async def test_vehicle_refuses_goals_outside_its_geofence(tmp_path):
+    setup = setup_of("pair")
+    session = open_session(zenoh_config("peer"))
+    bus = Bus(session, asyncio.get_running_loop())
+    keys = protocol.Keys("pair")
+    try:
+        agent = make_agent("uav", "uav0", setup, bus, keys, None)
+        for pos, words in (((30.0, 5.0, 5.0), "outside the area"), ((5.5, 5.5, 0.5), "below the safe altitude")):
+            assert words in agent.refuse(protocol.Goal(1, pos, None, 0.0))
+        assert agent.refuse(protocol.Goal(1, (5.5, 5.5, 9.5), None, 0.0)) is None
+        rover = make_agent("ugv", "ugv0", setup, bus, keys, None)
+        assert "not a free ground cell" in rover.refuse(protocol.Goal(1, (0.5, 0.5, 0.5), None, 0.0))
+    finally:
+        session.close()
+
+
+@pytest.mark.parametrize("extra", [[], ["--processes"]], ids=["one-process", "processes"])
+def test_ctrl_c_stops_swarm_run_cleanly(tmp_path, extra):
+    import signal
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "swarm.cli", "run", "configs/missions/pair.yaml",
+                             "--speedup", "20", "--out", str(out), *extra], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        if (out / "beams.csv").exists() and len((out / "beams.csv").read_text().splitlines()) > 4:
+            break
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] is True and 3 <= summary["beams"] < 200
+    assert len(rows_of(out)) == summary["beams"]
