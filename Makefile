@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench scenarios clean
+.PHONY: demo sim-demo test bench scenarios clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -13,6 +13,9 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
+	$(BIN)/swarm run configs/missions/pairs2.yaml
+
+sim-demo: $(STAMP)
 	$(BIN)/swarm sim configs/sim/hourglass_9_4_4.yaml
 
 test: $(STAMP)
@@ -20,6 +23,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_core.py
+	$(BIN)/python bench/bench_runtime.py
 
 scenarios: $(STAMP)
 	$(BIN)/swarm scenarios generate

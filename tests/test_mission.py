@@ -125,3 +125,39 @@ def test_world_size_and_voxel_edge_are_configurable():
     assert (setup.truth > 0).sum() == pytest.approx(8 * 280, rel=0.01)
     summary, rows, _ = run("beams=20", "world.voxel_m=0.5", "strategy.patterns=[cross_18_4_4]")
     assert summary["beams"] == 20
+
+
+def test_sections_keep_each_pair_in_its_own_section():
+    setup = build(load_sim_config(None, ["beams=120", "swarm.mode=sections", "swarm.ugvs=4", "swarm.uavs=4",
+                                         "strategy.patterns=[hourglass_9_2_2]"]))
+    rows = []
+    FastSim(setup, on_beam=rows.append).run()
+    assert {r["ugv_id"] for r in rows} == {"ugv0", "ugv1", "ugv2", "ugv3"}
+    for r in rows:
+        mask = setup.sections[r["ugv_id"]]
+        for k in ("ugv", "uav"):
+            ix, iy = int(r[f"{k}_x"] // 1), int(r[f"{k}_y"] // 1)
+            # measured within 1 m of a goal inside the section
+            near = mask[max(iy - 1, 0):iy + 2, max(ix - 1, 0):ix + 2]
+            assert near.any()
+        assert r["uav_id"] == r["ugv_id"].replace("ugv", "uav")
+
+
+def test_two_drones_are_never_sent_to_the_same_point_at_once():
+    setup = build(load_sim_config(None, ["beams=200", "swarm.mode=free", "swarm.ugvs=2", "swarm.uavs=3",
+                                         "strategy.patterns=[pyramid_9_3_3]"]))
+    sim = FastSim(setup)
+    mission = sim.mission
+    seen = []
+    orig = mission._assign
+
+    def check(beam, planning_ugv):
+        orig(beam, planning_ugv)
+        goals = {}
+        for t in mission._tasks.values():
+            key = tuple(np.round(t.task.uav_goal_m, 3))
+            goals.setdefault(key, set()).add(t.task.uav_id)
+        seen.append(max(len(v) for v in goals.values()))
+    mission._assign = check
+    sim.run()
+    assert seen and max(seen) == 1
