@@ -43,8 +43,6 @@ class SensorAgent(Agent):
             (self.subscribe(self.keys.task(self.ugv_id)), self._on_task),
             (self.subscribe(self.keys.status("ugv", self.ugv_id)), self._on_status),
             (self.subscribe(self.keys.status("uav")), self._on_status),
-            (self.subscribe(self.keys.state("ugv", self.ugv_id), maxlen=64), self._on_state),
-            (self.subscribe(self.keys.state("uav"), maxlen=1024), self._on_state),
             (self.subscribe(self.keys.control()), self._on_control),
         ]
         self._stop = stop
@@ -68,11 +66,6 @@ class SensorAgent(Agent):
             self.clock.start(msg.epoch_s, msg.speedup)
         elif msg and msg.command == "stop":
             self._stop.set()
-
-    def _on_state(self, key, payload) -> None:
-        msg = self.decode(protocol.VehicleState, key, payload)
-        if msg:
-            self._poses[msg.id] = msg.pos_m
 
     def _on_task(self, key, payload) -> None:
         msg = self.decode(protocol.Task, key, payload)
@@ -102,7 +95,10 @@ class SensorAgent(Agent):
             job.add_done_callback(self._jobs.discard)
 
     async def _pose_now(self, kind: str, vid: str):
-        """The vehicle's pose now (queried), else the latest one heard."""
+        """The vehicle's pose now (queried), else the one it reported on arrival.
+
+        Queried rather than subscribed: N sensors listening to M drones' 10 Hz states would
+        cost N*M deliveries per tick for poses used once per beam."""
         key = self.keys.state(kind, vid)
         for payload in await self.bus.get(key, timeout_s=1.0):
             msg = self.decode(protocol.VehicleState, key, payload)

@@ -115,11 +115,11 @@ class VehicleAgent(Agent):
                                      self.driver.battery_s())
 
     async def _publish_state(self, stop) -> None:
-        period = 1.0 / self.cfg.runtime.state_rate_hz
         key = self.keys.state(self.kind, self.id)
-        while not stop.is_set():
+        async for _ in self.driver.poses(self.cfg.runtime.state_rate_hz):
+            if stop.is_set():
+                return
             self.publish(key, self.state())
-            await asyncio.sleep(period)
 
     async def _goals(self, goals) -> None:
         while True:

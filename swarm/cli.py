@@ -24,15 +24,7 @@ def _cmd_sim(args) -> int:
     run.log.info("swarm sim %s -> %s", args.config, out)
     run.log.info("world %s voxels, %d state voxels; strategy %s; %d beams", setup.world.shape,
                  setup.world.n_state, cfg.strategy.kind, cfg.beams)
-    with _progress(cfg.beams, quiet=args.quiet) as update:
-        def on_progress(beam, target, err, t_s):
-            update(beam, err, t_s)
-            if beam % max(1, target // 10) == 0:
-                line = f"beam {beam}/{target}  plume error {err:.4f}  mission time {t_s:.0f} s"
-                run.log.info(line)
-                if not args.quiet and not sys.stderr.isatty():
-                    print(line, file=sys.stderr, flush=True)
-
+    with _progress(cfg.beams, quiet=args.quiet, log=run.log) as on_progress:
         sim = FastSim(setup, on_beam=run.beam, on_progress=on_progress, log=run.log)
         with _stop_on_sigint(sim.request_stop):
             summary = sim.run()
@@ -70,27 +62,40 @@ class _stop_on_sigint:
 
 
 class _progress:
-    """A rich progress bar on stderr when it is a terminal (else a line every 10 %)."""
+    """Progress of a run: a rich bar on stderr when it is a terminal, else a line every 10 %
+    (and into ``log`` if given). Yields ``callback(beam, target, plume_error, time_s)``."""
 
-    def __init__(self, total: int, quiet: bool):
-        self.total, self.enabled = total, not quiet and sys.stderr.isatty()
+    def __init__(self, total: int, quiet: bool, log=None):
+        self.total, self.quiet, self.log = total, quiet, log
+        self.bar = not quiet and sys.stderr.isatty()
 
     def __enter__(self):
-        if not self.enabled:
-            return lambda *a: None
-        from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+        update = None
+        if self.bar:
+            from rich.console import Console
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-        self._p = Progress(TextColumn("beams"), BarColumn(), MofNCompleteColumn(),
-                           TextColumn("plume error {task.fields[err]:.3f}"),
-                           TextColumn("mission {task.fields[t]:.0f} s"), TimeElapsedColumn(),
-                           console=Console(stderr=True), transient=True)
-        self._p.start()
-        task = self._p.add_task("sim", total=self.total, err=1.0, t=0.0)
-        return lambda beam, err, t: self._p.update(task, completed=beam, err=err, t=t)
+            self._p = Progress(TextColumn("beams"), BarColumn(), MofNCompleteColumn(),
+                               TextColumn("plume error {task.fields[err]:.3f}"),
+                               TextColumn("mission {task.fields[t]:.0f} s"), TimeElapsedColumn(),
+                               console=Console(stderr=True), transient=True)
+            self._p.start()
+            task = self._p.add_task("run", total=self.total, err=1.0, t=0.0)
+            update = lambda beam, err, t: self._p.update(task, completed=beam, err=err, t=t)  # noqa: E731
+
+        def callback(beam, target, err, t_s):
+            if update:
+                update(beam, err, t_s)
+            if beam % max(1, target // 10) == 0:
+                line = f"beam {beam}/{target}  plume error {err:.4f}  mission time {t_s:.0f} s"
+                if self.log:
+                    self.log.info(line)
+                if not self.quiet and not self.bar:
+                    print(line, file=sys.stderr, flush=True)
+        return callback
 
     def __exit__(self, *exc):
-        if self.enabled:
+        if self.bar:
             self._p.stop()
         return False
 
@@ -116,13 +121,7 @@ def _cmd_run(args) -> int:
     if args.processes:
         summary = run_processes(setup, out, speedup)
     else:
-        with _progress(cfg.beams, quiet=args.quiet) as update:
-            def on_progress(beam, target, err, t_s):
-                update(beam, err, t_s)
-                if not args.quiet and not sys.stderr.isatty() and beam % max(1, target // 10) == 0:
-                    print(f"beam {beam}/{target}  plume error {err:.4f}  mission time {t_s:.0f} s",
-                          file=sys.stderr, flush=True)
-
+        with _progress(cfg.beams, quiet=args.quiet) as on_progress:
             summary = asyncio.run(run_local(setup, out, speedup, on_progress))
     print(f"run folder: {out}")
     print(f"plume error: {summary.get('plume_error', float('nan')):.4f} after {summary.get('beams', 0)} beams; "

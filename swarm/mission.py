@@ -36,6 +36,11 @@ MODES = ("pairs", "sections", "free")
 _SAME_POINT_M = 0.5
 
 
+def _point(goal_m, kind: int) -> tuple:
+    """Key of a beam end (kind 0 rover, 1 drone), to _SAME_POINT_M."""
+    return (kind,) + tuple(int(round(float(c) / _SAME_POINT_M)) for c in goal_m)
+
+
 @dataclass(frozen=True)
 class BeamTask:
     """Rover ``ugv_id`` and drone ``uav_id`` measure one beam (mission frame, m)."""
@@ -157,6 +162,8 @@ class Mission:
         self.ugv_ids, self.uav_ids = list(ugvs), list(uavs)
         self.pair_of = dict(pairs)
         self._tasks: dict[int, _Task] = {}
+        # beam ends claimed by pending tasks: point -> (vehicle id, number of tasks there)
+        self._claims: dict[tuple, tuple[str, int]] = {}
         self._pending = np.zeros(world.n_state)
         self._next_task = 0
         self._next_batch = 0
@@ -231,6 +238,12 @@ class Mission:
         if t is None:
             raise KeyError(f"unknown or finished task {task_id}")
         self._pending[t.beam.cols] -= 1.0
+        for point in (_point(t.task.ugv_goal_m, 0), _point(t.task.uav_goal_m, 1)):
+            vid, n = self._claims[point]
+            if n == 1:
+                del self._claims[point]
+            else:
+                self._claims[point] = (vid, n - 1)
         for vid in (t.task.ugv_id, t.task.uav_id):
             v = self.vehicles[vid]
             if v.active == task_id:
@@ -281,18 +294,11 @@ class Mission:
         else:
             combos = [(g, a) for g in self.ugv_ids for a in self.uav_ids]
         # a point already claimed by one vehicle stays with it (no two drones at one point)
-        for kind_ids, goal, idx in ((self.uav_ids, beam.uav_m, 1), (self.ugv_ids, beam.ugv_m, 0)):
-            owner = self._owner_of(kind_ids, goal, idx)
+        for goal, idx in ((beam.uav_m, 1), (beam.ugv_m, 0)):
+            owner = self._claims.get(_point(goal, idx))
             if owner is not None:
-                combos = [c for c in combos if c[idx] == owner] or combos
+                combos = [c for c in combos if c[idx] == owner[0]] or combos
         return combos
-
-    def _owner_of(self, ids, goal, idx) -> str | None:
-        for t in self._tasks.values():
-            g = t.task.uav_goal_m if idx == 1 else t.task.ugv_goal_m
-            if np.linalg.norm(np.asarray(g) - goal) < _SAME_POINT_M:
-                return t.task.uav_id if idx == 1 else t.task.ugv_id
-        return None
 
     def _assign(self, beam: PlannedBeam, planning_ugv: str) -> None:
         best, best_key = None, (np.inf, np.inf)
@@ -311,6 +317,9 @@ class Mission:
         self._next_task += 1
         self._tasks[task.task_id] = _Task(task, beam)
         self._pending[beam.cols] += 1.0
+        for point, vid in ((_point(beam.ugv_m, 0), g_id), (_point(beam.uav_m, 1), a_id)):
+            owner, n = self._claims.get(point, (vid, 0))
+            self._claims[point] = (owner, n + 1)
         for vid, goal in ((g_id, beam.ugv_m), (a_id, beam.uav_m)):
             v = self.vehicles[vid]
             v.queue.append(task.task_id)
