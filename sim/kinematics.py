@@ -138,14 +138,39 @@ class Trajectory:
         """Pose (position (3,), heading) ``t_s`` seconds after the start."""
         return self.positions([t_s])[0], self.heading(t_s)
 
+    def _time_at(self, s: float, length: float, t_total: float) -> float:
+        """Inverse of :meth:`_s`: time into a straight phase at which ``s`` m are covered."""
+        if self.accel is None:
+            return s / self.speed
+        a, v = self.accel, self.speed
+        if length <= v * v / a:  # triangle
+            if s <= length / 2:
+                return math.sqrt(2 * s / a)
+            return t_total - math.sqrt(2 * (length - s) / a)
+        s_ramp = v * v / (2 * a)
+        if s <= s_ramp:
+            return math.sqrt(2 * s / a)
+        if s <= length - s_ramp:
+            return v / a + (s - s_ramp) / v
+        return t_total - math.sqrt(2 * max(length - s, 0.0) / a)
+
     def arrival_s(self, tolerance_m: float) -> float:
         """First time the vehicle is within ``tolerance_m`` of the goal (and done yawing)."""
         yaw_done = self._yaw[2] if self._yaw is not None else 0.0
         if tolerance_m <= 0 or self.duration_s == 0:
             return self.duration_s
-        ts = np.append(np.arange(0.0, self.duration_s, 0.01), self.duration_s)
-        d = np.linalg.norm(self.positions(ts) - self._end_m, axis=1)
-        first = ts[int(np.argmax(d <= tolerance_m))]
+        moves = [p for p in self._phases if p[2] == "move"]
+        if not moves:
+            return float(max(0.0, yaw_done))
+        t0, t1, _, p0, p1, _, _, length = moves[-1]
+        # the last leg runs straight into the goal; earlier ones stay outside the tolerance
+        earlier = [self.start_m] + [m[4] for m in moves[:-1]]
+        if length >= tolerance_m and all(np.linalg.norm(p - self._end_m) > tolerance_m for p in earlier):
+            first = t0 + self._time_at(length - tolerance_m, length, t1 - t0)
+        else:  # the path passes near the goal before its last leg: sample it
+            ts = np.append(np.arange(0.0, self.duration_s, 0.01), self.duration_s)
+            d = np.linalg.norm(self.positions(ts) - self._end_m, axis=1)
+            first = ts[int(np.argmax(d <= tolerance_m))]
         return float(max(first, yaw_done))
 
 

@@ -122,3 +122,17 @@ def test_vehicles_measure_from_where_they_actually_are():
         for k in ("ugv", "uav"):
             p = np.array([r[f"{k}_x"], r[f"{k}_y"], r[f"{k}_z"]])
             assert np.linalg.norm(p - (np.floor(p) + 0.5)) <= 1.0 + 1e-9
+
+
+@pytest.mark.parametrize("length,speed,accel", [(10.0, 2.0, 1.0), (1.5, 2.0, 1.0), (3.0, 1.0, None), (0.8, 1.0, 0.5)])
+def test_arrival_time_is_exact(length, speed, accel):
+    from sim.kinematics import Trajectory
+
+    traj = Trajectory([0.0, 0.0, 0.0], 0.0, speed, accel)
+    traj.move([length, 0.0, 0.0])
+    t = traj.arrival_s(1.0)
+    if length <= 1.0:
+        assert t == 0.0
+    else:
+        assert traj.positions([t])[0][0] == pytest.approx(length - 1.0, abs=1e-9)
+        assert traj.positions([t - 0.01])[0][0] < length - 1.0
