@@ -101,6 +101,8 @@ class AllocatorAgent(Agent):
                                                                self.speedup, self.clock.now_s()))
             self.close()
         self.plume_error = plume_error(self.mission.estimate, self.setup.truth)
+        if self.run_folder is not None:
+            self.run_folder.save_estimate(self.setup.world, self.mission.estimate, self.setup.truth)
         return self.summary()
 
     async def _pump(self, inbox, handler, done: asyncio.Event) -> None:
@@ -184,7 +186,7 @@ class AllocatorAgent(Agent):
         ugv, uav = self.views[task.ugv_id], self.views[task.uav_id]
         ugv.pos_m, uav.pos_m = np.array(msg.ugv_m), np.array(msg.uav_m)
         if self.run_folder is not None:
-            self.run_folder.beam(beam_row(rec, t, msg.value, err, task.pattern, ugv, uav))
+            self.run_folder.beam(beam_row(rec, t, msg.value, err, task.pattern, ugv, uav), self.mission.estimate)
         x = self.mission.estimate.astype("<f4").tobytes()
         self.publish(self.keys.estimate(), protocol.Estimate(rec.beam, t, len(self.mission.estimate), x, err))
         if self.on_progress:

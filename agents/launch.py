@@ -120,10 +120,11 @@ def _install_sigint(stop: asyncio.Event):
 
 
 async def run_local(setup: Setup, out_dir: Path, speedup: float | None = None, on_progress=None,
-                    conf=None) -> dict:
+                    conf=None, view: bool = False) -> dict:
     """Every agent in this process on one embedded session; returns the summary."""
     cfg = setup.cfg
     run = RunFolder(out_dir, dump(cfg))
+    run.record(setup.world, setup.truth, cfg.name, live=view)
     stop = asyncio.Event()
     _install_sigint(stop)
     session = open_session(conf or zenoh_config("peer"))
@@ -176,6 +177,7 @@ async def run_agent(role: str, aid: str, cfg: SimConfig, conf, out_dir: Path | N
         log_dir = out_dir / "agents" if out_dir is not None else None
         if role == "allocator":
             run = RunFolder(out_dir, dump(cfg)) if own_folder else RunFolder.open_existing(out_dir)
+            run.record(setup.world, setup.truth, cfg.name)
         agent = make_agent(role, aid, setup, bus, keys, log_dir, run, speedup=speedup)
         summary = await _supervise([agent], stop, agent if role == "allocator" else None)
         if run is not None:

@@ -136,7 +136,16 @@ class Trajectory:
 
     def at(self, t_s: float) -> tuple[np.ndarray, float]:
         """Pose (position (3,), heading) ``t_s`` seconds after the start."""
-        return self.positions([t_s])[0], self.heading(t_s)
+        pos = self.start_m
+        for t0, t1, kind, p0, p1, _, _, length in self._phases:
+            if kind != "move" or t_s < t0:
+                continue
+            if t_s >= t1:
+                pos = p1
+            else:
+                frac = float(self._s(np.array([t_s - t0]), length, t1 - t0)[0]) / length
+                pos = p0 + frac * (p1 - p0)
+        return np.array(pos, float), self.heading(t_s)
 
     def _time_at(self, s: float, length: float, t_total: float) -> float:
         """Inverse of :meth:`_s`: time into a straight phase at which ``s`` m are covered."""

@@ -24,10 +24,13 @@ def _cmd_sim(args) -> int:
     run.log.info("swarm sim %s -> %s", args.config, out)
     run.log.info("world %s voxels, %d state voxels; strategy %s; %d beams", setup.world.shape,
                  setup.world.n_state, cfg.strategy.kind, cfg.beams)
+    run.record(setup.world, setup.truth, cfg.name)
     with _progress(cfg.beams, quiet=args.quiet, log=run.log) as on_progress:
-        sim = FastSim(setup, on_beam=run.beam, on_progress=on_progress, log=run.log)
+        sim = FastSim(setup, on_progress=on_progress, log=run.log)
+        sim.on_beam = lambda row: run.beam(row, sim.mission.estimate)
         with _stop_on_sigint(sim.request_stop):
             summary = sim.run()
+    run.save_estimate(setup.world, sim.mission.estimate, setup.truth)
     run.finish(summary)
     print(f"run folder: {out}")
     print(f"plume error: {summary['plume_error']:.4f} after {summary['beams']} beams; "
@@ -122,7 +125,7 @@ def _cmd_run(args) -> int:
         summary = run_processes(setup, out, speedup)
     else:
         with _progress(cfg.beams, quiet=args.quiet) as on_progress:
-            summary = asyncio.run(run_local(setup, out, speedup, on_progress))
+            summary = asyncio.run(run_local(setup, out, speedup, on_progress, view=args.view))
     print(f"run folder: {out}")
     print(f"plume error: {summary.get('plume_error', float('nan')):.4f} after {summary.get('beams', 0)} beams; "
           f"mission time {summary.get('mission_time_s', 0):.0f} s; wall {summary.get('wall_time_s', 0):.1f} s")
@@ -165,6 +168,136 @@ def _cmd_router(args) -> int:
         return 0
     finally:
         session.close()
+
+
+def _cmd_view(args) -> int:
+    import os
+    import shutil
+
+    rrd = Path(args.run) / "recording.rrd" if Path(args.run).is_dir() else Path(args.run)
+    if not rrd.exists():
+        raise InputError(f"{args.run}: no recording.rrd (expected a run folder of swarm sim or swarm run)")
+    viewer = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+    if not Path(viewer).exists():
+        raise InputError("the rerun viewer is not installed (pip install rerun-sdk)")
+    cmd = [viewer, str(rrd)]
+    if args.web:
+        cmd += ["--web-viewer", "--bind", "127.0.0.1"]
+    print(" ".join(cmd), file=sys.stderr)
+    os.execv(viewer, cmd)
+    return 0
+
+
+def _cmd_report(args) -> int:
+    import time
+
+    from swarm.report import load_run, plot_comparison, plot_run
+
+    runs = [load_run(Path(d)) for d in args.runs]
+    for run in runs:
+        for path in plot_run(run):
+            print(path)
+    if len(runs) > 1:
+        out = Path(args.out) if args.out else Path("runs") / f"comparison-{time.strftime('%Y%m%d-%H%M%S')}"
+        for path in plot_comparison(runs, out):
+            print(path)
+    return 0
+
+
+def _count_progress(label: str, quiet: bool):
+    """A rich bar for 'done of total' counts on a terminal, else a line per step."""
+    state = {}
+
+    def update(done, total, skipped=0):
+        if quiet:
+            return
+        if sys.stderr.isatty():
+            if "p" not in state:
+                from rich.console import Console
+                from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+                state["p"] = Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                                      console=Console(stderr=True), transient=True)
+                state["p"].start()
+                state["t"] = state["p"].add_task(label, total=total)
+            state["p"].update(state["t"], completed=done)
+            if done >= total:
+                state["p"].stop()
+        else:
+            extra = f" ({skipped} already done)" if skipped else ""
+            print(f"{label} {done}/{total}{extra}", file=sys.stderr, flush=True)
+    return update
+
+
+def _cmd_study(args) -> int:
+    import time
+
+    from swarm.study import run_study
+
+    out = Path(args.out) if args.out else Path("runs") / f"study-{Path(args.study).stem}"
+    t0 = time.perf_counter()
+    rows = run_study(Path(args.study), out, args.jobs, _count_progress("runs", args.quiet))
+    print((out / "results.md").read_text(), end="")
+    print(f"{len(rows)} runs in {out} ({time.perf_counter() - t0:.0f} s): results.csv, results.md, plots/")
+    return 0
+
+
+def _cmd_scale(args) -> int:
+    import csv as _csv
+
+    from swarm.study import scale
+
+    try:
+        vehicles = [int(x) for x in args.vehicles.split(",")]
+        seeds = [int(x) for x in args.seeds.split(",")]
+    except ValueError:
+        raise InputError(f"--vehicles {args.vehicles!r} / --seeds {args.seeds!r}: expected "
+                         f"comma-separated integers, e.g. 1,2,4,8") from None
+    if not vehicles or min(vehicles) < 1:
+        raise InputError("--vehicles: expected counts >= 1")
+    out = Path(args.out) if args.out else Path("runs") / f"scale-{Path(args.config).stem}-{args.mode}"
+    out.mkdir(parents=True, exist_ok=True)
+    table = scale(Path(args.config), vehicles, args.mode, seeds, args.set or [], args.runtime, args.speedup,
+                  out if args.runtime else None, _count_progress("runs", args.quiet))
+    cols = list(table[0])
+    with open(out / "scale.csv", "w", newline="") as f:
+        w = _csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        w.writerows(table)
+    fmt = lambda v: "-" if v is None else (f"{v:.2f}" if isinstance(v, float) else str(v))  # noqa: E731
+    md = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    md += ["| " + " | ".join(fmt(r[c]) for c in cols) + " |" for r in table]
+    (out / "scale.md").write_text("\n".join(md) + "\n")
+    _plot_scale(table, out / "scale.png", f"{Path(args.config).stem}, mode {args.mode}")
+    print("\n".join(md))
+    print(f"written: {out}/scale.csv, scale.md, scale.png")
+    return 0
+
+
+def _plot_scale(table, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    ns = [r["N"] for r in table]
+    for k in ("0.5", "0.37", "0.3"):
+        ys = [r[f"to_{k}_s"] for r in table]
+        a.plot([n for n, y in zip(ns, ys) if y is not None], [y for y in ys if y is not None], "o-",
+               label=f"plume error {k}")
+    a.set(title=f"{title}: time to reach the error", xlabel="vehicles N (rovers = drones)",
+          ylabel="mission time (s)")
+    a.legend()
+    a.grid(alpha=0.3)
+    eff = [r["efficiency"] for r in table]
+    b.plot([n for n, e in zip(ns, eff) if e is not None], [e for e in eff if e is not None], "o-")
+    b.set(title="scaling efficiency T(1) / (N T(N)) at 0.37", xlabel="vehicles N", ylabel="efficiency (unitless)",
+          ylim=(0, 1.2))
+    b.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def _cmd_scenarios(args) -> int:
@@ -219,6 +352,7 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--out", metavar="DIR", help="run folder (default runs/<time>-<name>)")
     run.add_argument("--speedup", type=float, help="mission clock / real time (default runtime.speedup, 20)")
     run.add_argument("--processes", action="store_true", help="one OS process per agent, with a router")
+    run.add_argument("--view", action="store_true", help="stream live to a rerun viewer (spawned)")
     run.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     run.set_defaults(func=_cmd_run)
 
@@ -240,6 +374,47 @@ def parser() -> argparse.ArgumentParser:
                                     "endpoint tcp/127.0.0.1:7447.")
     add_zenoh_flags(ro)
     ro.set_defaults(func=_cmd_router)
+
+    vw = sub.add_parser("view", help="open a run's recording.rrd in the rerun viewer",
+                        description="Open RUN_DIR/recording.rrd in the rerun viewer; with --web serve "
+                                    "the web viewer on localhost instead.")
+    vw.add_argument("run", metavar="RUN_DIR")
+    vw.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1")
+    vw.set_defaults(func=_cmd_view)
+
+    rp = sub.add_parser("report", help="plots (PNG) of one or several run folders",
+                        description="Write plots into RUN_DIR/plots for each run: plume error over "
+                                    "beams, mission time and rover distance; distances over time; "
+                                    "slices and a 3-D view of the estimate next to the truth. With "
+                                    "several runs also a comparison folder.")
+    rp.add_argument("runs", nargs="+", metavar="RUN_DIR")
+    rp.add_argument("--out", metavar="DIR", help="comparison folder (default runs/comparison-<time>)")
+    rp.set_defaults(func=_cmd_report)
+
+    st = sub.add_parser("study", help="a parameter study: many fast-simulator runs, one table",
+                        description="Run every combination a study file names (grid x list) as "
+                                    "parallel processes; finished runs are skipped, so it resumes. "
+                                    "Writes results.csv, results.md and plots/.")
+    st.add_argument("study", help="study YAML, e.g. configs/studies/thesis_r.yaml")
+    st.add_argument("--jobs", type=int, default=2, help="parallel runs (default 2)")
+    st.add_argument("--out", metavar="DIR", help="study folder (default runs/study-<name>)")
+    st.add_argument("-q", "--quiet", action="store_true")
+    st.set_defaults(func=_cmd_study)
+
+    scl = sub.add_parser("scale", help="the swarm-scaling experiment",
+                         description="Time to reach plume error 0.5 / 0.37 / 0.3 with N rovers and N "
+                                     "drones for each N, and the scaling efficiency; on the fast "
+                                     "simulator, or on the Zenoh runtime with --runtime.")
+    scl.add_argument("config", help="mission or sim config YAML")
+    scl.add_argument("--vehicles", default="1,2,4,8", help="comma-separated N (default 1,2,4,8)")
+    scl.add_argument("--mode", choices=("pairs", "sections", "free"), default="pairs")
+    scl.add_argument("--seeds", default="1", help="comma-separated seeds; the median is reported")
+    scl.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key")
+    scl.add_argument("--runtime", action="store_true", help="run each mission on the Zenoh runtime")
+    scl.add_argument("--speedup", type=float, default=50.0, help="with --runtime (default 50)")
+    scl.add_argument("--out", metavar="DIR", help="output folder (default runs/scale-<config>-<mode>)")
+    scl.add_argument("-q", "--quiet", action="store_true")
+    scl.set_defaults(func=_cmd_scale)
 
     sc = sub.add_parser("scenarios", help="generate or list the thesis scenarios",
                         description="The 5 thesis maps x 5 plumes. 'generate' writes the maps "

@@ -4,7 +4,10 @@
 * ``messages.log``: the run's log messages;
 * ``beams.csv``: one row per valid beam, columns :data:`BEAM_COLUMNS`;
 * ``summary.json``: final figures, written atomically at the end (also after Ctrl-C,
-  with ``"interrupted": true``).
+  with ``"interrupted": true``);
+* ``recording.rrd``: the rerun recording (see ``swarm.recording``);
+* ``estimate.npy``, ``truth.npy``: the final reconstruction and the ground truth as
+  [z, y, x] grids (NaN in occupied voxels), for ``swarm report``.
 """
 
 from __future__ import annotations
@@ -70,6 +73,14 @@ class RunFolder:
         self._csv.writeheader()
         self._rows = 0
 
+    recorder = None
+
+    def record(self, world, truth, name: str, live: bool = False) -> None:
+        """Also write ``recording.rrd`` (rerun) as the run goes."""
+        from swarm.recording import Recorder
+
+        self.recorder = Recorder(self.path / "recording.rrd", world, truth, name, live=live)
+
     @staticmethod
     def prepare(path: Path, config_yaml: str) -> None:
         """Create the folder with its config.yaml; refuse a folder that is not empty."""
@@ -84,11 +95,29 @@ class RunFolder:
         """Write into a folder :meth:`prepare` made (another process's)."""
         return cls(path, None)
 
-    def beam(self, row: dict) -> None:
-        """Append one beam row."""
+    def beam(self, row: dict, estimate=None) -> None:
+        """Append one beam row (and log it, with the current estimate, to the recording)."""
+        if self.recorder is not None and estimate is not None:
+            self.recorder.beam(row, estimate)
         self._csv.writerow(row)
         self._rows += 1
         self._csv_file.flush()  # a crash or kill loses no written beam
+
+    def save_estimate(self, world, x_state, truth_state=None) -> None:
+        """``estimate.npy`` (and ``truth.npy``): [z, y, x] grids, NaN in occupied voxels."""
+        import numpy as np
+
+        if self.recorder is not None:
+            self.recorder.finish(x_state)
+            self.recorder = None
+        for name, values in (("estimate", x_state), ("truth", truth_state)):
+            if values is None:
+                continue
+            grid = np.full(world.occupied.size, np.nan)
+            grid[world.voxel_of_state] = values
+            tmp = self.path / f"{name}.tmp.npy"
+            np.save(tmp, grid.reshape(world.shape))
+            os.replace(tmp, self.path / f"{name}.npy")
 
     def finish(self, summary: dict) -> None:
         """Write summary.json atomically and close the files."""

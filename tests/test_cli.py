@@ -29,8 +29,8 @@ def test_sim_end_to_end_writes_the_thesis_run_folder(tmp_path):
     p = swarm("sim", "configs/sim/hourglass_9_4_4.yaml", "--set", "beams=60", "--out", str(out))
     assert p.returncode == 0, p.stderr
     assert f"run folder: {out}" in p.stdout and "plume error:" in p.stdout
-    assert sorted(f.name for f in out.iterdir()) == ["beams.csv", "config.yaml", "messages.log",
-                                                     "summary.json"]
+    assert sorted(f.name for f in out.iterdir()) == ["beams.csv", "config.yaml", "estimate.npy",
+                                                     "messages.log", "recording.rrd", "summary.json", "truth.npy"]
     rows = list(csv.DictReader(open(out / "beams.csv")))
     assert tuple(rows[0].keys()) == BEAM_COLUMNS
     assert len(rows) == 60 and [int(r["beam"]) for r in rows] == list(range(1, 61))

@@ -150,11 +150,21 @@ def test_duplicate_agent_on_the_bus_via_the_cli(tmp_path):
     router = subprocess.Popen([sys.executable, "-m", "swarm.cli", "router", "-l", f"tcp/127.0.0.1:{port}"],
                               cwd=REPO, stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(1.0)
         args = [sys.executable, "-m", "swarm.cli", "agent", "ugv", "--id", "ugv0", "configs/missions/pair.yaml",
                 "-e", f"tcp/127.0.0.1:{port}"]
+        watcher = None
+        deadline = time.time() + 30
+        while watcher is None and time.time() < deadline:  # the router takes a moment to listen
+            try:
+                watcher = zenoh.open(zenoh_config("client", connect=[f"tcp/127.0.0.1:{port}"]))
+            except Exception:
+                time.sleep(0.2)
         first = subprocess.Popen(args, cwd=REPO, stderr=subprocess.PIPE, text=True)
-        time.sleep(2.5)
+        while time.time() < deadline:  # until the first one holds its token
+            if list(watcher.liveliness().get("swarm/pair/alive/ugv/ugv0", timeout=1.0)):
+                break
+            time.sleep(0.2)
+        watcher.close()
         second = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=60)
         assert second.returncode == 2
         assert "ugv ugv0: another agent with this id is alive" in second.stderr

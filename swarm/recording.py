@@ -1,0 +1,156 @@
+"""``recording.rrd``: a rerun recording of a run (world, plume, beams, vehicles, error).
+
+Entities (mission frame, metres; timelines ``mission_time`` (s) and ``beam``):
+
+* ``world/obstacles``: occupied voxels as boxes (static);
+* ``plume/truth``: the true plume, voxels coloured by concentration (static, when known);
+* ``plume/estimate``: the current estimate, voxels above 5 % of the plume's peak, coloured
+  by concentration; logged every ``estimate_every`` beams and at the end;
+* ``beams/all/<k>``: the beams measured since update k-1, as lines coloured by their value
+  (together: every beam so far);
+* ``vehicles/<id>``: each vehicle's position at its beams; ``paths/<id>/<k>`` its path, in
+  pieces;
+* ``metrics/plume_error``: the plume error as a time series on the mission clock.
+
+Per-beam data is buffered and sent in columns (``send_columns``) at each update: logging
+row by row tripled the time of a 6000-beam fast-simulator run.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from swarm.world import World
+
+
+_LUT = None
+
+
+def _colours(values: np.ndarray, vmax: float) -> np.ndarray:
+    """Viridis RGB (uint8) for values in 0 .. vmax."""
+    global _LUT
+    if _LUT is None:
+        import matplotlib
+
+        _LUT = (np.asarray(matplotlib.colormaps["viridis"](np.linspace(0, 1, 256)))[:, :3] * 255).astype(np.uint8)
+    idx = np.clip(np.asarray(values, float) / (vmax or 1.0), 0, 1) * 255
+    return _LUT[idx.astype(int)]
+
+
+class Recorder:
+    """Writes one run's recording to ``path`` as the run goes.
+
+    Parameters
+    ----------
+    path : Path
+        ``RUN_DIR/recording.rrd``.
+    world : World
+    truth : (n_state,) float or None
+    estimate_every : int
+        Beams between estimate (and all-beams) updates.
+    live : bool
+        Also stream to a rerun viewer (``swarm run --view``), spawned on this machine.
+    """
+
+    def __init__(self, path: Path, world: World, truth: np.ndarray | None, name: str = "plume-swarm",
+                 estimate_every: int = 50, live: bool = False):
+        import rerun as rr
+
+        self.rr, self.world = rr, world
+        self.rec = rr.RecordingStream("plume-swarm", recording_id=name)
+        if live:
+            self.rec.spawn(connect=True)
+        self.rec.save(str(path))
+        self.every = estimate_every
+        self.vmax = float(truth.max()) if truth is not None and truth.size else 1.0
+        self._lines: list[np.ndarray] = []
+        self._values: list[float] = []
+        self._paths: dict[str, list] = {}
+        self._buf: list[tuple] = []
+        self._chunks = 0
+        # beam values are line integrals: colour them against the longest in-plume chord
+        self._beam_vmax = self.vmax * 2 * max(world.size_m)
+        self._static(truth)
+
+    def _voxel_boxes(self, flat_voxels: np.ndarray):
+        nz, ny, nx = self.world.shape
+        z, rem = np.divmod(flat_voxels, ny * nx)
+        y, x = np.divmod(rem, nx)
+        h = self.world.voxel_m
+        return np.stack([x, y, z], axis=1) * h + h / 2, np.full((len(flat_voxels), 3), h / 2)
+
+    def _static(self, truth) -> None:
+        rr = self.rr
+        occ = np.flatnonzero(self.world.occupied.ravel())
+        centres, half = self._voxel_boxes(occ)
+        self.rec.log("world/obstacles", rr.Boxes3D(centers=centres, half_sizes=half,
+                                                   colors=[120, 120, 120]), static=True)
+        sx, sy, sz = self.world.size_m
+        self.rec.log("world/area", rr.Boxes3D(centers=[[sx / 2, sy / 2, sz / 2]],
+                                              half_sizes=[[sx / 2, sy / 2, sz / 2]],
+                                              colors=[200, 200, 200]), static=True)
+        if truth is not None:
+            self._log_volume("plume/truth", truth, static=True)
+
+    def _log_volume(self, entity: str, values: np.ndarray, static: bool = False) -> None:
+        show = values > 0.05 * self.vmax
+        centres, half = self._voxel_boxes(self.world.voxel_of_state[show])
+        self.rec.log(entity, self.rr.Boxes3D(centers=centres, half_sizes=half * 0.9,
+                                             colors=_colours(values[show], self.vmax),
+                                             fill_mode="solid"), static=static)
+
+    def beam(self, row: dict, estimate: np.ndarray) -> None:
+        """Buffer one valid beam (a beams.csv row); every ``estimate_every`` beams send the
+        buffered columns, all beams so far, the paths and the estimate."""
+        g = (float(row["ugv_x"]), float(row["ugv_y"]), float(row["ugv_z"]))
+        a = (float(row["uav_x"]), float(row["uav_y"]), float(row["uav_z"]))
+        self._lines.append(np.array([g, a]))
+        self._values.append(float(row["value"]))
+        self._buf.append((int(row["beam"]), float(row["time_s"]), float(row["plume_error"]),
+                          row["ugv_id"], g, row["uav_id"], a))
+        if int(row["beam"]) % self.every == 0:
+            self._flush(estimate)
+
+    def _flush(self, estimate) -> None:
+        rr, rec = self.rr, self.rec
+        if self._buf:
+            beams = [b[0] for b in self._buf]
+            times = [b[1] for b in self._buf]
+            idx = [rr.TimeColumn("beam", sequence=beams), rr.TimeColumn("mission_time", duration=times)]
+            rec.send_columns("metrics/plume_error", indexes=idx,
+                             columns=rr.Scalars.columns(scalars=[b[2] for b in self._buf]))
+            per_vehicle: dict[str, list] = {}
+            for b in self._buf:
+                for vid, pos in ((b[3], b[4]), (b[5], b[6])):
+                    per_vehicle.setdefault(vid, []).append((b[0], b[1], pos))
+            for vid, pts in per_vehicle.items():
+                self._paths.setdefault(vid, []).extend(p[2] for p in pts)
+                rec.send_columns(f"vehicles/{vid}",
+                                 indexes=[rr.TimeColumn("beam", sequence=[p[0] for p in pts]),
+                                          rr.TimeColumn("mission_time", duration=[p[1] for p in pts])],
+                                 columns=rr.Points3D.columns(positions=[p[2] for p in pts]))
+            last = self._buf[-1]
+            rec.set_time("beam", sequence=last[0])
+            rec.set_time("mission_time", duration=last[1])
+            self._buf.clear()
+        # new beams and path pieces go to one entity per update: O(beams) in all
+        k = self._chunks
+        self._chunks += 1
+        for vid, path in self._paths.items():
+            if len(path) > 1:
+                colour = [230, 120, 30] if vid.startswith("ugv") else [40, 140, 230]
+                rec.log(f"paths/{vid}/{k}", rr.LineStrips3D([path], colors=[colour], radii=0.03))
+                self._paths[vid] = path[-1:]
+        if self._lines:
+            vals = np.array(self._values)
+            rec.log(f"beams/all/{k}", rr.LineStrips3D(self._lines, colors=_colours(vals, self._beam_vmax),
+                                                      radii=0.02))
+            self._lines, self._values = [], []
+        self._log_volume("plume/estimate", np.asarray(estimate))
+
+    def finish(self, estimate: np.ndarray) -> None:
+        self._flush(estimate)
+        self.rec.flush()
+        self.rec.disconnect()

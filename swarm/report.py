@@ -1,0 +1,154 @@
+"""``swarm report``: plots of one or several run folders (PNG, matplotlib).
+
+Per run, into ``RUN_DIR/plots/``:
+
+* ``error_vs_beams.png``, ``error_vs_time.png``, ``error_vs_ugv_distance.png``;
+* ``distance_vs_time.png``: distance travelled by the rovers and the drones;
+* ``slices.png``: x, y and z slices through the plume centre, estimate next to truth
+  (as the thesis' figures 5.21-5.27);
+* ``estimate_3d.png``: the estimate and the truth as 3-D voxel clouds.
+
+With several runs, ``comparison/`` gets the three error plots with one line per run.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from swarm.errors import InputError
+
+_ERROR_AXES = (("beam", "beams", "valid beams"), ("time_s", "time", "mission time (s)"),
+               ("ugv_distance_m", "ugv_distance", "rover distance travelled (m)"))
+
+
+def load_run(run_dir: Path) -> dict:
+    """Read a run folder's beams.csv, summary.json and estimate/truth grids."""
+    run_dir = Path(run_dir)
+    beams = run_dir / "beams.csv"
+    if not beams.exists():
+        raise InputError(f"run folder {run_dir}: no beams.csv (expected a folder written by "
+                         f"swarm sim or swarm run)")
+    with open(beams, newline="") as f:
+        rows = list(csv.DictReader(f))
+    cols = {}
+    for key in ("beam", "time_s", "ugv_distance_m", "uav_distance_m", "plume_error"):
+        cols[key] = np.array([float(r[key]) for r in rows]) if rows else np.zeros(0)
+    per_vehicle = {}
+    for r in rows:
+        per_vehicle.setdefault(("ugv", r["ugv_id"]), []).append((float(r["time_s"]), float(r["ugv_distance_m"])))
+        per_vehicle.setdefault(("uav", r["uav_id"]), []).append((float(r["time_s"]), float(r["uav_distance_m"])))
+    summary = json.loads((run_dir / "summary.json").read_text()) if (run_dir / "summary.json").exists() else {}
+    grids = {k: np.load(run_dir / f"{k}.npy") for k in ("estimate", "truth") if (run_dir / f"{k}.npy").exists()}
+    return {"dir": run_dir, "name": summary.get("name", run_dir.name), "cols": cols, "rows": len(rows),
+            "per_vehicle": per_vehicle, "summary": summary, **grids}
+
+
+def _fleet_distance(run, kind):
+    """Total distance of all vehicles of one kind over time (step functions summed)."""
+    events = sorted({t for (k, _), pts in run["per_vehicle"].items() if k == kind for t, _ in pts})
+    total = np.zeros(len(events))
+    for (k, _), pts in run["per_vehicle"].items():
+        if k != kind:
+            continue
+        ts = np.array([p[0] for p in pts])
+        ds = np.array([p[1] for p in pts])
+        idx = np.searchsorted(ts, events, side="right") - 1
+        total += np.where(idx >= 0, ds[np.clip(idx, 0, None)], 0.0)
+    return np.array(events), total
+
+
+def _figure():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_run(run: dict) -> list[Path]:
+    """Write the per-run plots; returns their paths."""
+    plt = _figure()
+    out = run["dir"] / "plots"
+    out.mkdir(exist_ok=True)
+    c, name, written = run["cols"], run["name"], []
+    for key, stem, label in _ERROR_AXES:
+        fig, ax = plt.subplots(figsize=(7, 4))
+        ax.plot(c[key], c["plume_error"], lw=1.2)
+        for thr in (0.5, 0.37, 0.3):
+            ax.axhline(thr, color="grey", lw=0.6, ls=":")
+        ax.set(title=f"{name}: plume error over {label.split(' (')[0]}", xlabel=label,
+               ylabel="plume error (NRMSE, unitless)", ylim=(0, max(1.05, float(c['plume_error'].max(initial=1)))))
+        ax.grid(alpha=0.3)
+        written.append(_save(fig, out / f"error_vs_{stem}.png"))
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for kind, label in (("ugv", "rovers"), ("uav", "drones")):
+        t, d = _fleet_distance(run, kind)
+        ax.step(t, d, where="post", label=f"{label} (all)")
+    ax.set(title=f"{name}: distance travelled", xlabel="mission time (s)", ylabel="distance (m)")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    written.append(_save(fig, out / "distance_vs_time.png"))
+    if "estimate" in run and "truth" in run:
+        written += _plot_volumes(plt, run, out)
+    return written
+
+
+def _plot_volumes(plt, run, out) -> list[Path]:
+    est, truth = run["estimate"], run["truth"]
+    nz, ny, nx = truth.shape
+    centre = np.unravel_index(np.nanargmax(np.nan_to_num(truth, nan=-1)), truth.shape)
+    vmax = float(np.nanmax(truth)) or 1.0
+    fig, axes = plt.subplots(2, 3, figsize=(12, 7), constrained_layout=True)
+    cuts = (("x", lambda g: g[:, :, centre[2]], "y (voxel)", "z (voxel)"),
+            ("y", lambda g: g[:, centre[1], :], "x (voxel)", "z (voxel)"),
+            ("z", lambda g: g[centre[0], :, :], "x (voxel)", "y (voxel)"))
+    for col, (axis, cut, xl, yl) in enumerate(cuts):
+        index = {"x": centre[2], "y": centre[1], "z": centre[0]}[axis]
+        for row, (grid, what) in enumerate(((est, "estimate"), (truth, "truth"))):
+            ax = axes[row, col]
+            im = ax.imshow(cut(grid), origin="lower", cmap="viridis", vmin=0, vmax=vmax)
+            ax.set(title=f"{what}, {axis} = {index}", xlabel=xl, ylabel=yl)
+    fig.colorbar(im, ax=axes, label="concentration (unitless)", shrink=0.8)
+    fig.suptitle(f"{run['name']}: slices through the plume centre")
+    written = [_save(fig, out / "slices.png")]
+    fig = plt.figure(figsize=(12, 5.5))
+    for i, (grid, what) in enumerate(((est, "estimate"), (truth, "truth"))):
+        ax = fig.add_subplot(1, 2, i + 1, projection="3d")
+        z, y, x = np.nonzero(np.nan_to_num(grid) > 0.1 * vmax)
+        v = grid[z, y, x]
+        sc = ax.scatter(x + 0.5, y + 0.5, z + 0.5, c=v, cmap="viridis", vmin=0, vmax=vmax, s=12, alpha=0.6)
+        ax.set(title=f"{what} (voxels > {0.1 * vmax:.2g})", xlabel="x (m)", ylabel="y (m)", zlabel="z (m)",
+               xlim=(0, nx), ylim=(0, ny), zlim=(0, nz))
+    fig.colorbar(sc, ax=fig.axes, label="concentration (unitless)", shrink=0.7)
+    fig.suptitle(f"{run['name']}: estimate next to truth")
+    written.append(_save(fig, out / "estimate_3d.png"))
+    return written
+
+
+def plot_comparison(runs: list[dict], out: Path) -> list[Path]:
+    plt = _figure()
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for key, stem, label in _ERROR_AXES:
+        fig, ax = plt.subplots(figsize=(8, 4.5))
+        for r in runs:
+            ax.plot(r["cols"][key], r["cols"]["plume_error"], lw=1.2, label=f"{r['name']} ({r['dir'].name})")
+        ax.set(title=f"plume error over {label.split(' (')[0]}", xlabel=label,
+               ylabel="plume error (NRMSE, unitless)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        written.append(_save(fig, out / f"error_vs_{stem}.png"))
+    return written
+
+
+def _save(fig, path: Path) -> Path:
+    fig.savefig(path, dpi=100)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path

@@ -1,0 +1,218 @@
+"""``swarm study``: parameter sweeps; ``swarm scale``: the swarm-scaling experiment.
+
+A study file names a base config and the runs to make from it::
+
+    name: thesis_r
+    base: configs/sim/random.yaml        # relative to the study file, or the working dir
+    set: {beams: 2000}                   # overrides for every run
+    grid:                                # every combination of these ...
+      reconstruction.r: [0.01, 0.1, 1, 2]
+      seed: [1, 2, 3]
+    list:                                # ... times each of these (optional)
+      - {scenario.map: M0-0}
+      - {scenario.map: M2-2}
+
+Each run goes into ``<out>/runs/<id>/`` (a normal run folder); a run whose summary.json is
+complete is skipped, so a study resumes where it stopped. Results: ``results.csv``,
+``results.md`` and comparison plots in ``<out>/plots/``.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import itertools
+import json
+import re
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any, Dict, List
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field
+
+from swarm.config import load_sim_config, load_yaml, validate
+from swarm.errors import InputError
+
+RESULT_COLUMNS = ("run", "plume_error", "time_to_0.5_s", "time_to_0.37_s", "time_to_0.3_s",
+                  "mission_time_s", "ugv_distance_m", "uav_distance_m", "beams", "wall_time_s")
+
+
+class StudyConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str = "study"
+    base: str
+    set: Dict[str, Any] = {}
+    grid: Dict[str, List[Any]] = {}
+    list: List[Dict[str, Any]] = Field(default_factory=lambda: [])  # noqa: A003 (the file's key)
+
+
+def _flat(v) -> str:
+    return yaml.safe_dump(v, default_flow_style=True).strip().removesuffix("...").strip()
+
+
+def expand(study: StudyConfig) -> list[dict[str, Any]]:
+    """Every run's overrides, in a stable order."""
+    keys = list(study.grid)
+    combos = [dict(zip(keys, vals)) for vals in itertools.product(*(study.grid[k] for k in keys))] or [{}]
+    entries = study.list or [{}]
+    return [{**study.set, **c, **e} for c in combos for e in entries]
+
+
+def run_id(overrides: dict[str, Any], varying: list[str]) -> str:
+    parts = [f"{k.split('.')[-1]}={_flat(overrides[k])}" for k in varying if k in overrides]
+    slug = re.sub(r"[^A-Za-z0-9_.=+-]+", "_", "_".join(parts) or "base")[:80]
+    digest = hashlib.sha1(json.dumps(overrides, sort_keys=True, default=str).encode()).hexdigest()[:6]
+    return f"{slug}-{digest}"
+
+
+def load_study(path: Path) -> tuple[StudyConfig, Path]:
+    study = validate(StudyConfig, load_yaml(path), f"study {path}")
+    base = Path(study.base)
+    if not base.is_absolute() and not base.exists():
+        base = Path(path).parent / base
+    if not base.exists():
+        raise InputError(f"study {path}: base: {study.base}: file not found")
+    return study, base
+
+
+def _run_one(base: str, overrides: dict[str, Any], out: str) -> dict:
+    """One fast-simulator run into ``out`` (child process)."""
+    from sim.fastsim import FastSim
+    from swarm.build import build
+    from swarm.config import dump
+    from swarm.runlog import RunFolder
+
+    cfg = load_sim_config(Path(base), [f"{k}={_flat(v)}" for k, v in overrides.items()])
+    setup = build(cfg)
+    folder = Path(out)
+    if folder.exists():
+        import shutil
+
+        shutil.rmtree(folder)  # an unfinished earlier attempt
+    run = RunFolder(folder, dump(cfg))
+    run.record(setup.world, setup.truth, cfg.name)
+    sim = FastSim(setup, log=run.log)
+    sim.on_beam = lambda row: run.beam(row, sim.mission.estimate)
+    summary = sim.run()
+    run.save_estimate(setup.world, sim.mission.estimate, setup.truth)
+    run.finish(summary)
+    return summary
+
+
+def _done(folder: Path) -> dict | None:
+    try:
+        s = json.loads((folder / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return None if s.get("interrupted") else s
+
+
+def run_study(path: Path, out: Path, jobs: int = 1, on_progress=None) -> list[dict]:
+    """Run (or resume) a study; returns one result row per run."""
+    study, base = load_study(path)
+    runs = expand(study)
+    varying = [k for k in {**study.grid, **{k: 0 for e in study.list for k in e}}]
+    # validate every run's config before starting anything
+    for o in runs:
+        load_sim_config(base, [f"{k}={_flat(v)}" for k, v in o.items()])
+    ids = [run_id(o, varying) for o in runs]
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "study.yaml").write_text(Path(path).read_text())
+    results: dict[str, dict] = {}
+    todo = []
+    for rid, o in zip(ids, runs):
+        s = _done(out / "runs" / rid)
+        if s is not None:
+            results[rid] = s
+        else:
+            todo.append((rid, o))
+    if on_progress:
+        on_progress(len(results), len(runs), skipped=len(results))
+    if todo:
+        with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=get_context("spawn")) as pool:
+            futures = {pool.submit(_run_one, str(base), o, str(out / "runs" / rid)): rid for rid, o in todo}
+            for fut in as_completed(futures):
+                results[futures[fut]] = fut.result()
+                if on_progress:
+                    on_progress(len(results), len(runs))
+    rows = [_row(rid, o, results[rid], varying) for rid, o in zip(ids, runs)]
+    write_results(rows, out, varying)
+    from swarm.report import load_run, plot_comparison
+
+    plot_comparison([load_run(out / "runs" / rid) for rid in ids], out / "plots")
+    return rows
+
+
+def _row(rid, overrides, s, varying) -> dict:
+    t = s.get("time_to_error_s", {})
+    row = {"run": rid}
+    row.update({k: _flat(overrides.get(k)) for k in varying})
+    row.update({"plume_error": round(s["plume_error"], 4), "time_to_0.5_s": t.get("0.5"),
+                "time_to_0.37_s": t.get("0.37"), "time_to_0.3_s": t.get("0.3"),
+                "mission_time_s": round(s["mission_time_s"], 1), "ugv_distance_m": round(s["ugv_distance_m"], 1),
+                "uav_distance_m": round(s["uav_distance_m"], 1), "beams": s["beams"],
+                "wall_time_s": round(s["wall_time_s"], 2)})
+    return row
+
+
+def write_results(rows: list[dict], out: Path, varying: list[str]) -> None:
+    cols = ["run", *varying, *RESULT_COLUMNS[1:]]
+    with open(out / "results.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        w.writerows(rows)
+
+    def cell(v):
+        if v is None:
+            return "-"
+        return f"{v:.1f}" if isinstance(v, float) and abs(v) >= 10 else str(v)
+
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(cell(r.get(c)) for c in cols) + " |" for r in rows]
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+
+
+def scale(config: Path, vehicles: list[int], mode: str, seeds: list[int], overrides: list[str] = (),
+          runtime: bool = False, speedup: float = 50.0, out: Path | None = None, on_progress=None) -> list[dict]:
+    """Time to reach the plume-error thresholds for N = each of ``vehicles``.
+
+    N rovers and N drones per run (``mode`` pairs, sections or free); the median over
+    ``seeds``. Efficiency at 0.37: T(1) / (N T(N)), with T(1) from the first N given.
+    """
+    import asyncio
+    import statistics
+    import tempfile
+
+    from sim.fastsim import FastSim
+    from swarm.build import build
+
+    table = []
+    for i, n in enumerate(vehicles):
+        times = {"0.5": [], "0.37": [], "0.3": []}
+        errs = []
+        for seed in seeds:
+            cfg = load_sim_config(config, [*overrides, f"seed={seed}", f"swarm.mode={mode}",
+                                           f"swarm.ugvs={n}", f"swarm.uavs={n}"])
+            setup = build(cfg)
+            if runtime:
+                from agents.launch import run_local
+
+                with tempfile.TemporaryDirectory() as tmp:
+                    folder = (out / f"N{n}-seed{seed}") if out else Path(tmp) / "run"
+                    s = asyncio.run(run_local(setup, folder, speedup))
+            else:
+                s = FastSim(setup).run()
+            for k in times:
+                times[k].append(s["time_to_error_s"][k])
+            errs.append(s["plume_error"])
+            if on_progress:
+                on_progress(i * len(seeds) + seeds.index(seed) + 1, len(vehicles) * len(seeds))
+        med = {k: (statistics.median(v) if all(x is not None for x in v) else None) for k, v in times.items()}
+        table.append({"N": n, **{f"to_{k}_s": v for k, v in med.items()}, "plume_error": statistics.median(errs)})
+    t1, n1 = table[0]["to_0.37_s"], table[0]["N"]
+    for row in table:
+        t = row["to_0.37_s"]
+        row["efficiency"] = None if t is None or t1 is None else (t1 * n1) / (row["N"] * t)
+    return table

@@ -1,0 +1,97 @@
+"""swarm report, swarm study and swarm scale, as a user runs them."""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from PIL import Image
+
+from swarm.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _sim(out, *sets):
+    args = ["sim", "configs/sim/cross_9_4_4.yaml", "-q", "--out", str(out), "--set", "beams=40"]
+    for s in sets:
+        args += ["--set", s]
+    assert main(args) == 0
+
+
+def test_report_writes_every_plot(tmp_path, capsys):
+    _sim(tmp_path / "a")
+    _sim(tmp_path / "b", "strategy.patterns=[hourglass_9_2_2]")
+    assert main(["report", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "cmp")]) == 0
+    for run in ("a", "b"):
+        names = sorted(p.name for p in (tmp_path / run / "plots").iterdir())
+        assert names == ["distance_vs_time.png", "error_vs_beams.png", "error_vs_time.png",
+                         "error_vs_ugv_distance.png", "estimate_3d.png", "slices.png"]
+        for p in (tmp_path / run / "plots").iterdir():
+            with Image.open(p) as img:
+                assert img.size[0] >= 600 and img.size[1] >= 300
+    assert sorted(p.name for p in (tmp_path / "cmp").iterdir()) == [
+        "error_vs_beams.png", "error_vs_time.png", "error_vs_ugv_distance.png"]
+
+
+def test_report_on_a_folder_that_is_not_a_run(tmp_path, capsys):
+    assert main(["report", str(tmp_path)]) == 2
+    assert "no beams.csv" in capsys.readouterr().err
+
+
+def test_a_tiny_study_with_two_jobs_writes_its_table_and_resumes(tmp_path):
+    study = tmp_path / "tiny.yaml"
+    study.write_text(f"name: tiny\nbase: {REPO / 'configs/sim/random.yaml'}\nset: {{beams: 25}}\n"
+                     "grid:\n  reconstruction.r: [0.5, 1]\nlist:\n  - {seed: 1}\n  - {seed: 2}\n")
+    out = tmp_path / "study"
+    cmd = [sys.executable, "-m", "swarm.cli", "study", str(study), "--jobs", "2", "--out", str(out)]
+    p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert len(rows) == 4 and {r["r"] if "r" in r else r["reconstruction.r"] for r in rows} == {"0.5", "1"}
+    assert all(0 < float(r["plume_error"]) <= 1 for r in rows)
+    assert (out / "results.md").read_text().count("\n") == 6
+    assert len(list((out / "plots").iterdir())) == 3
+    first = {d.name: (d / "summary.json").stat().st_mtime_ns for d in (out / "runs").iterdir()}
+    # resume: an interrupted run is redone, finished ones are skipped
+    victim = sorted(first)[0]
+    s = json.loads((out / "runs" / victim / "summary.json").read_text())
+    s["interrupted"] = True
+    (out / "runs" / victim / "summary.json").write_text(json.dumps(s))
+    p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "3 already done" in p.stderr
+    again = {d.name: (d / "summary.json").stat().st_mtime_ns for d in (out / "runs").iterdir()}
+    assert again[victim] != first[victim]
+    assert all(again[k] == first[k] for k in first if k != victim)
+
+
+def test_scale_runs_for_1_and_2(tmp_path):
+    out = tmp_path / "scale"
+    p = subprocess.run([sys.executable, "-m", "swarm.cli", "scale", "configs/sim/random.yaml",
+                        "--vehicles", "1,2", "--set", "beams=300", "--out", str(out)],
+                       cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    rows = list(csv.DictReader(open(out / "scale.csv")))
+    assert [r["N"] for r in rows] == ["1", "2"]
+    assert (out / "scale.png").exists() and (out / "scale.md").exists()
+    assert float(rows[1]["plume_error"]) < 1
+
+
+def test_every_run_writes_a_recording_that_loads_back(tmp_path):
+    from rerun.chunk import RrdReader
+
+    _sim(tmp_path / "a", "beams=60")
+    store = RrdReader(tmp_path / "a" / "recording.rrd").store()
+    paths = set(store.schema().entity_paths())
+    for entity in ("/world/obstacles", "/plume/truth", "/plume/estimate", "/metrics/plume_error",
+                   "/vehicles/ugv0", "/vehicles/uav0", "/beams/all/0", "/paths/ugv0/0"):
+        assert entity in paths, (entity, sorted(paths))
+    timelines = {c for c in store.schema().column_names() if c in ("beam", "mission_time")}
+    assert timelines == {"beam", "mission_time"}
+
+
+def test_view_needs_a_recording(tmp_path, capsys):
+    assert main(["view", str(tmp_path)]) == 2
+    assert "no recording.rrd" in capsys.readouterr().err
