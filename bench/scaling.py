@@ -2,37 +2,23 @@
 
     python bench/scaling.py [--config configs/sim/random.yaml] [--n 1,2,4,8] [--seeds 1,2,3]
 
-For every N it runs the fast simulator (the same mission core as the runtime) with N fixed
-pairs and with a free swarm of N rovers and N drones, in M0-0/centred, and reports the
-median over seeds of the mission time to reach plume error 0.5, 0.37 and 0.3, and the
-scaling efficiency T(1) / (N T(N)) at 0.37.
+For every N: N fixed pairs, and a free swarm of N rovers and N drones, in M0-0/centred, on
+the fast simulator (the mission core the runtime drives). Prints the median over seeds of
+the mission time to reach plume error 0.5, 0.37 and 0.3, and the scaling efficiency
+T(1) / (N T(N)) at 0.37 (T(1) from 1 pair for both modes). ``swarm scale`` is the same
+experiment for one mode, with a plot.
 """
 
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from sim.fastsim import FastSim  # noqa: E402
-from swarm.build import build  # noqa: E402
-from swarm.config import load_sim_config  # noqa: E402
-
-
-def run(config: str, n: int, mode: str, seed: int, beams: int) -> dict:
-    cfg = load_sim_config(REPO / config, [f"beams={beams}", f"seed={seed}", f"swarm.mode={mode}",
-                                          f"swarm.ugvs={n}", f"swarm.uavs={n}",
-                                          "scenario.map=M0-0", "scenario.plume=centred"])
-    return FastSim(build(cfg)).run()
-
-
-def med(xs):
-    xs = [x for x in xs if x is not None]
-    return statistics.median(xs) if xs else None
+from swarm.study import scale  # noqa: E402
 
 
 def main() -> int:
@@ -44,20 +30,21 @@ def main() -> int:
     args = ap.parse_args()
     ns = [int(x) for x in args.n.split(",")]
     seeds = [int(x) for x in args.seeds.split(",")]
+    sets = [f"beams={args.beams}", "scenario.map=M0-0", "scenario.plume=centred"]
     print(f"{args.config}, M0-0/centred, {args.beams} beams max, seeds {seeds} (median), kinematic time model\n")
     print("| mode | N | to 0.5 | to 0.37 | to 0.3 | efficiency at 0.37 | final error |")
     print("|---|---|---|---|---|---|---|")
-    base = None
+    fmt = lambda x: "-" if x is None else f"{x / 3600:.2f} h"  # noqa: E731
+    t1 = None
     for mode in ("pairs", "free"):
-        for n in ns:
-            rs = [run(args.config, n, mode, s, args.beams) for s in seeds]
-            t = {k: med([r["time_to_error_s"][k] for r in rs]) for k in ("0.5", "0.37", "0.3")}
-            if mode == "pairs" and n == 1:
-                base = t["0.37"]
-            eff = "-" if base is None or t["0.37"] is None else f"{base / (n * t['0.37']):.2f}"
-            fmt = lambda x: "-" if x is None else f"{x / 3600:.2f} h"  # noqa: E731
-            print(f"| {mode} | {n} | {fmt(t['0.5'])} | {fmt(t['0.37'])} | {fmt(t['0.3'])} | {eff} | "
-                  f"{med([r['plume_error'] for r in rs]):.3f} |", flush=True)
+        table = scale(REPO / args.config, ns, mode, seeds, sets)
+        if t1 is None:
+            t1 = table[0]["to_0.37_s"]
+        for r in table:
+            t = r["to_0.37_s"]
+            eff = "-" if t is None or t1 is None else f"{t1 / (r['N'] * t):.2f}"
+            print(f"| {mode} | {r['N']} | {fmt(r['to_0.5_s'])} | {fmt(t)} | {fmt(r['to_0.3_s'])} | {eff} | "
+                  f"{r['plume_error']:.3f} |", flush=True)
     return 0
 
 

@@ -32,13 +32,28 @@ def _cmd_sim(args) -> int:
             summary = sim.run()
     run.save_estimate(setup.world, sim.mission.estimate, setup.truth)
     run.finish(summary)
-    print(f"run folder: {out}")
-    print(f"plume error: {summary['plume_error']:.4f} after {summary['beams']} beams; "
-          f"mission time {summary['mission_time_s']:.0f} s; wall {summary['wall_time_s']:.1f} s")
+    _print_summary(out, summary)
     if summary["interrupted"]:
         print("interrupted: the run folder holds the beams measured so far", file=sys.stderr)
         return 130
     return 0
+
+
+def _print_summary(out: Path, s: dict) -> None:
+    """The one-screen end of a run: where it is and what it reached."""
+    def t(x):
+        return "not reached" if x is None else f"{x:.0f} s ({x / 3600:.2f} h)"
+
+    print(f"run folder: {out}")
+    print(f"plume error: {s.get('plume_error', float('nan')):.4f} after {s.get('beams', 0)} beams; "
+          f"mission time {s.get('mission_time_s', 0):.0f} s; wall {s.get('wall_time_s', 0):.1f} s")
+    tte = s.get("time_to_error_s") or {}
+    if tte:
+        print("time to plume error " + "; ".join(f"{k}: {t(v)}" for k, v in tte.items()))
+    if "ugv_distance_m" in s:
+        extra = f"; battery swaps {s['battery_swaps']}" if "battery_swaps" in s else ""
+        print(f"distance: rovers {s['ugv_distance_m']:.0f} m, drones {s['uav_distance_m']:.0f} m{extra}; "
+              f"failed beams {s.get('failed_beams', 0)}")
 
 
 class _stop_on_sigint:
@@ -126,9 +141,7 @@ def _cmd_run(args) -> int:
     else:
         with _progress(cfg.beams, quiet=args.quiet) as on_progress:
             summary = asyncio.run(run_local(setup, out, speedup, on_progress, view=args.view))
-    print(f"run folder: {out}")
-    print(f"plume error: {summary.get('plume_error', float('nan')):.4f} after {summary.get('beams', 0)} beams; "
-          f"mission time {summary.get('mission_time_s', 0):.0f} s; wall {summary.get('wall_time_s', 0):.1f} s")
+    _print_summary(out, summary)
     if summary.get("interrupted"):
         print("interrupted: the run folder holds the beams measured so far", file=sys.stderr)
         return 130

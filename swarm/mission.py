@@ -34,6 +34,7 @@ from swarm.world import World
 MAX_CONSECUTIVE_FAILURES = 200
 MODES = ("pairs", "sections", "free")
 _SAME_POINT_M = 0.5
+_REPLANS = 3
 
 
 def _point(goal_m, kind: int) -> tuple:
@@ -267,18 +268,23 @@ class Mission:
         return out
 
     def _refill(self) -> None:
-        """Plan for every rover with nothing left to do (once each)."""
+        """Plan for every rover with nothing left to do.
+
+        A batch planned from an idle rover's position may go to vehicles that finish it
+        sooner; the idle rover then plans again, up to ``_REPLANS`` times, so that it does
+        not stand idle while beams remain."""
         for ugv_id in self.ugv_ids:
             v = self.vehicles[ugv_id]
-            if v.queue or v.active is not None or self._remaining() <= 0:
-                continue
-            planner = self.planners.get(ugv_id if self.mode == "sections" else None)
-            uav = self.vehicles[self.pair_of[ugv_id]] if self.mode != "free" else \
-                min((self.vehicles[u] for u in self.uav_ids), key=lambda a: a.plan_free_s)
-            batch = self._plan(planner, v.plan_pos_m, uav.plan_pos_m)
-            for beam in batch[:self._remaining()]:
-                self._assign(beam, ugv_id)
-            self._next_batch += 1
+            for _ in range(_REPLANS):
+                if v.queue or v.active is not None or self._remaining() <= 0:
+                    break
+                planner = self.planners.get(ugv_id if self.mode == "sections" else None)
+                uav = self.vehicles[self.pair_of[ugv_id]] if self.mode != "free" else \
+                    min((self.vehicles[u] for u in self.uav_ids), key=lambda a: a.plan_free_s)
+                batch = self._plan(planner, v.plan_pos_m, uav.plan_pos_m)
+                for beam in batch[:self._remaining()]:
+                    self._assign(beam, ugv_id)
+                self._next_batch += 1
 
     def _plan(self, planner, ugv_m, uav_m) -> list[PlannedBeam]:
         self.recon.solve()
