@@ -25,7 +25,6 @@ class _View:
 
     def __init__(self, vid: str, pos_m):
         self.id, self.pos_m, self.distance_m = vid, np.asarray(pos_m, float), 0.0
-        self.battery_swaps = 0
 
 
 class AllocatorAgent(Agent):

@@ -120,11 +120,11 @@ def _install_sigint(stop: asyncio.Event):
 
 
 async def run_local(setup: Setup, out_dir: Path, speedup: float | None = None, on_progress=None,
-                    conf=None, view: bool = False) -> dict:
+                    conf=None, view_url: str | None = None) -> dict:
     """Every agent in this process on one embedded session; returns the summary."""
     cfg = setup.cfg
     run = RunFolder(out_dir, dump(cfg))
-    run.record(setup.world, setup.truth, cfg.name, live=view)
+    run.record(setup.world, setup.truth, cfg.name, live_url=view_url)
     stop = asyncio.Event()
     _install_sigint(stop)
     session = open_session(conf or zenoh_config("peer"))

@@ -153,8 +153,7 @@ def cpu(pairs: int, window_s: float) -> dict:
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         summary = json.loads((out / "summary.json").read_text())
     used = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return {"cpu_pct": 100 * used / wall, "beams": summary["beams"], "wall_s": wall,
-            "rss_mib": after.ru_maxrss / 1024}
+    return {"cpu_pct": 100 * used / wall, "beams": summary["beams"], "wall_s": wall}
 
 
 def pct(xs, q):
@@ -190,14 +189,14 @@ def main() -> int:
                   f"{max(ts):.1f} ms |", flush=True)
         print()
     if "cpu" in only:
-        print(f"| `swarm run`, one process, speedup 20 | agents | CPU (median) | runs | beams in {args.window:.0f} s | peak RSS |")
-        print("|---|---|---|---|---|---|")
+        print(f"| `swarm run`, one process, speedup 20 | agents | CPU (median) | runs | beams in {args.window:.0f} s |")
+        print("|---|---|---|---|---|")
         for pairs in (1, 4, 16, 32):
             runs = [cpu(pairs, args.window) for _ in range(args.repeats)]
             c = [r["cpu_pct"] for r in runs]
             print(f"| {pairs} pairs | {1 + 3 * pairs} | {statistics.median(c):.0f} % of one core | "
-                  f"{', '.join(f'{x:.0f}' for x in c)} % | {statistics.median(r['beams'] for r in runs):.0f} | "
-                  f"{max(r['rss_mib'] for r in runs):.0f} MiB |", flush=True)
+                  f"{', '.join(f'{x:.0f}' for x in c)} % | {statistics.median(r['beams'] for r in runs):.0f} |",
+                  flush=True)
     return 0
 
 

@@ -31,7 +31,6 @@ class _Vehicle:
     pos_m: np.ndarray
     heading_rad: float = 0.0
     distance_m: float = 0.0
-    used: bool = False
     traj: Trajectory | None = None
     t0: float = 0.0
 
@@ -175,7 +174,6 @@ class FastSim:
             self._arrivals.pop(task.task_id, None)
             heapq.heappush(self._heap, _Event(now, next(self._seq), task.task_id, reached=False))
             return
-        v.used = True
         arr = self._arrivals.setdefault(task.task_id, {})
         arr[d.vehicle_id] = arrive
         if len(arr) == 2:

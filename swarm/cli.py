@@ -132,6 +132,13 @@ def _cmd_run(args) -> int:
     setup = build(cfg)
     out = Path(args.out) if args.out else default_run_dir(cfg.name)
     speedup = args.speedup or cfg.runtime.speedup
+    view_url = None
+    if args.view or args.view_url:
+        from swarm.recording import DEFAULT_VIEWER_URL, ensure_viewer
+
+        if args.processes:
+            raise InputError("--view: live view is for the one-process mode (drop --processes)")
+        view_url = ensure_viewer(args.view_url or DEFAULT_VIEWER_URL)
     n = 1 + len(setup.ugvs) * 2 + len(setup.uavs)
     where = f"{n} processes and a router" if args.processes else "one process on one embedded Zenoh session"
     print(f"swarm run: {len(setup.ugvs)} rovers, {len(setup.uavs)} drones ({cfg.swarm.mode}), "
@@ -140,7 +147,7 @@ def _cmd_run(args) -> int:
         summary = run_processes(setup, out, speedup)
     else:
         with _progress(cfg.beams, quiet=args.quiet) as on_progress:
-            summary = asyncio.run(run_local(setup, out, speedup, on_progress, view=args.view))
+            summary = asyncio.run(run_local(setup, out, speedup, on_progress, view_url=view_url))
     _print_summary(out, summary)
     if summary.get("interrupted"):
         print("interrupted: the run folder holds the beams measured so far", file=sys.stderr)
@@ -365,7 +372,10 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--out", metavar="DIR", help="run folder (default runs/<time>-<name>)")
     run.add_argument("--speedup", type=float, help="mission clock / real time (default runtime.speedup, 20)")
     run.add_argument("--processes", action="store_true", help="one OS process per agent, with a router")
-    run.add_argument("--view", action="store_true", help="stream live to a rerun viewer (spawned)")
+    run.add_argument("--view", action="store_true",
+                     help="stream live to the rerun viewer at 127.0.0.1:9876 (started if none runs)")
+    run.add_argument("--view-url", metavar="URL",
+                     help="stream live to this rerun viewer or server, e.g. rerun+http://127.0.0.1:9876/proxy")
     run.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     run.set_defaults(func=_cmd_run)
 

@@ -82,11 +82,6 @@ class Keys:
     def alive_all(self) -> str:
         return f"{self.root}/alive/**"
 
-    @staticmethod
-    def chunk(key: str, index: int) -> str:
-        """The ``index``-th '/'-separated chunk of a key (e.g. the sender id)."""
-        return str(key).split("/")[index]
-
 
 # -- field checks -------------------------------------------------------------------
 def _num(v, name, lo=-math.inf, hi=math.inf):

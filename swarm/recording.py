@@ -28,6 +28,49 @@ from swarm.world import World
 _LUT = None
 
 
+DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"
+
+
+def ensure_viewer(url: str = DEFAULT_VIEWER_URL) -> str:
+    """A viewer listening at ``url``: the one already running, or a native viewer started
+    here. Raises InputError (one line) when neither is possible."""
+    import shutil
+    import socket
+    import subprocess
+    import sys
+    import time
+    from urllib.parse import urlparse
+
+    from swarm.errors import InputError
+
+    u = urlparse(url.replace("rerun+", "", 1))
+    host, port = u.hostname or "127.0.0.1", u.port or 9876
+
+    def listening() -> bool:
+        with socket.socket() as s:
+            s.settimeout(0.3)
+            return s.connect_ex((host, port)) == 0
+
+    if listening():
+        return url
+    viewer = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+    if host not in ("127.0.0.1", "localhost") or not Path(viewer).exists():
+        raise InputError(f"--view: no rerun viewer at {url} and none can be started here")
+    proc = subprocess.Popen([viewer, "--port", str(port), "--bind", "127.0.0.1"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    for _ in range(50):
+        if listening():
+            return url
+        if proc.poll() is not None:
+            err = (proc.stderr.read() or b"").decode(errors="replace").strip().splitlines()
+            why = err[-1] if err else f"exit code {proc.returncode}"
+            raise InputError(f"--view: the rerun viewer did not start ({why}); start one with "
+                             f"`rerun` on a machine with a display, or `rerun --serve-web`, "
+                             f"and pass its URL to --view-url")
+        time.sleep(0.1)
+    raise InputError(f"--view: the rerun viewer did not come up at {url} within 5 s")
+
+
 def _colours(values: np.ndarray, vmax: float) -> np.ndarray:
     """Viridis RGB (uint8) for values in 0 .. vmax."""
     global _LUT
@@ -50,19 +93,20 @@ class Recorder:
     truth : (n_state,) float or None
     estimate_every : int
         Beams between estimate (and all-beams) updates.
-    live : bool
-        Also stream to a rerun viewer (``swarm run --view``), spawned on this machine.
+    live_url : str or None
+        Also stream to the rerun viewer (or gRPC server) at this URL (``swarm run --view``).
     """
 
     def __init__(self, path: Path, world: World, truth: np.ndarray | None, name: str = "plume-swarm",
-                 estimate_every: int = 50, live: bool = False):
+                 estimate_every: int = 50, live_url: str | None = None):
         import rerun as rr
 
         self.rr, self.world = rr, world
         self.rec = rr.RecordingStream("plume-swarm", recording_id=name)
-        if live:
-            self.rec.spawn(connect=True)
-        self.rec.save(str(path))
+        if live_url:
+            self.rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(live_url))
+        else:
+            self.rec.save(str(path))
         self.every = estimate_every
         self.vmax = float(truth.max()) if truth is not None and truth.size else 1.0
         self._lines: list[np.ndarray] = []

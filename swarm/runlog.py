@@ -75,11 +75,11 @@ class RunFolder:
 
     recorder = None
 
-    def record(self, world, truth, name: str, live: bool = False) -> None:
-        """Also write ``recording.rrd`` (rerun) as the run goes."""
+    def record(self, world, truth, name: str, live_url: str | None = None) -> None:
+        """Also write ``recording.rrd`` (rerun) as the run goes (and stream to ``live_url``)."""
         from swarm.recording import Recorder
 
-        self.recorder = Recorder(self.path / "recording.rrd", world, truth, name, live=live)
+        self.recorder = Recorder(self.path / "recording.rrd", world, truth, name, live_url=live_url)
 
     @staticmethod
     def prepare(path: Path, config_yaml: str) -> None:

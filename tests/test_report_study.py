@@ -95,3 +95,35 @@ def test_every_run_writes_a_recording_that_loads_back(tmp_path):
 def test_view_needs_a_recording(tmp_path, capsys):
     assert main(["view", str(tmp_path)]) == 2
     assert "no recording.rrd" in capsys.readouterr().err
+
+
+def test_run_streams_live_to_a_rerun_server(tmp_path):
+    """swarm run --view-url: a headless rerun gRPC server on loopback takes the live stream;
+    the run folder still gets its recording.rrd."""
+    import socket
+    import time
+
+    from agents.launch import free_port
+
+    port = free_port()
+    viewer = Path(sys.executable).parent / "rerun"
+    server = subprocess.Popen([str(viewer), "--serve-grpc", "--port", str(port), "--bind", "127.0.0.1"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 30
+        while time.time() < deadline:
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            time.sleep(0.1)
+        out = tmp_path / "run"
+        p = subprocess.run([sys.executable, "-m", "swarm.cli", "run", "configs/missions/pair.yaml",
+                            "--set", "beams=10", "--speedup", "100", "-q", "--out", str(out),
+                            "--view-url", f"rerun+http://127.0.0.1:{port}/proxy"],
+                           cwd=REPO, capture_output=True, text=True, timeout=120)
+        assert p.returncode == 0, p.stderr
+        assert (out / "recording.rrd").stat().st_size > 1000
+        assert json.loads((out / "summary.json").read_text())["beams"] == 10
+    finally:
+        server.terminate()
+        server.wait(10)
