@@ -20,3 +20,16 @@ def busy_world():
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+def interrupt_when(proc, ready, timeout_s: float = 60.0):
+    """Send Ctrl-C (SIGINT) to ``proc`` once ``ready()`` holds; returns (returncode, stderr)."""
+    import signal
+    import time
+
+    deadline = time.time() + timeout_s
+    while time.time() < deadline and not ready():
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    return proc.returncode, stderr

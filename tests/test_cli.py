@@ -13,6 +13,7 @@ from PIL import Image
 from swarm.cli import main
 from swarm.config import MAPS, PLUMES, SCENARIO_DIR
 from swarm.runlog import BEAM_COLUMNS
+from tests.conftest import interrupt_when
 
 REPO = Path(__file__).resolve().parents[1]
 SIM_CONFIGS = ["random", "hourglass_9_4_4", "cross_9_4_4", "inverted_pyramid_9_8_8",
@@ -111,14 +112,9 @@ def test_ctrl_c_leaves_a_complete_run_folder(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "swarm.cli", "sim", "configs/sim/random.yaml",
                              "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 60
-    while time.time() < deadline:  # wait until it is measuring
-        if (out / "messages.log").exists() and "beam 600/6000" in (out / "messages.log").read_text():
-            break
-        time.sleep(0.1)
-    proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 130, stderr
+    log = out / "messages.log"
+    code, stderr = interrupt_when(proc, lambda: log.exists() and "beam 600/6000" in log.read_text())
+    assert code == 130, stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True and 600 <= summary["beams"] < 6000
     rows = list(csv.DictReader(open(out / "beams.csv")))

@@ -21,6 +21,7 @@ from swarm import protocol
 from swarm.build import build
 from swarm.bus import Bus, open_session, zenoh_config
 from swarm.config import load_sim_config
+from tests.conftest import interrupt_when
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -221,14 +222,9 @@ def test_ctrl_c_stops_swarm_run_cleanly(tmp_path, extra):
     proc = subprocess.Popen([sys.executable, "-m", "swarm.cli", "run", "configs/missions/pair.yaml",
                              "--speedup", "20", "--out", str(out), *extra], cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 60
-    while time.time() < deadline:
-        if (out / "beams.csv").exists() and len((out / "beams.csv").read_text().splitlines()) > 4:
-            break
-        time.sleep(0.1)
-    proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 130, stderr
+    csv_path = out / "beams.csv"
+    code, stderr = interrupt_when(proc, lambda: csv_path.exists() and len(csv_path.read_text().splitlines()) > 4)
+    assert code == 130, stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True and 3 <= summary["beams"] < 200
     assert len(rows_of(out)) == summary["beams"]
