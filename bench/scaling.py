@@ -27,11 +27,14 @@ def main() -> int:
     ap.add_argument("--n", default="1,2,4,8")
     ap.add_argument("--seeds", default="1,2,3")
     ap.add_argument("--beams", type=int, default=3500)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="extra config overrides")
     args = ap.parse_args()
     ns = [int(x) for x in args.n.split(",")]
     seeds = [int(x) for x in args.seeds.split(",")]
-    sets = [f"beams={args.beams}", "scenario.map=M0-0", "scenario.plume=centred"]
-    print(f"{args.config}, M0-0/centred, {args.beams} beams max, seeds {seeds} (median), kinematic time model\n")
+    sets = [f"beams={args.beams}", "scenario.map=M0-0", "scenario.plume=centred", *args.set]
+    extra = f", {' '.join(args.set)}" if args.set else ""
+    print(f"{args.config}{extra}, M0-0/centred, {args.beams} beams max, seeds {seeds} (median), "
+          f"kinematic time model\n")
     print("| mode | N | to 0.5 | to 0.37 | to 0.3 | efficiency at 0.37 | final error |")
     print("|---|---|---|---|---|---|---|")
     fmt = lambda x: "-" if x is None else f"{x / 3600:.2f} h"  # noqa: E731
