@@ -320,6 +320,34 @@ def _plot_scale(table, path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def _cmd_autopilot(args) -> int:
+    import asyncio
+
+    from sim.autopilot import Px4Emulator
+
+    if not 0 <= args.instance <= 900:
+        raise InputError(f"--instance {args.instance}: expected 0 .. 900 (ports 14580+i / 14540+i)")
+
+    async def main():
+        try:
+            emu = await Px4Emulator(args.instance, args.vehicle, args.failsafe).start()
+        except OSError as exc:
+            raise InputError(f"autopilot: cannot bind UDP 127.0.0.1:{14580 + args.instance} ({exc.strerror})") from None
+        print(f"emulated PX4 {args.vehicle} {args.instance}: bound udp 127.0.0.1:{emu.local[1]}, "
+              f"sending to {emu.remote[1]} (connect with udpin:0.0.0.0:{emu.remote[1]}); Ctrl-C stops",
+              file=sys.stderr)
+        try:
+            await asyncio.Event().wait()
+        finally:
+            await emu.stop()
+
+    try:
+        asyncio.run(main())
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
 def _cmd_scenarios(args) -> int:
     from swarm.config import MAPS, PLUMES, SCENARIO_DIR
 
@@ -438,6 +466,16 @@ def parser() -> argparse.ArgumentParser:
     scl.add_argument("--out", metavar="DIR", help="output folder (default runs/scale-<config>-<mode>)")
     scl.add_argument("-q", "--quiet", action="store_true")
     scl.set_defaults(func=_cmd_scale)
+
+    apl = sub.add_parser("autopilot", help="run one emulated PX4 autopilot (MAVLink over UDP)",
+                         description="A MAVLink autopilot emulator that behaves on the wire as PX4 "
+                                     "does (simulation): binds UDP 14580+I on 127.0.0.1 and sends to "
+                                     "14540+I. See sim/autopilot.py for what it covers.")
+    apl.add_argument("--instance", type=int, default=0)
+    apl.add_argument("--vehicle", choices=("quad", "rover"), default="quad")
+    apl.add_argument("--failsafe", choices=("hold", "rtl"), default="hold",
+                     help="mode after the offboard stream is lost for 1 s")
+    apl.set_defaults(func=_cmd_autopilot)
 
     sc = sub.add_parser("scenarios", help="generate or list the thesis scenarios",
                         description="The 5 thesis maps x 5 plumes. 'generate' writes the maps "

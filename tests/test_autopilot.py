@@ -1,0 +1,131 @@
+"""The PX4 emulator on real UDP MAVLink (loopback), driven by a pymavlink client."""
+
+import asyncio
+import os
+import random
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from sim.autopilot import MAIN_AUTO, MAIN_OFFBOARD, SUB_LOITER, Px4Emulator, px4_mode_of  # noqa: E402
+
+
+class Gcs(asyncio.DatagramProtocol):
+    """A minimal companion: binds 14540+i as PX4's peer does, and keeps what it hears."""
+
+    def __init__(self, instance):
+        self.remote = ("127.0.0.1", 14580 + instance)
+        self.mav = mavlink.MAVLink(self, srcSystem=255, srcComponent=190)
+        self.heartbeats, self.acks, self.positions = [], [], []
+
+    def write(self, buf):
+        self.transport.sendto(buf, self.remote)
+
+    def connection_made(self, transport):
+        self.transport = transport
+
+    def datagram_received(self, data, addr):
+        for m in self.mav.parse_buffer(data) or []:
+            kind = m.get_type()
+            if kind == "HEARTBEAT":
+                self.heartbeats.append(m)
+            elif kind == "COMMAND_ACK":
+                self.acks.append(m)
+            elif kind == "LOCAL_POSITION_NED":
+                self.positions.append(m)
+
+    async def command(self, cmd, *params):
+        p = list(params) + [0.0] * (7 - len(params))
+        n = len(self.acks)
+        self.mav.send(self.mav.command_long_encode(1 + INSTANCE, 1, cmd, 0, *p))
+        for _ in range(100):
+            if len(self.acks) > n:
+                return self.acks[-1].result
+            await asyncio.sleep(0.02)
+        raise TimeoutError(f"no ACK for command {cmd}")
+
+    def setpoint(self, x, y, z):
+        self.mav.send(self.mav.set_position_target_local_ned_encode(0, 1 + INSTANCE, 1, mavlink.MAV_FRAME_LOCAL_NED,
+                                                                    3576, x, y, z, 0, 0, 0, 0, 0, 0, 0, 0))
+
+    def mode(self):
+        return px4_mode_of(self.heartbeats[-1].custom_mode)
+
+    def armed(self):
+        return bool(self.heartbeats[-1].base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+INSTANCE = random.randint(20, 80)
+
+
+@pytest.fixture
+async def pair():
+    emu = await Px4Emulator(INSTANCE, auto_disarm_s=1.5).start()
+    loop = asyncio.get_running_loop()
+    _, gcs = await loop.create_datagram_endpoint(lambda: Gcs(INSTANCE), local_addr=("127.0.0.1", 14540 + INSTANCE))
+    for _ in range(100):
+        if gcs.heartbeats:
+            break
+        await asyncio.sleep(0.05)
+    yield emu, gcs
+    gcs.transport.close()
+    await emu.stop()
+
+
+async def wait_for(pred, timeout_s=10.0):
+    for _ in range(int(timeout_s / 0.05)):
+        if pred():
+            return True
+        await asyncio.sleep(0.05)
+    return False
+
+
+async def test_boots_in_hold_as_px4(pair):
+    emu, gcs = pair
+    hb = gcs.heartbeats[-1]
+    assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4 and hb.type == mavlink.MAV_TYPE_QUADROTOR
+    assert gcs.mode() == (MAIN_AUTO, SUB_LOITER) and not gcs.armed()
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+
+
+async def test_offboard_needs_a_setpoint_stream_first(pair):
+    emu, gcs = pair
+    r = await gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 1, MAIN_OFFBOARD)
+    assert r == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    for _ in range(10):  # 0.5 s at 20 Hz
+        gcs.setpoint(0, 0, -3)
+        await asyncio.sleep(0.05)
+    assert await gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 1, MAIN_OFFBOARD) == mavlink.MAV_RESULT_ACCEPTED
+    assert await wait_for(lambda: gcs.mode() == (MAIN_OFFBOARD, 0), 3)
+
+
+async def test_auto_disarm_without_take_off(pair):
+    emu, gcs = pair
+    assert await gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    assert await wait_for(gcs.armed, 3)
+    assert await wait_for(lambda: not gcs.armed(), 5)  # auto_disarm_s = 1.5 here (PX4: 10 s)
+
+
+async def test_offboard_flight_then_failsafe_to_hold_when_the_stream_stops(pair):
+    emu, gcs = pair
+    assert await gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    streaming = True
+
+    async def stream():
+        while streaming:
+            gcs.setpoint(2.0, 1.0, -3.0)
+            await asyncio.sleep(0.05)
+
+    task = asyncio.create_task(stream())
+    await asyncio.sleep(0.3)
+    assert await gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 1, MAIN_OFFBOARD) == mavlink.MAV_RESULT_ACCEPTED
+    assert await wait_for(lambda: gcs.positions and abs(gcs.positions[-1].z + 3.0) < 0.2
+                          and abs(gcs.positions[-1].x - 2.0) < 0.2, 10)
+    streaming = False
+    await task
+    assert await wait_for(lambda: gcs.mode() == (MAIN_AUTO, SUB_LOITER), 4)
+    assert gcs.armed()  # holds in the air
+    assert await gcs.command(mavlink.MAV_CMD_NAV_LAND) == mavlink.MAV_RESULT_ACCEPTED
+    assert await wait_for(lambda: not gcs.armed() and gcs.positions[-1].z > -0.1, 15)
