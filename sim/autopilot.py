@@ -6,7 +6,7 @@ with PX4 custom modes (boots in AUTO.LOITER, "Hold"), arming and disarming with 
 TEMPORARILY_REJECTED without an offboard setpoint stream, OFFBOARD position control from
 SET_POSITION_TARGET_LOCAL_NED, failsafe to Hold or RTL when the stream is lost for
 ``offboard_loss_s``, take-off, land and return-to-launch, and LOCAL_POSITION_NED,
-SYS_STATUS, EXTENDED_SYS_STATE telemetry. Motion: a point mass with speed and
+GLOBAL_POSITION_INT, HOME_POSITION, SYS_STATUS, EXTENDED_SYS_STATE telemetry. Motion: a point mass with speed and
 acceleration limits, integrated at 50 Hz in real time. Frame: local NED (m) about home.
 
 Facts from PX4's source as DESIGN.md §6 records them: custom_mode = main << 16 | sub << 24;
@@ -28,6 +28,9 @@ SUB_TAKEOFF, SUB_LOITER, SUB_RTL, SUB_LAND = 2, 3, 5, 6
 POSITION_MASKS = (3576, 2552)
 """SET_POSITION_TARGET_LOCAL_NED type masks PX4 takes as position (+ yaw) setpoints."""
 TICK_S = 0.02
+HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M = 48.0833, 11.2833, 590.0
+"""Where the emulated home is on the globe (flat-earth around it), for GLOBAL_POSITION_INT."""
+_M_PER_DEG_LAT = 111_320.0
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
@@ -264,12 +267,22 @@ class Px4Emulator(asyncio.DatagramProtocol):
             if k % 30 == 0:  # 1 Hz
                 self.heartbeat()
                 sensors = (m.MAV_SYS_STATUS_SENSOR_3D_GYRO | m.MAV_SYS_STATUS_SENSOR_3D_ACCEL |
-                           m.MAV_SYS_STATUS_SENSOR_3D_MAG | m.MAV_SYS_STATUS_SENSOR_GPS)
+                           m.MAV_SYS_STATUS_SENSOR_3D_MAG | m.MAV_SYS_STATUS_SENSOR_GPS |
+                           m.MAV_SYS_STATUS_PREARM_CHECK)
                 self.mav.send(self.mav.sys_status_encode(sensors, sensors, sensors, 100, 16000, 500, 80,
                                                          0, 0, 0, 0, 0, 0))
+                self.mav.send(self.mav.home_position_encode(
+                    int(HOME_LAT_DEG * 1e7), int(HOME_LON_DEG * 1e7), int(HOME_ALT_M * 1000),
+                    0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0))
             if k % 6 == 0:  # 5 Hz
                 landed = m.MAV_LANDED_STATE_ON_GROUND if self.landed else m.MAV_LANDED_STATE_IN_AIR
                 self.mav.send(self.mav.extended_sys_state_encode(0, landed))
             self.mav.send(self.mav.local_position_ned_encode(t_ms, *self.pos, *self.vel))  # 30 Hz
+            lat = HOME_LAT_DEG + self.pos[0] / _M_PER_DEG_LAT
+            lon = HOME_LON_DEG + self.pos[1] / (_M_PER_DEG_LAT * math.cos(math.radians(HOME_LAT_DEG)))
+            hdg = int(math.degrees(self.yaw) % 360 * 100)
+            self.mav.send(self.mav.global_position_int_encode(
+                t_ms, int(lat * 1e7), int(lon * 1e7), int((HOME_ALT_M - self.pos[2]) * 1000),
+                int(-self.pos[2] * 1000), *(int(v * 100) for v in self.vel), hdg))
             k += 1
             await asyncio.sleep(1 / 30)
