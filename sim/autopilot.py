@@ -74,6 +74,8 @@ class Px4Emulator(asyncio.DatagramProtocol):
                  takeoff_alt_m: float = 2.5, rtl_alt_m: float = 5.0):
         if vehicle not in ("quad", "rover"):
             raise ValueError(f"vehicle {vehicle!r}, expected quad or rover")
+        if not 0 <= instance <= 254:
+            raise ValueError(f"instance {instance}: expected 0 .. 254 (system id 1 + instance is one byte)")
         self.instance, self.vehicle, self.failsafe = instance, vehicle, failsafe
         self.speed, self.accel = speed_mps, accel_mps2
         self.host = host

@@ -325,8 +325,8 @@ def _cmd_autopilot(args) -> int:
 
     from sim.autopilot import Px4Emulator
 
-    if not 0 <= args.instance <= 900:
-        raise InputError(f"--instance {args.instance}: expected 0 .. 900 (ports 14580+i / 14540+i)")
+    if not 0 <= args.instance <= 254:
+        raise InputError(f"--instance {args.instance}: expected 0 .. 254 (system id 1+i, ports 14580+i / 14540+i)")
 
     async def main():
         try:

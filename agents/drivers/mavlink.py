@@ -1,0 +1,260 @@
+"""The MAVLink driver: PX4 (OFFBOARD) or ArduPilot (GUIDED) over UDP, asyncio, pymavlink.
+
+Frames: the mission frame is ENU about the map's south-west corner; the autopilot's local
+frame is NED about its home. ``home_enu_m`` (the vehicle's launch point in the mission frame,
+ground level) converts at this edge only: north = y - y0, east = x - x0, down = -(z - z0).
+
+PX4 (DESIGN.md §6): the companion sends its own HEARTBEAT at 1 Hz; a position setpoint
+stream (SET_POSITION_TARGET_LOCAL_NED, frame LOCAL_NED, type mask 3576) runs at
+``stream_hz`` (>= 10) from before the switch to OFFBOARD (DO_SET_MODE, param1 = 1,
+param2 = 6) until the driver closes; a mode change counts only once HEARTBEAT shows it, and
+a refused switch is retried with exponential backoff. Every command has a timeout and fails
+with :class:`MavlinkError` naming the command and the result.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import time
+from typing import AsyncIterator
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from agents.drivers.base import DriverError  # noqa: E402
+from sim.autopilot import MAIN_AUTO, MAIN_OFFBOARD, SUB_LAND, px4_custom_mode, px4_mode_of  # noqa: E402
+from swarm.world import PoseEnu  # noqa: E402
+
+ARDUPILOT_GUIDED = {"quad": 4, "rover": 15}
+
+
+class MavlinkError(DriverError):
+    """A MAVLink command failed or timed out."""
+
+
+class MavlinkDriver(asyncio.DatagramProtocol):
+    """One vehicle over UDP: listens on ``listen_port`` (PX4 SITL: 14540+i), answers the peer.
+
+    Parameters
+    ----------
+    listen_port : int
+    home_enu_m : (x, y, z)
+        The vehicle's launch point in the mission frame (ground), metres.
+    hover_m : float
+        Drone: take-off height above home (the mission's lowest layer).
+    ground : bool
+        Rover flavour (no take-off; z fixed at the ground).
+    flight_time_s : float
+        Full battery in seconds, to turn the reported percentage into seconds.
+    """
+
+    def __init__(self, listen_port: int, home_enu_m, hover_m: float = 1.5, ground: bool = False,
+                 host: str = "127.0.0.1", stream_hz: float = 20.0, timeout_s: float = 5.0,
+                 flight_time_s: float = 1080.0):
+        self.port, self.host = listen_port, host
+        self.home_m = tuple(float(c) for c in home_enu_m)
+        self.hover_m, self.ground = hover_m, ground
+        self.stream_hz, self.timeout_s = stream_hz, timeout_s
+        self.flight_time_s = flight_time_s
+        self.mav = mavlink.MAVLink(self, srcSystem=245, srcComponent=191)
+        self.transport = None
+        self.peer = None
+        self.target_system, self.target_component = 1, 1
+        self.autopilot = None
+        self.heartbeat = None
+        self.ned = None  # (x, y, z) of the latest LOCAL_POSITION_NED
+        self.battery_pct = None
+        self.setpoint = None  # NED
+        self.yaw = 0.0
+        self.stream_sent = 0
+        self._acks: dict[int, asyncio.Future] = {}
+        self._tasks: list[asyncio.Task] = []
+        self._heard = asyncio.Event()
+        self._odometer = 0.0
+        self._last = None
+        self.airborne = False
+
+    # -- transport --------------------------------------------------------------------
+    def write(self, buf: bytes) -> None:
+        if self.transport is not None and self.peer is not None:
+            self.transport.sendto(buf, self.peer)
+
+    def connection_made(self, transport) -> None:
+        self.transport = transport
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        self.peer = addr
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except mavlink.MAVError:
+            return
+        for m in msgs:
+            kind = m.get_type()
+            if kind == "HEARTBEAT" and m.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
+                self.heartbeat = m
+                self.target_system, self.target_component = m.get_srcSystem(), m.get_srcComponent()
+                self.autopilot = "px4" if m.autopilot == mavlink.MAV_AUTOPILOT_PX4 else "ardupilot"
+                self.vehicle = "rover" if m.type == mavlink.MAV_TYPE_GROUND_ROVER else "quad"
+                self._heard.set()
+            elif kind == "LOCAL_POSITION_NED":
+                p = (m.x, m.y, m.z)
+                if self._last is not None:
+                    self._odometer += math.dist(p, self._last)
+                self._last = self.ned = p
+            elif kind == "SYS_STATUS" and m.battery_remaining >= 0:
+                self.battery_pct = m.battery_remaining
+            elif kind == "COMMAND_ACK":
+                fut = self._acks.pop(m.command, None)
+                if fut is not None and not fut.done():
+                    fut.set_result(m.result)
+
+    # -- frames -----------------------------------------------------------------------
+    def to_ned(self, pos_m) -> tuple[float, float, float]:
+        x0, y0, z0 = self.home_m
+        return (pos_m[1] - y0, pos_m[0] - x0, 0.0 if self.ground else -(pos_m[2] - z0))
+
+    def to_enu(self, ned) -> tuple[float, float, float]:
+        x0, y0, z0 = self.home_m
+        return (ned[1] + x0, ned[0] + y0, -ned[2] + z0)
+
+    # -- interface --------------------------------------------------------------------
+    async def connect(self) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            await loop.create_datagram_endpoint(lambda: self, local_addr=(self.host, self.port))
+        except OSError as exc:
+            raise MavlinkError(f"connect: cannot listen on udp {self.host}:{self.port} ({exc.strerror})") from None
+        self._tasks.append(asyncio.create_task(self._heartbeats()))
+        try:
+            await asyncio.wait_for(self._heard.wait(), self.timeout_s)
+        except asyncio.TimeoutError:
+            raise MavlinkError(f"connect: no autopilot HEARTBEAT on udp {self.host}:{self.port} within "
+                               f"{self.timeout_s:.0f} s") from None
+        for _ in range(int(self.timeout_s / 0.05)):  # a pose before anything else
+            if self.ned is not None:
+                break
+            await asyncio.sleep(0.05)
+        self.setpoint = self.ned
+        self._tasks.append(asyncio.create_task(self._stream()))
+
+    async def _heartbeats(self) -> None:
+        while True:
+            self.mav.send(self.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                                    mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE))
+            await asyncio.sleep(1.0)
+
+    async def _stream(self) -> None:
+        """The offboard setpoint stream, at stream_hz, from connect until close."""
+        period = 1.0 / self.stream_hz
+        next_t = time.monotonic()
+        while True:
+            if self.setpoint is not None:
+                x, y, z = self.setpoint
+                self.mav.send(self.mav.set_position_target_local_ned_encode(
+                    0, self.target_system, self.target_component, mavlink.MAV_FRAME_LOCAL_NED, 2552,
+                    x, y, z, 0, 0, 0, 0, 0, 0, self.yaw, 0))
+                self.stream_sent += 1
+            next_t += period
+            await asyncio.sleep(max(0.0, next_t - time.monotonic()))
+
+    async def command(self, cmd: int, *params: float) -> None:
+        """COMMAND_LONG and its ACK; raises MavlinkError unless ACCEPTED."""
+        p = list(params) + [0.0] * (7 - len(params))
+        fut = asyncio.get_running_loop().create_future()
+        self._acks[cmd] = fut
+        self.mav.send(self.mav.command_long_encode(self.target_system, self.target_component, cmd, 0, *p))
+        try:
+            result = await asyncio.wait_for(fut, self.timeout_s)
+        except asyncio.TimeoutError:
+            raise MavlinkError(f"command {cmd}: no COMMAND_ACK within {self.timeout_s:.0f} s") from None
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            raise MavlinkError(f"command {cmd}: refused with MAV_RESULT {result}")
+
+    async def _until(self, pred, what: str, timeout_s: float) -> None:
+        for _ in range(int(timeout_s / 0.05)):
+            if pred():
+                return
+            await asyncio.sleep(0.05)
+        raise MavlinkError(f"{what}: not confirmed within {timeout_s:.0f} s")
+
+    def _armed(self) -> bool:
+        return bool(self.heartbeat and self.heartbeat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    async def set_mode_offboard(self, retries: int = 4) -> None:
+        """OFFBOARD (PX4) or GUIDED (ArduPilot), retried with backoff, confirmed by HEARTBEAT."""
+        if self.autopilot == "px4":
+            args, want = (1, MAIN_OFFBOARD), px4_custom_mode(MAIN_OFFBOARD)
+        else:
+            mode = ARDUPILOT_GUIDED[self.vehicle]
+            args, want = (1, mode), mode
+        delay = 0.2
+        for attempt in range(retries + 1):
+            try:
+                await self.command(mavlink.MAV_CMD_DO_SET_MODE, *args)
+                await self._until(lambda: self.heartbeat.custom_mode == want, "mode switch", 3.0)
+                return
+            except MavlinkError:
+                if attempt == retries:
+                    raise
+                await asyncio.sleep(delay)
+                delay *= 2
+
+    async def arm_takeoff(self) -> None:
+        if not self._armed():
+            await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            await self._until(self._armed, "arm", 3.0)
+        self.setpoint = self.ned if self.ground else (self.ned[0], self.ned[1], -self.hover_m)
+        await self.set_mode_offboard()
+        if not self.ground:
+            await self._until(lambda: abs(self.ned[2] + self.hover_m) < 0.3, "take-off", 60.0)
+            self.airborne = True
+
+    async def go_to(self, pos_m, face_m=None, tolerance_m: float = 1.0) -> None:
+        target = self.to_ned(pos_m)
+        if face_m is not None:
+            here = self.to_enu(self.ned)
+            dx, dy = face_m[0] - pos_m[0], face_m[1] - pos_m[1]
+            if math.hypot(dx, dy) > 1e-6:
+                enu_yaw = math.atan2(dy, dx)
+                self.yaw = math.pi / 2 - enu_yaw  # ENU heading -> NED yaw
+            del here
+        self.setpoint = target
+        await self._until(lambda: math.dist(self.ned, target) <= max(tolerance_m, 0.05), "go_to", 600.0)
+
+    def pose(self) -> PoseEnu:
+        x, y, z = self.to_enu(self.ned)
+        return PoseEnu(x, y, z, math.pi / 2 - self.yaw)
+
+    async def poses(self, rate_hz: float) -> AsyncIterator[PoseEnu]:
+        while True:
+            yield self.pose()
+            await asyncio.sleep(1.0 / rate_hz)
+
+    def battery_s(self) -> float | None:
+        if self.ground or self.battery_pct is None:
+            return None
+        return self.flight_time_s * self.battery_pct / 100.0
+
+    def distance_m(self) -> float:
+        return self._odometer
+
+    async def return_home(self) -> None:
+        await self.go_to(self.home_m if self.ground else (self.home_m[0], self.home_m[1], self.home_m[2] + self.hover_m),
+                         tolerance_m=0.3)
+
+    async def land(self) -> None:
+        if self.ground:
+            return
+        await self.command(mavlink.MAV_CMD_NAV_LAND)
+        await self._until(lambda: not self._armed(), "land", 60.0)
+        self.airborne = False
+
+    async def close(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
+        if self.transport is not None:
+            self.transport.close()
+            self.transport = None
