@@ -40,6 +40,27 @@ def sensor_id(ugv_id: str) -> str:
     return f"tdlas_{ugv_id}"
 
 
+def autopilot_instance(setup: Setup, role: str, aid: str) -> int:
+    """MAVLink instance of a vehicle: drone j -> j, rover i -> number of drones + i."""
+    if role == "uav":
+        return list(setup.uavs).index(aid)
+    return len(setup.uavs) + list(setup.ugvs).index(aid)
+
+
+async def start_emulators(setup: Setup, speedup: float) -> list:
+    """One PX4 emulator per vehicle (sim/autopilot), for missions with driver mavlink."""
+    from sim.autopilot import Px4Emulator
+
+    emus = []
+    for role, ids in (("uav", setup.uavs), ("ugv", setup.ugvs)):
+        for aid in ids:
+            emus.append(await Px4Emulator(autopilot_instance(setup, role, aid), "quad" if role == "uav" else "rover",
+                                          speed_mps=(setup.cfg.uav if role == "uav" else setup.cfg.ugv).speed_mps,
+                                          accel_mps2=(setup.cfg.uav if role == "uav" else setup.cfg.ugv).accel_mps2,
+                                          speedup=speedup).start())
+    return emus
+
+
 def agent_list(setup: Setup) -> list[tuple[str, str]]:
     """Every (role, id) a mission needs."""
     out = [("allocator", "allocator")]
@@ -62,8 +83,16 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
         graph = setup.ugv_graph if ground else setup.uav_graph
         motion = Motion(setup.world, graph, cfg.time.model, v.speed_mps, v.accel_mps2,
                         v.turn_rate_dps if ground else v.yaw_rate_dps, ground=ground)
-        battery = None if ground else Battery(cfg.uav.flight_time_s, cfg.uav.reserve_s, cfg.uav.swap_s)
-        driver = SimDriver(motion, clock, homes[aid], battery)
+        if cfg.runtime.driver == "mavlink":
+            from agents.drivers.mavlink import MavlinkDriver
+
+            home = homes[aid]
+            driver = MavlinkDriver(14540 + autopilot_instance(setup, role, aid), (home[0], home[1], 0.0),
+                                   hover_m=float(home[2]), ground=ground,
+                                   flight_time_s=cfg.uav.flight_time_s or 1080.0)
+        else:
+            battery = None if ground else Battery(cfg.uav.flight_time_s, cfg.uav.reserve_s, cfg.uav.swap_s)
+            driver = SimDriver(motion, clock, homes[aid], battery)
         return VehicleAgent(role, aid, bus, keys, driver, motion, cfg, setup.world, clock, log_dir)
     if role == "sensor":
         ugvs = {sensor_id(u): u for u in setup.ugvs}
@@ -131,7 +160,10 @@ async def run_local(setup: Setup, out_dir: Path, speedup: float | None = None, o
     bus = Bus(session, asyncio.get_running_loop())
     keys = protocol.Keys(cfg.name)
     summary = None
+    emulators = []
     try:
+        if cfg.runtime.driver == "mavlink" and cfg.runtime.emulate:
+            emulators = await start_emulators(setup, speedup or cfg.runtime.speedup)
         agents = [make_agent(role, aid, setup, bus, keys, out_dir / "agents", run, on_progress, speedup)
                   for role, aid in agent_list(setup)]
         allocator = agents[0]
@@ -139,6 +171,8 @@ async def run_local(setup: Setup, out_dir: Path, speedup: float | None = None, o
         summary = await _supervise(agents, stop, allocator)
         return summary
     finally:
+        for emu in emulators:
+            await emu.stop()
         bus.close()
         session.close()
         if summary is None:

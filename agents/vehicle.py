@@ -12,7 +12,6 @@ import asyncio
 import numpy as np
 
 from agents.base import Agent, MissionClock
-from agents.drivers.base import DriverError
 from swarm import protocol
 from swarm.config import SimConfig
 from swarm.world import World
@@ -151,13 +150,20 @@ class VehicleAgent(Agent):
         try:
             if self.kind == "uav":
                 await self._battery_rule(goal)
-                await self.driver.arm_takeoff()
-                self.mode = "moving"
+            await self.driver.arm_takeoff()  # a rover arms (and enters offboard); a drone also climbs
+            self.mode = "moving"
+            if not self.driver.follows_paths:  # an autopilot flies straight: give it the path
+                here = self.driver.pose()
+                for wp in self.motion.path(np.array(here.pos_m), np.asarray(goal.pos_m))[1:-1]:
+                    wp = np.r_[wp, here.z_m] if len(wp) == 2 else wp
+                    await self.driver.go_to(tuple(wp), None, 0.5)
             await self.driver.go_to(goal.pos_m, goal.face_m, self.cfg.time.arrival_m)
-        except DriverError as exc:
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:  # DriverError, Unreachable, ...: the task fails, the agent goes on
             self.log.warning("task %d failed: %s", goal.task_id, exc)
             self.mode = "idle"
-            self._status(goal.task_id, "failed", str(exc))
+            self._status(goal.task_id, "failed", f"{type(exc).__name__}: {exc}"[:120])
             return
         self.mode = "arrived"
         self._status(goal.task_id, "arrived")

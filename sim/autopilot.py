@@ -66,12 +66,15 @@ class Px4Emulator(asyncio.DatagramProtocol):
         What offboard loss falls back to.
     speed_mps, accel_mps2 : float
         Horizontal and vertical limits of the point-mass model.
+    speedup : float
+        Vehicle motion runs this many times faster than real time (as PX4 SITL's speed
+        factor); the safety timers (auto-disarm, offboard loss) stay in real time.
     """
 
     def __init__(self, instance: int = 0, vehicle: str = "quad", failsafe: str = "hold",
                  speed_mps: float = 2.0, accel_mps2: float = 1.0, host: str = "127.0.0.1",
                  auto_disarm_s: float = 10.0, offboard_loss_s: float = 1.0,
-                 takeoff_alt_m: float = 2.5, rtl_alt_m: float = 5.0):
+                 takeoff_alt_m: float = 2.5, rtl_alt_m: float = 5.0, speedup: float = 1.0):
         if vehicle not in ("quad", "rover"):
             raise ValueError(f"vehicle {vehicle!r}, expected quad or rover")
         if not 0 <= instance <= 254:
@@ -83,6 +86,7 @@ class Px4Emulator(asyncio.DatagramProtocol):
         self.remote = (host, 14540 + instance)
         self.auto_disarm_s, self.offboard_loss_s = auto_disarm_s, offboard_loss_s
         self.takeoff_alt, self.rtl_alt = takeoff_alt_m, rtl_alt_m
+        self.speedup = speedup
         self.mav = mavlink.MAVLink(_Writer(self), srcSystem=1 + instance, srcComponent=1)
         self.transport = None
         self.t0 = time.monotonic()
@@ -232,7 +236,9 @@ class Px4Emulator(asyncio.DatagramProtocol):
             await asyncio.sleep(TICK_S)
             target = self._target()
             if target is not None:
-                self._step(target, TICK_S)
+                n = max(1, math.ceil(self.speedup))
+                for _ in range(n):  # sub-steps of at most TICK_S mission seconds
+                    self._step(target, TICK_S * self.speedup / n)
                 if not self.landed:
                     self.took_off = True
             if self.armed and self.landed and self.vehicle == "quad":

@@ -179,6 +179,11 @@ class RuntimeConfig(_Strict):
     """How long the allocator waits for every agent to come alive (wall clock)."""
     task_timeout_s: PosFloat = 600.0
     """Mission-clock seconds after which an unfinished task is given up."""
+    driver: Literal["simulated", "mavlink"] = "simulated"
+    """Vehicle drivers: the kinematic simulation, or MAVLink autopilots over UDP (drone j is
+    autopilot instance j, rover i instance uavs + i, listening on 14540 + instance)."""
+    emulate: bool = True
+    """With driver mavlink: `swarm run` starts one PX4 emulator (sim/autopilot) per vehicle."""
 
 
 class SimConfig(_Strict):

@@ -41,7 +41,9 @@ class MavlinkDriver(asyncio.DatagramProtocol):
     ----------
     listen_port : int
     home_enu_m : (x, y, z)
-        The vehicle's launch point in the mission frame (ground), metres.
+        The vehicle's launch point in the mission frame (ground), metres: the origin of its
+        local NED frame. ``home_m`` is then, as for the simulated driver, the hover point
+        ``hover_m`` above it for a drone.
     hover_m : float
         Drone: take-off height above home (the mission's lowest layer).
     ground : bool
@@ -54,8 +56,11 @@ class MavlinkDriver(asyncio.DatagramProtocol):
                  host: str = "127.0.0.1", stream_hz: float = 20.0, timeout_s: float = 5.0,
                  flight_time_s: float = 1080.0):
         self.port, self.host = listen_port, host
-        self.home_m = tuple(float(c) for c in home_enu_m)
+        self.origin_m = tuple(float(c) for c in home_enu_m)
         self.hover_m, self.ground = hover_m, ground
+        x0, y0, z0 = self.origin_m
+        # as for the simulated driver: a drone's home is the hover point above its pad
+        self.home_m = self.origin_m if ground else (x0, y0, z0 + hover_m)
         self.stream_hz, self.timeout_s = stream_hz, timeout_s
         self.flight_time_s = flight_time_s
         self.mav = mavlink.MAVLink(self, srcSystem=245, srcComponent=191)
@@ -112,11 +117,11 @@ class MavlinkDriver(asyncio.DatagramProtocol):
 
     # -- frames -----------------------------------------------------------------------
     def to_ned(self, pos_m) -> tuple[float, float, float]:
-        x0, y0, z0 = self.home_m
+        x0, y0, z0 = self.origin_m
         return (pos_m[1] - y0, pos_m[0] - x0, 0.0 if self.ground else -(pos_m[2] - z0))
 
     def to_enu(self, ned) -> tuple[float, float, float]:
-        x0, y0, z0 = self.home_m
+        x0, y0, z0 = self.origin_m
         return (ned[1] + x0, ned[0] + y0, -ned[2] + z0)
 
     # -- interface --------------------------------------------------------------------
@@ -202,6 +207,8 @@ class MavlinkDriver(asyncio.DatagramProtocol):
                 delay *= 2
 
     async def arm_takeoff(self) -> None:
+        if self._armed() and (self.ground or self.airborne):
+            return
         if not self._armed():
             await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             await self._until(self._armed, "arm", 3.0)
@@ -241,8 +248,7 @@ class MavlinkDriver(asyncio.DatagramProtocol):
         return self._odometer
 
     async def return_home(self) -> None:
-        await self.go_to(self.home_m if self.ground else (self.home_m[0], self.home_m[1], self.home_m[2] + self.hover_m),
-                         tolerance_m=0.3)
+        await self.go_to(self.home_m, tolerance_m=0.3)
 
     async def land(self) -> None:
         if self.ground:
@@ -250,6 +256,13 @@ class MavlinkDriver(asyncio.DatagramProtocol):
         await self.command(mavlink.MAV_CMD_NAV_LAND)
         await self._until(lambda: not self._armed(), "land", 60.0)
         self.airborne = False
+
+    follows_paths = False
+    """The autopilot flies straight to a setpoint: the agent feeds it the path's waypoints."""
+
+    async def swap_battery(self) -> None:
+        raise MavlinkError("swap_battery: a real battery swap needs the operator; land the vehicle "
+                           "and restart its agent")
 
     async def close(self) -> None:
         for t in self._tasks:

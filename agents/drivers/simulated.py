@@ -45,6 +45,9 @@ class SimDriver:
         self.airborne = False
         self._mark = 0.0
 
+    follows_paths = True
+    """go_to plans and follows its own A* path."""
+
     async def connect(self) -> None:
         return None
 
