@@ -4,6 +4,7 @@ import csv
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from PIL import Image
@@ -11,6 +12,44 @@ from PIL import Image
 from swarm.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def _stop_group(proc):
+    """Stop a process and all its descendants (the rerun wrapper starts the viewer binary
+    as a child in a process group of its own)."""
+    import os
+    import signal
+
+    def children(pid):
+        out = []
+        for d in os.listdir("/proc"):
+            if d.isdigit():
+                try:
+                    with open(f"/proc/{d}/stat") as f:
+                        if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
+                            out.append(int(d))
+                except (OSError, ValueError, IndexError):
+                    pass
+        return out
+
+    tree, todo = [], [proc.pid]
+    while todo:
+        pid = todo.pop()
+        tree.append(pid)
+        todo += children(pid)
+    for pid in reversed(tree):
+        try:
+            os.kill(pid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+    proc.wait(10)
+    for pid in tree[1:]:
+        for _ in range(50):
+            if not os.path.exists(f"/proc/{pid}"):
+                break
+            time.sleep(0.1)
+        else:
+            os.kill(pid, signal.SIGKILL)
 
 
 def _sim(out, *sets):
@@ -108,7 +147,7 @@ def test_run_streams_live_to_a_rerun_server(tmp_path):
     port = free_port()
     viewer = Path(sys.executable).parent / "rerun"
     server = subprocess.Popen([str(viewer), "--serve-grpc", "--port", str(port), "--bind", "127.0.0.1"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.time() + 30
         while time.time() < deadline:
@@ -125,5 +164,25 @@ def test_run_streams_live_to_a_rerun_server(tmp_path):
         assert (out / "recording.rrd").stat().st_size > 1000
         assert json.loads((out / "summary.json").read_text())["beams"] == 10
     finally:
-        server.terminate()
-        server.wait(10)
+        _stop_group(server)
+
+
+def test_view_web_serves_the_web_viewer_on_localhost(tmp_path):
+    import time
+    import urllib.request
+
+    _sim(tmp_path / "a", "beams=20")
+    proc = subprocess.Popen([sys.executable, "-m", "swarm.cli", "view", str(tmp_path / "a"), "--web"],
+                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        status = None
+        deadline = time.time() + 30
+        while time.time() < deadline and status is None:
+            try:
+                with urllib.request.urlopen("http://127.0.0.1:9090/", timeout=1) as r:
+                    status = r.status
+            except OSError:
+                time.sleep(0.3)
+        assert status == 200
+    finally:
+        _stop_group(proc)
