@@ -17,7 +17,6 @@ import argparse
 import asyncio
 import json
 import multiprocessing
-import os
 import resource
 import signal
 import statistics
@@ -85,8 +84,6 @@ def _child(endpoint: str, path: str) -> None:
 
 
 def latency_multi_process() -> list[float]:
-    import zenoh
-
     from agents.launch import free_port
     from swarm.bus import open_session, zenoh_config
 

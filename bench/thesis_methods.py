@@ -10,7 +10,6 @@ the random reference is the median of 3 seeds.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 from pathlib import Path
 

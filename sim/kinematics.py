@@ -16,7 +16,6 @@ Take-off and landing are vertical legs between the ground and the drone's lowest
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 

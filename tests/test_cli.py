@@ -105,9 +105,6 @@ def test_help_explains_the_commands():
 
 
 def test_ctrl_c_leaves_a_complete_run_folder(tmp_path):
-    import signal
-    import time
-
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "swarm.cli", "sim", "configs/sim/random.yaml",
                              "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE,

@@ -216,8 +216,6 @@ async def test_vehicle_refuses_goals_outside_its_geofence(tmp_path):
 
 @pytest.mark.parametrize("extra", [[], ["--processes"]], ids=["one-process", "processes"])
 def test_ctrl_c_stops_swarm_run_cleanly(tmp_path, extra):
-    import signal
-
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "swarm.cli", "run", "configs/missions/pair.yaml",
                              "--speedup", "20", "--out", str(out), *extra], cwd=REPO,

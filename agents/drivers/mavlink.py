@@ -24,7 +24,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from agents.drivers.base import DriverError  # noqa: E402
-from sim.autopilot import MAIN_AUTO, MAIN_OFFBOARD, SUB_LAND, px4_custom_mode, px4_mode_of  # noqa: E402
+from sim.autopilot import MAIN_OFFBOARD, px4_custom_mode  # noqa: E402
 from swarm.world import PoseEnu  # noqa: E402
 
 ARDUPILOT_GUIDED = {"quad": 4, "rover": 15}
@@ -221,12 +221,9 @@ class MavlinkDriver(asyncio.DatagramProtocol):
     async def go_to(self, pos_m, face_m=None, tolerance_m: float = 1.0) -> None:
         target = self.to_ned(pos_m)
         if face_m is not None:
-            here = self.to_enu(self.ned)
             dx, dy = face_m[0] - pos_m[0], face_m[1] - pos_m[1]
             if math.hypot(dx, dy) > 1e-6:
-                enu_yaw = math.atan2(dy, dx)
-                self.yaw = math.pi / 2 - enu_yaw  # ENU heading -> NED yaw
-            del here
+                self.yaw = math.pi / 2 - math.atan2(dy, dx)  # ENU heading -> NED yaw
         self.setpoint = target
         await self._until(lambda: math.dist(self.ned, target) <= max(tolerance_m, 0.05), "go_to", 600.0)
 
