@@ -36,10 +36,12 @@ class AllocatorAgent(Agent):
     expected : list of (role, id) that must be alive before the start
     truth : (n_state,) or None
         Ground truth, for the plume error column in simulated missions.
+    sensor_ugv : dict of sensor id -> rover id
+        A sensor that disappears takes its rover out of the mission with it.
     """
 
     def __init__(self, bus, keys, setup, mission, run, expected, clock: MissionClock, speedup: float,
-                 log_dir=None, on_progress=None):
+                 log_dir=None, on_progress=None, sensor_ugv: dict | None = None):
         super().__init__("allocator", "allocator", bus, keys, log_dir)
         self.setup, self.mission, self.run_folder = setup, mission, run
         self.expected, self.clock, self.speedup = expected, clock, speedup
@@ -53,6 +55,11 @@ class AllocatorAgent(Agent):
         self.time_to_error = {t: None for t in ERROR_THRESHOLDS}
         self.interrupted = False
         self.wall_s = 0.0
+        self.sensor_ugv = sensor_ugv or {}
+        self.vehicles_lost = 0
+        self._gone: set[str] = set()
+        """Vehicles out of the mission for a reason of their own (link, agent, sensor)."""
+        self._stall_logged = False
 
     async def wait_for_agents(self, stop: asyncio.Event) -> None:
         want = {self.keys.alive(role, aid) for role, aid in self.expected}
@@ -74,6 +81,8 @@ class AllocatorAgent(Agent):
         meas = self.subscribe(self.keys.measurement())
         status = [self.subscribe(self.keys.status(k)) for k in ("ugv", "uav")]
         states = [self.subscribe(self.keys.state(k), maxlen=8192) for k in ("ugv", "uav")]
+        alive = self.bus.liveliness(self.keys.alive_all())
+        self._entities.append(alive.subscriber)
         done = asyncio.Event()
         try:
             await self.wait_for_agents(stop)
@@ -85,6 +94,7 @@ class AllocatorAgent(Agent):
             loops = [asyncio.create_task(self._pump(meas, self._on_measurement, done))]
             loops += [asyncio.create_task(self._pump(s, self._on_status, done)) for s in status]
             loops += [asyncio.create_task(self._pump(s, self._on_state, done)) for s in states]
+            loops.append(asyncio.create_task(self._pump(alive, self._on_alive, done)))
             loops.append(asyncio.create_task(self._watchdog(done)))
             stopper = asyncio.create_task(stop.wait())
             finished = asyncio.create_task(done.wait())
@@ -105,9 +115,10 @@ class AllocatorAgent(Agent):
         return self.summary()
 
     async def _pump(self, inbox, handler, done: asyncio.Event) -> None:
+        """Feed ``handler(key, payload)`` (liveliness: ``handler(key, deleted)``)."""
         while not done.is_set():
-            for key, payload, _ in await inbox.batch():
-                handler(key, payload)
+            for key, payload, deleted in await inbox.batch():
+                handler(key, deleted if inbox.liveliness else payload)
                 if self.mission.done:
                     done.set()
                     return
@@ -125,6 +136,42 @@ class AllocatorAgent(Agent):
                     self._dispatch(self.mission.on_failed(task_id, now, "timeout"))
             if self.mission.done:
                 done.set()
+            elif self.mission.stalled and not self._stall_logged:
+                self._stall_logged = True
+                self.log.error("no rover-drone combination is available (lost: %s); waiting for "
+                               "vehicles to come back", ", ".join(sorted(self.mission.lost)))
+
+    # -- vehicles lost and back ---------------------------------------------------------
+    def _lose(self, vid: str, why: str) -> None:
+        if vid in self._gone:
+            return
+        self._gone.add(vid)
+        self.vehicles_lost += 1
+        now = self.clock.now_s()
+        void, new = self.mission.vehicle_lost(vid, now)
+        for task_id in void:
+            self._dispatched.pop(task_id, None)
+        self.log.warning("%s lost at t=%.1f s (%s): %d task(s) taken from it, %d reassigned so far",
+                         vid, now, why, len(void), self.mission.reassigned)
+        self._dispatch(new)
+
+    def _back(self, vid: str, why: str) -> None:
+        if vid not in self._gone:
+            return
+        self._gone.discard(vid)
+        self._stall_logged = False
+        self.log.info("%s back at t=%.1f s (%s)", vid, self.clock.now_s(), why)
+        self._dispatch(self.mission.vehicle_back(vid, self.views[vid].pos_m, self.clock.now_s()))
+
+    def _on_alive(self, key, deleted: bool) -> None:
+        role, aid = str(key).split("/")[-2:]
+        vid = self.sensor_ugv.get(aid) if role == "sensor" else aid if role in ("ugv", "uav") else None
+        if vid not in self.views:
+            return
+        if deleted:
+            self._lose(vid, f"{role} agent {aid} gone from the bus")
+        else:
+            self._back(vid, f"{role} agent {aid} alive again")
 
     # -- handlers ---------------------------------------------------------------------
     def _dispatch(self, dispatches: list[Dispatch]) -> None:
@@ -146,10 +193,17 @@ class AllocatorAgent(Agent):
         if msg and msg.id in self.views:
             v = self.views[msg.id]
             v.distance_m = max(v.distance_m, msg.distance_m)
+            v.pos_m = np.array(msg.pos_m)
 
     def _on_status(self, key, payload) -> None:
         msg = self.decode(protocol.Status, key, payload)
-        if msg and msg.event == "failed" and msg.task_id in self._dispatched:
+        if msg and msg.id in self.views and msg.event in ("unavailable", "available"):
+            self.views[msg.id].pos_m = np.array(msg.pos_m)
+            if msg.event == "unavailable":
+                self._lose(msg.id, msg.reason or "unavailable")
+            else:
+                self._back(msg.id, "available again")
+        elif msg and msg.event == "failed" and msg.task_id in self._dispatched:
             self.log.warning("task %d failed at %s: %s", msg.task_id, msg.id, msg.reason)
             self._dispatched.pop(msg.task_id, None)
             self._dispatch(self.mission.on_failed(msg.task_id, msg.time_s, msg.reason))
@@ -213,5 +267,6 @@ class AllocatorAgent(Agent):
             "wall_time_s": self.wall_s, "time_model": cfg.time.model,
             "runtime": "zenoh", "speedup": self.speedup,
             "messages_rejected": self.rejected,
+            "vehicles_lost": self.vehicles_lost, "tasks_reassigned": self.mission.reassigned,
             "interrupted": self.interrupted,
         }

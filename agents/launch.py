@@ -89,7 +89,8 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
             home = homes[aid]
             driver = MavlinkDriver(14540 + autopilot_instance(setup, role, aid), (home[0], home[1], 0.0),
                                    hover_m=float(home[2]), ground=ground,
-                                   flight_time_s=cfg.uav.flight_time_s or 1080.0)
+                                   flight_time_s=cfg.uav.flight_time_s or 1080.0,
+                                   link_timeout_s=cfg.runtime.link_timeout_s)
         else:
             battery = None if ground else Battery(cfg.uav.flight_time_s, cfg.uav.reserve_s, cfg.uav.swap_s)
             driver = SimDriver(motion, clock, homes[aid], battery)
@@ -107,7 +108,8 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
         plan_rng, _ = seeded_rngs(cfg.seed, 2)
         mission = make_mission(setup, plan_rng)
         return AllocatorAgent(bus, keys, setup, mission, run, [a for a in agent_list(setup) if a[0] != "allocator"],
-                              clock, speedup or cfg.runtime.speedup, log_dir, on_progress)
+                              clock, speedup or cfg.runtime.speedup, log_dir, on_progress,
+                              {sensor_id(u): u for u in setup.ugvs})
     raise InputError(f"agent role {role!r}, expected one of {', '.join(ROLES)}")
 
 

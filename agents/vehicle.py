@@ -78,6 +78,7 @@ class VehicleAgent(Agent):
             self.log.info("mission started; clock x%.1f", self.clock.speedup)
             loops = [asyncio.create_task(self._publish_state(stop)),
                      asyncio.create_task(self._goals(goals)),
+                     asyncio.create_task(self._watch_link()),
                      asyncio.create_task(self._until_stop(control, stop))]
             await stop.wait()
             for t in loops + ([self._move] if self._move else []):
@@ -129,6 +130,9 @@ class VehicleAgent(Agent):
                     latest = msg  # a newer goal replaces an older one
             if latest is None:
                 continue
+            if self.mode == "unavailable":
+                self._status(latest.task_id, "failed", "vehicle unavailable: autopilot link lost")
+                continue
             why = self.refuse(latest)
             if why:
                 self.goals_refused += 1
@@ -139,7 +143,28 @@ class VehicleAgent(Agent):
                 self._move.cancel()
             self._move = asyncio.create_task(self._go(latest))
 
-    def _status(self, task_id: int, event: str, reason: str = "") -> None:
+    async def _watch_link(self, period_s: float = 0.1) -> None:
+        """Report the vehicle unavailable while its driver's link is down, and back after.
+
+        While unavailable the agent commands nothing: a MAVLink autopilot falls back on its
+        own offboard-loss failsafe (hold or return), never on a stale goal."""
+        while True:
+            await asyncio.sleep(period_s)
+            if not self.driver.linked() and self.mode != "unavailable":
+                if self._move is not None:
+                    self._move.cancel()
+                    self._move = None
+                self.driver.hold()
+                self.log.warning("autopilot link lost (task %s): vehicle unavailable", self.task_id)
+                self.mode = "unavailable"
+                self._status(self.task_id, "unavailable", "autopilot link lost")
+                self.task_id = None
+            elif self.driver.linked() and self.mode == "unavailable":
+                self.log.info("autopilot link back: vehicle available")
+                self.mode = "idle"
+                self._status(None, "available")
+
+    def _status(self, task_id: int | None, event: str, reason: str = "") -> None:
         self.publish(self.keys.state(self.kind, self.id), self.state())
         self.publish(self.keys.status(self.kind, self.id),
                      protocol.Status(self.id, task_id, event, self.driver.pose().pos_m,

@@ -111,6 +111,8 @@ class Inbox:
         self._event = asyncio.Event()
         self.dropped = 0
         self.subscriber = None
+        self.liveliness = False
+        """Samples are liveliness tokens appearing (PUT) and disappearing (DELETE)."""
 
     def on_sample(self, sample) -> None:
         """Zenoh callback (Zenoh's thread)."""
@@ -169,6 +171,7 @@ class Bus:
     def liveliness(self, keyexpr: str, maxlen: int = 1024) -> Inbox:
         """Arrivals (PUT) and departures (DELETE) of liveliness tokens, with history."""
         inbox = Inbox(self.loop, maxlen)
+        inbox.liveliness = True
         inbox.subscriber = self.session.liveliness().declare_subscriber(keyexpr, inbox.on_sample,
                                                                         history=True)
         return inbox

@@ -184,6 +184,9 @@ class RuntimeConfig(_Strict):
     autopilot instance j, rover i instance uavs + i, listening on 14540 + instance)."""
     emulate: bool = True
     """With driver mavlink: `swarm run` starts one PX4 emulator (sim/autopilot) per vehicle."""
+    link_timeout_s: PosFloat = 3.0
+    """With driver mavlink: wall seconds without an autopilot HEARTBEAT after which the
+    vehicle is reported unavailable and its tasks are reassigned (MAVSDK's default is 3 s)."""
 
 
 class SimConfig(_Strict):

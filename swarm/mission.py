@@ -171,6 +171,9 @@ class Mission:
         self.now_s = 0.0
         self.failures = 0
         self._consecutive_failures = 0
+        self.lost: set[str] = set()
+        """Vehicles out of the mission (link or agent lost) until they are back."""
+        self.reassigned = 0
 
     # -- public -----------------------------------------------------------------------
     @property
@@ -222,6 +225,42 @@ class Mission:
         self._count_failure()
         self._refill()
         return self._dispatch_idle()
+
+    def vehicle_lost(self, vehicle_id: str, time_s: float) -> tuple[list[int], list[Dispatch]]:
+        """A vehicle dropped out (autopilot link or agent lost): its tasks go to the others.
+
+        Returns the ids of the tasks taken from it (void from now on; their beams are
+        re-assigned as new tasks where another rover-drone combination can take them) and
+        what the vehicles do next."""
+        self.now_s = max(self.now_s, time_s)
+        v = self.vehicles[vehicle_id]
+        if vehicle_id in self.lost:
+            return [], []
+        self.lost.add(vehicle_id)
+        void = ([v.active] if v.active is not None else []) + list(v.queue)
+        beams = [self._finish(task_id) for task_id in void]
+        for t in beams:
+            if self._assign(t.beam, t.task.ugv_id):
+                self.reassigned += 1
+        self._refill()
+        return void, self._dispatch_idle()
+
+    def vehicle_back(self, vehicle_id: str, pos_m, time_s: float) -> list[Dispatch]:
+        """A lost vehicle is available again at ``pos_m`` (m)."""
+        self.now_s = max(self.now_s, time_s)
+        if vehicle_id not in self.lost:
+            return []
+        self.lost.discard(vehicle_id)
+        v = self.vehicles[vehicle_id]
+        v.pos_m = np.asarray(pos_m, float)
+        v.plan_pos_m, v.plan_free_s = v.pos_m.copy(), self.now_s
+        self._refill()
+        return self._dispatch_idle()
+
+    @property
+    def stalled(self) -> bool:
+        """Beams remain but no rover-drone combination is available to measure them."""
+        return not self.done and not self._tasks and not self._combos()
 
     def task(self, task_id: int) -> BeamTask:
         return self._tasks[task_id].task
@@ -275,12 +314,12 @@ class Mission:
         not stand idle while beams remain."""
         for ugv_id in self.ugv_ids:
             v = self.vehicles[ugv_id]
+            partners = [a for g, a in self._combos() if g == ugv_id]
             for _ in range(_REPLANS):
-                if v.queue or v.active is not None or self._remaining() <= 0:
+                if not partners or v.queue or v.active is not None or self._remaining() <= 0:
                     break
                 planner = self.planners.get(ugv_id if self.mode == "sections" else None)
-                uav = self.vehicles[self.pair_of[ugv_id]] if self.mode != "free" else \
-                    min((self.vehicles[u] for u in self.uav_ids), key=lambda a: a.plan_free_s)
+                uav = min((self.vehicles[u] for u in partners), key=lambda a: a.plan_free_s)
                 batch = self._plan(planner, v.plan_pos_m, uav.plan_pos_m)
                 for beam in batch[:self._remaining()]:
                     self._assign(beam, ugv_id)
@@ -292,13 +331,18 @@ class Mission:
         state = PlanState(self.recon.x, self.recon.crossings + self._pending, ugv_m, uav_m, variance)
         return planner.plan(state, self.rng, self._remaining())
 
-    def _candidates(self, beam: PlannedBeam, planning_ugv: str) -> list[tuple[str, str]]:
-        if self.mode == "sections":
-            return [(planning_ugv, self.pair_of[planning_ugv])]
-        if self.mode == "pairs":
-            combos = list(self.pair_of.items())
-        else:
+    def _combos(self) -> list[tuple[str, str]]:
+        """(rover, drone) combinations that may measure, lost vehicles left out."""
+        if self.mode == "free":
             combos = [(g, a) for g in self.ugv_ids for a in self.uav_ids]
+        else:
+            combos = list(self.pair_of.items())
+        return [(g, a) for g, a in combos if g not in self.lost and a not in self.lost]
+
+    def _candidates(self, beam: PlannedBeam, planning_ugv: str) -> list[tuple[str, str]]:
+        combos = self._combos()
+        if self.mode == "sections":
+            return [c for c in combos if c[0] == planning_ugv]
         # a point already claimed by one vehicle stays with it (no two drones at one point)
         for goal, idx in ((beam.uav_m, 1), (beam.ugv_m, 0)):
             owner = self._claims.get(_point(goal, idx))
@@ -306,7 +350,8 @@ class Mission:
                 combos = [c for c in combos if c[idx] == owner[0]] or combos
         return combos
 
-    def _assign(self, beam: PlannedBeam, planning_ugv: str) -> None:
+    def _assign(self, beam: PlannedBeam, planning_ugv: str) -> bool:
+        """Queue ``beam`` for the combination that completes it first; False if none may."""
         best, best_key = None, (np.inf, np.inf)
         for g_id, a_id in self._candidates(beam, planning_ugv):
             g, a = self.vehicles[g_id], self.vehicles[a_id]
@@ -316,6 +361,8 @@ class Mission:
             key = (round(max(t_g, t_a) + self.dwell_s, 6), t_g + t_a)
             if key < best_key:
                 best, best_key = (g_id, a_id), key
+        if best is None:
+            return False
         g_id, a_id = best
         best_t = best_key[0]
         task = BeamTask(self._next_task, self._next_batch, g_id, a_id,
@@ -331,3 +378,4 @@ class Mission:
             v.queue.append(task.task_id)
             v.plan_free_s = best_t
             v.plan_pos_m = np.asarray(goal, float)
+        return True

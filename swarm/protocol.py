@@ -177,21 +177,23 @@ class Goal:
     CHECKS = {"task_id": _int, "pos_m": _vec3, "face_m": _opt(_vec3), "time_s": lambda v, n: _num(v, n, 0)}
 
 
-STATUS_EVENTS = ("arrived", "failed")
+STATUS_EVENTS = ("arrived", "failed", "unavailable", "available")
 
 
 @dataclass(frozen=True)
 class Status:
-    """A vehicle arrived at (within the arrival tolerance of) its goal, or gave it up."""
+    """A vehicle arrived at (within the arrival tolerance of) its goal, or gave it up; or it
+    became unavailable (autopilot link lost: it holds, its tasks go elsewhere) or available
+    again. ``task_id`` is None when no task is concerned."""
 
     id: str
-    task_id: int
+    task_id: int | None
     event: str
     pos_m: tuple[float, float, float]
     time_s: float
     reason: str
 
-    CHECKS = {"id": _vid, "task_id": _int, "event": lambda v, n: _str(v, n, STATUS_EVENTS),
+    CHECKS = {"id": _vid, "task_id": _opt(_int), "event": lambda v, n: _str(v, n, STATUS_EVENTS),
               "pos_m": _vec3, "time_s": lambda v, n: _num(v, n, 0), "reason": _str}
 
 

@@ -161,3 +161,70 @@ def test_two_drones_are_never_sent_to_the_same_point_at_once():
     mission._assign = check
     sim.run()
     assert seen and max(seen) == 1
+
+
+def _drive(mission, dispatches, lose=None, back=None):
+    """Measure every task whose two vehicles are both on it; ``lose``/``back``: {beam: vid}."""
+    from swarm.mission import Measurement
+
+    seen = list(dispatches)
+    t = 0.0
+    while not mission.done:
+        ready = [v.active for v in mission.vehicles.values() if v.active is not None and
+                 mission.vehicles[mission.task(v.active).ugv_id].active == v.active and
+                 mission.vehicles[mission.task(v.active).uav_id].active == v.active]
+        assert ready, "deadlock: no task has both its vehicles"
+        task = mission.task(ready[0])
+        t += 10.0
+        _, new = mission.on_measurement(Measurement(task.task_id, task.ugv_goal_m, task.uav_goal_m, 1.0, t))
+        seen += new
+        if lose and mission.measured in lose:
+            void, new = mission.vehicle_lost(lose.pop(mission.measured), t)
+            seen += new
+        if back and mission.measured in back:
+            vid = back.pop(mission.measured)
+            seen += mission.vehicle_back(vid, mission.vehicles[vid].pos_m, t)
+    return seen
+
+
+@pytest.mark.parametrize("mode", ["pairs", "free"])
+def test_a_lost_drone_gets_no_more_work_and_its_tasks_go_to_the_others(mode):
+    from swarm.build import make_mission
+
+    setup = build(load_sim_config(None, ["beams=60", "swarm.ugvs=2", "swarm.uavs=2", f"swarm.mode={mode}",
+                                         "strategy.kind=random"]))
+    mission = make_mission(setup, np.random.default_rng(0))
+    seen = mission.start()
+    queued = len(mission.vehicles["uav1"].queue) + (mission.vehicles["uav1"].active is not None)
+    void, new = mission.vehicle_lost("uav1", 0.0)
+    assert len(void) == queued > 0 and mission.reassigned > 0
+    assert mission.vehicle_lost("uav1", 0.0) == ([], [])  # idempotent
+    assert all(t not in mission._tasks for t in void)
+    after = _drive(mission, new)
+    assert mission.measured == 60
+    assert all(d.task.uav_id == "uav0" for d in after)
+    if mode == "free":  # both rovers keep working with the remaining drone
+        assert {d.task.ugv_id for d in after} == {"ugv0", "ugv1"}
+
+
+def test_a_vehicle_that_is_back_gets_work_again():
+    from swarm.build import make_mission
+
+    setup = build(load_sim_config(None, ["beams=80", "swarm.ugvs=2", "swarm.uavs=2", "swarm.mode=free",
+                                         "strategy.kind=random"]))
+    mission = make_mission(setup, np.random.default_rng(0))
+    seen = _drive(mission, mission.start(), lose={10: "uav0"}, back={30: "uav0"})
+    assert mission.measured == 80 and not mission.lost
+    late = [d for d in seen if d.task.task_id > max(d.task.task_id for d in seen) - 20]
+    assert any(d.task.uav_id == "uav0" for d in late)
+
+
+def test_losing_every_drone_stalls_the_mission_instead_of_spinning():
+    from swarm.build import make_mission
+
+    setup = build(load_sim_config(None, ["beams=20", "strategy.kind=random"]))
+    mission = make_mission(setup, np.random.default_rng(0))
+    mission.start()
+    void, new = mission.vehicle_lost("uav0", 0.0)
+    assert new == [] and mission.stalled and not mission.done
+    assert mission.vehicle_back("uav0", setup.uavs["uav0"], 1.0) and not mission.stalled

@@ -38,6 +38,12 @@ class Driver(Protocol):
     def distance_m(self) -> float:
         """Odometer."""
 
+    def linked(self) -> bool:
+        """Whether the vehicle is reachable now (a MAVLink driver: HEARTBEATs are arriving)."""
+
+    def hold(self) -> None:
+        """Stop and hold the current position (no further motion toward the last goal)."""
+
     async def return_home(self) -> None:
         """Go back to the launch point (a drone: the hover point above its pad)."""
 

@@ -50,11 +50,13 @@ class MavlinkDriver(asyncio.DatagramProtocol):
         Rover flavour (no take-off; z fixed at the ground).
     flight_time_s : float
         Full battery in seconds, to turn the reported percentage into seconds.
+    link_timeout_s : float
+        Without an autopilot HEARTBEAT for this long (wall s), :meth:`linked` is False.
     """
 
     def __init__(self, listen_port: int, home_enu_m, hover_m: float = 1.5, ground: bool = False,
                  host: str = "127.0.0.1", stream_hz: float = 20.0, timeout_s: float = 5.0,
-                 flight_time_s: float = 1080.0):
+                 flight_time_s: float = 1080.0, link_timeout_s: float = 3.0):
         self.port, self.host = listen_port, host
         self.origin_m = tuple(float(c) for c in home_enu_m)
         self.hover_m, self.ground = hover_m, ground
@@ -63,6 +65,8 @@ class MavlinkDriver(asyncio.DatagramProtocol):
         self.home_m = self.origin_m if ground else (x0, y0, z0 + hover_m)
         self.stream_hz, self.timeout_s = stream_hz, timeout_s
         self.flight_time_s = flight_time_s
+        self.link_timeout_s = link_timeout_s
+        self.heartbeat_at = -math.inf
         self.mav = mavlink.MAVLink(self, srcSystem=245, srcComponent=191)
         self.transport = None
         self.peer = None
@@ -98,7 +102,7 @@ class MavlinkDriver(asyncio.DatagramProtocol):
         for m in msgs:
             kind = m.get_type()
             if kind == "HEARTBEAT" and m.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
-                self.heartbeat = m
+                self.heartbeat, self.heartbeat_at = m, time.monotonic()
                 self.target_system, self.target_component = m.get_srcSystem(), m.get_srcComponent()
                 self.autopilot = "px4" if m.autopilot == mavlink.MAV_AUTOPILOT_PX4 else "ardupilot"
                 self.vehicle = "rover" if m.type == mavlink.MAV_TYPE_GROUND_ROVER else "quad"
@@ -187,34 +191,43 @@ class MavlinkDriver(asyncio.DatagramProtocol):
     def _armed(self) -> bool:
         return bool(self.heartbeat and self.heartbeat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
 
+    def _offboard(self) -> tuple[tuple, int]:
+        """DO_SET_MODE arguments and the HEARTBEAT custom_mode of OFFBOARD (PX4) / GUIDED."""
+        if self.autopilot == "px4":
+            return (1, MAIN_OFFBOARD), px4_custom_mode(MAIN_OFFBOARD)
+        mode = ARDUPILOT_GUIDED[self.vehicle]
+        return (1, mode), mode
+
     async def set_mode_offboard(self, retries: int = 4) -> None:
         """OFFBOARD (PX4) or GUIDED (ArduPilot), retried with backoff, confirmed by HEARTBEAT."""
-        if self.autopilot == "px4":
-            args, want = (1, MAIN_OFFBOARD), px4_custom_mode(MAIN_OFFBOARD)
-        else:
-            mode = ARDUPILOT_GUIDED[self.vehicle]
-            args, want = (1, mode), mode
+        args, want = self._offboard()
         delay = 0.2
         for attempt in range(retries + 1):
             try:
                 await self.command(mavlink.MAV_CMD_DO_SET_MODE, *args)
                 await self._until(lambda: self.heartbeat.custom_mode == want, "mode switch", 3.0)
                 return
-            except MavlinkError:
+            except MavlinkError as exc:
                 if attempt == retries:
-                    raise
+                    raise MavlinkError(f"mode switch to offboard refused {retries + 1} times: {exc}") from None
                 await asyncio.sleep(delay)
                 delay *= 2
 
     async def arm_takeoff(self) -> None:
-        if self._armed() and (self.ground or self.airborne):
+        """Arm, enter OFFBOARD (GUIDED) and, for a drone on the ground, climb to ``hover_m``.
+
+        Also brings a vehicle back under control after a failsafe (Hold, RTL, landed)."""
+        in_offboard = self.heartbeat is not None and self.heartbeat.custom_mode == self._offboard()[1]
+        if self._armed() and (self.ground or self.airborne) and in_offboard:
             return
         if not self._armed():
+            self.airborne = False
             await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             await self._until(self._armed, "arm", 3.0)
-        self.setpoint = self.ned if self.ground else (self.ned[0], self.ned[1], -self.hover_m)
+        climb = not self.ground and not self.airborne
+        self.setpoint = (self.ned[0], self.ned[1], -self.hover_m) if climb else self.ned
         await self.set_mode_offboard()
-        if not self.ground:
+        if climb:
             await self._until(lambda: abs(self.ned[2] + self.hover_m) < 0.3, "take-off", 60.0)
             self.airborne = True
 
@@ -243,6 +256,14 @@ class MavlinkDriver(asyncio.DatagramProtocol):
 
     def distance_m(self) -> float:
         return self._odometer
+
+    def linked(self) -> bool:
+        return time.monotonic() - self.heartbeat_at <= self.link_timeout_s
+
+    def hold(self) -> None:
+        """Hold at the latest known position (the setpoint stream goes on there)."""
+        if self.ned is not None:
+            self.setpoint = self.ned
 
     async def return_home(self) -> None:
         await self.go_to(self.home_m, tolerance_m=0.3)

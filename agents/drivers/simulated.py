@@ -51,6 +51,15 @@ class SimDriver:
     async def connect(self) -> None:
         return None
 
+    def linked(self) -> bool:
+        return True
+
+    def hold(self) -> None:
+        """Stop where it is (the simulation stops at once)."""
+        here = self.pose()
+        self._odometer = self.distance_m()
+        self._static, self._traj = (np.array(here.pos_m), here.yaw_rad), None
+
     def pose(self) -> PoseEnu:
         if self._traj is None:
             pos, yaw = self._static
