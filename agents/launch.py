@@ -48,16 +48,22 @@ def autopilot_instance(setup: Setup, role: str, aid: str) -> int:
 
 
 async def start_emulators(setup: Setup, speedup: float) -> list:
-    """One PX4 emulator per vehicle (sim/autopilot), for missions with driver mavlink."""
+    """One PX4 emulator per vehicle (sim/autopilot), for missions with driver mavlink: the
+    vehicles' speeds, rates and battery from the config, home at their start cells, and a
+    ground crew that swaps a landed drone's battery after ``uav.swap_s``."""
     from sim.autopilot import Px4Emulator
 
+    cfg = setup.cfg
     emus = []
-    for role, ids in (("uav", setup.uavs), ("ugv", setup.ugvs)):
-        for aid in ids:
-            emus.append(await Px4Emulator(autopilot_instance(setup, role, aid), "quad" if role == "uav" else "rover",
-                                          speed_mps=(setup.cfg.uav if role == "uav" else setup.cfg.ugv).speed_mps,
-                                          accel_mps2=(setup.cfg.uav if role == "uav" else setup.cfg.ugv).accel_mps2,
-                                          speedup=speedup).start())
+    for role, homes in (("uav", setup.uavs), ("ugv", setup.ugvs)):
+        for aid, home in homes.items():
+            v = cfg.uav if role == "uav" else cfg.ugv
+            emus.append(await Px4Emulator(
+                autopilot_instance(setup, role, aid), "quad" if role == "uav" else "rover",
+                speed_mps=v.speed_mps, accel_mps2=v.accel_mps2,
+                turn_rate_dps=cfg.uav.yaw_rate_dps if role == "uav" else cfg.ugv.turn_rate_dps,
+                speedup=speedup, home_enu_m=home[:2], flight_time_s=cfg.uav.flight_time_s,
+                swap_s=cfg.uav.swap_s).start())
     return emus
 
 

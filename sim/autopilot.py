@@ -6,8 +6,20 @@ with PX4 custom modes (boots in AUTO.LOITER, "Hold"), arming and disarming with 
 TEMPORARILY_REJECTED without an offboard setpoint stream, OFFBOARD position control from
 SET_POSITION_TARGET_LOCAL_NED, failsafe to Hold or RTL when the stream is lost for
 ``offboard_loss_s``, take-off, land and return-to-launch, and LOCAL_POSITION_NED,
-GLOBAL_POSITION_INT, HOME_POSITION, SYS_STATUS, EXTENDED_SYS_STATE telemetry. Motion: a point mass with speed and
-acceleration limits, integrated at 50 Hz in real time. Frame: local NED (m) about home.
+GLOBAL_POSITION_INT, HOME_POSITION, SYS_STATUS, BATTERY_STATUS, EXTENDED_SYS_STATE
+telemetry. Frame: local NED (m) about home.
+
+Motion and battery come from ``sim.kinematics``, as for the simulated driver: each new
+target (setpoint, take-off, land, RTL stage, hold point) starts a rest-to-rest
+:class:`~sim.kinematics.Trajectory` from where the vehicle is (trapezoidal speed profile;
+a rover first turns on the spot to face the target; a multicopter yaws to the setpoint's
+yaw while it flies), and a :class:`~sim.kinematics.Battery` drains while airborne. PX4's
+default battery failsafes act on it: RTL at 7 % (BAT_CRIT_THR), land at 5 %
+(BAT_EMERGEN_THR). Optionally a ground crew swaps the battery of a landed, disarmed drone
+after ``swap_s``.
+
+Fault injection, for tests and drills: ``reject_offboard`` refuses that many OFFBOARD
+switches (TEMPORARILY_REJECTED, as PX4 answers while a pre-flight check fails).
 
 Facts from PX4's source as DESIGN.md §6 records them: custom_mode = main << 16 | sub << 24;
 OFFBOARD main mode 6; AUTO main mode 4 with sub modes TAKEOFF 2, LOITER 3, RTL 5, LAND 6.
@@ -20,6 +32,8 @@ import math
 import os
 import time
 
+from sim.kinematics import Battery, Trajectory
+
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
@@ -31,6 +45,8 @@ TICK_S = 0.02
 HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M = 48.0833, 11.2833, 590.0
 """Where the emulated home is on the globe (flat-earth around it), for GLOBAL_POSITION_INT."""
 _M_PER_DEG_LAT = 111_320.0
+BAT_CRIT_PCT, BAT_EMERGEN_PCT = 7.0, 5.0
+"""PX4's default critical (RTL) and emergency (land) battery thresholds, percent."""
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
@@ -72,35 +88,47 @@ class Px4Emulator(asyncio.DatagramProtocol):
     """
 
     def __init__(self, instance: int = 0, vehicle: str = "quad", failsafe: str = "hold",
-                 speed_mps: float = 2.0, accel_mps2: float = 1.0, host: str = "127.0.0.1",
-                 auto_disarm_s: float = 10.0, offboard_loss_s: float = 1.0,
-                 takeoff_alt_m: float = 2.5, rtl_alt_m: float = 5.0, speedup: float = 1.0):
+                 speed_mps: float = 2.0, accel_mps2: float = 1.0, turn_rate_dps: float = 60.0,
+                 host: str = "127.0.0.1", auto_disarm_s: float = 10.0, offboard_loss_s: float = 1.0,
+                 takeoff_alt_m: float = 2.5, rtl_alt_m: float = 5.0, speedup: float = 1.0,
+                 home_enu_m=(0.0, 0.0), flight_time_s: float | None = 1080.0,
+                 swap_s: float | None = None, reject_offboard: int = 0):
         if vehicle not in ("quad", "rover"):
             raise ValueError(f"vehicle {vehicle!r}, expected quad or rover")
         if not 0 <= instance <= 254:
             raise ValueError(f"instance {instance}: expected 0 .. 254 (system id 1 + instance is one byte)")
         self.instance, self.vehicle, self.failsafe = instance, vehicle, failsafe
-        self.speed, self.accel = speed_mps, accel_mps2
+        self.speed, self.accel, self.turn_rate = speed_mps, accel_mps2, math.radians(turn_rate_dps)
         self.host = host
         self.local = (host, 14580 + instance)
         self.remote = (host, 14540 + instance)
         self.auto_disarm_s, self.offboard_loss_s = auto_disarm_s, offboard_loss_s
         self.takeoff_alt, self.rtl_alt = takeoff_alt_m, rtl_alt_m
         self.speedup = speedup
+        self.home_enu_m = (float(home_enu_m[0]), float(home_enu_m[1]))
+        self.battery = Battery(flight_time_s if vehicle == "quad" else None, 0.0, swap_s or 0.0)
+        self.swap_s = swap_s
+        self.reject_offboard = reject_offboard
         self.mav = mavlink.MAVLink(_Writer(self), srcSystem=1 + instance, srcComponent=1)
         self.transport = None
         self.t0 = time.monotonic()
+        self.sim_s = 0.0
+        """Vehicle time: advances ``speedup`` times faster than the wall clock."""
         self.mode = (MAIN_AUTO, SUB_LOITER)  # PX4 boots in Hold
         self.armed = False
         self.armed_at = 0.0
         self.took_off = False
         self.pos = [0.0, 0.0, 0.0]  # NED, m
         self.vel = [0.0, 0.0, 0.0]
-        self.yaw = 0.0
+        self.yaw = 0.0  # NED yaw: 0 = north, clockwise
         self.hold = [0.0, 0.0, 0.0]
         self.setpoint = None
         self.setpoint_at = -math.inf
         self.rtl_stage = 0
+        self._traj: Trajectory | None = None
+        self._traj_goal = None
+        self._traj_t0 = 0.0
+        self._landed_at = None
         self._tasks: list[asyncio.Task] = []
         self.commands: list[tuple[int, int]] = []
         """(command, result) of every COMMAND_LONG answered, for inspection."""
@@ -179,6 +207,9 @@ class Px4Emulator(asyncio.DatagramProtocol):
             main, sub = int(c.param2), int(c.param3)
             if main == MAIN_OFFBOARD and not self._stream_alive():
                 return m.MAV_RESULT_TEMPORARILY_REJECTED
+            if main == MAIN_OFFBOARD and self.reject_offboard > 0:
+                self.reject_offboard -= 1
+                return m.MAV_RESULT_TEMPORARILY_REJECTED
             if main not in (MAIN_AUTO, MAIN_OFFBOARD):
                 return m.MAV_RESULT_UNSUPPORTED
             self._set_mode(main, sub if main == MAIN_AUTO else 0)
@@ -231,34 +262,83 @@ class Px4Emulator(asyncio.DatagramProtocol):
             return [0.0, 0.0, 0.0]
         return list(self.hold)
 
+    @property
+    def battery_pct(self) -> float:
+        b = self.battery
+        return 100.0 if math.isinf(b.capacity_s) else max(0.0, 100.0 * b.remaining_s / b.capacity_s)
+
     async def _physics(self) -> None:
+        last = time.monotonic()
         while True:
             await asyncio.sleep(TICK_S)
-            target = self._target()
-            if target is not None:
-                n = max(1, math.ceil(self.speedup))
-                for _ in range(n):  # sub-steps of at most TICK_S mission seconds
-                    self._step(target, TICK_S * self.speedup / n)
-                if not self.landed:
-                    self.took_off = True
-            if self.armed and self.landed and self.vehicle == "quad":
-                if self.took_off and self.mode[1] in (SUB_LAND, SUB_RTL):
-                    self.armed = False  # PX4 disarms after landing
-                elif not self.took_off and self.now() - self.armed_at > self.auto_disarm_s:
-                    self.armed = False  # COM_DISARM_PRFLT: no take-off within 10 s
+            now = time.monotonic()  # the sleep overshoots: vehicle time follows the wall clock
+            self.tick(min(now - last, 1.0) * self.speedup)
+            last = now
 
-    def _step(self, target, dt) -> None:
-        for i in range(3):
-            err = target[i] - self.pos[i]
-            # speed that can still stop at the target, limited by speed and acceleration
-            v_want = math.copysign(min(self.speed, math.sqrt(2 * self.accel * abs(err))), err)
-            dv = max(-self.accel * dt, min(self.accel * dt, v_want - self.vel[i]))
-            self.vel[i] += dv
-            self.pos[i] += self.vel[i] * dt
+    def tick(self, dt_s: float) -> None:
+        """Advance the vehicle by ``dt_s`` vehicle seconds (motion, battery, failsafes)."""
+        self.sim_s += dt_s
+        target = self._target()
+        before = list(self.pos)
+        if target is None:
+            self._traj = None
+        else:
+            self._follow(target)
+            if not self.landed:
+                self.took_off = True
+        self.vel = [(a - b) / dt_s for a, b in zip(self.pos, before)]
+        if not self.landed:
+            self.battery.drain(dt_s)
+            pct = self.battery_pct
+            if pct <= BAT_EMERGEN_PCT and self.mode != (MAIN_AUTO, SUB_LAND):
+                self._set_mode(MAIN_AUTO, SUB_LAND)
+            elif pct <= BAT_CRIT_PCT and self.mode not in ((MAIN_AUTO, SUB_RTL), (MAIN_AUTO, SUB_LAND)):
+                self._set_mode(MAIN_AUTO, SUB_RTL)
+        if self.armed and self.landed and self.vehicle == "quad":
+            if self.took_off and self.mode[1] in (SUB_LAND, SUB_RTL):
+                self.armed = False  # PX4 disarms after landing
+            elif not self.took_off and self.now() - self.armed_at > self.auto_disarm_s:
+                self.armed = False  # COM_DISARM_PRFLT: no take-off within 10 s
+        self._ground_crew()
+
+    def _ground_crew(self) -> None:
+        """Swap the battery of a landed, disarmed drone after ``swap_s`` (if set)."""
+        if self.swap_s is None or self.vehicle != "quad" or self.armed or not self.landed or \
+                self.battery.used_s <= 0:
+            self._landed_at = None
+            return
+        if self._landed_at is None:
+            self._landed_at = self.sim_s
+        elif self.sim_s - self._landed_at >= self.swap_s:
+            self.battery.swap()
+            self._landed_at = None
+
+    def _follow(self, target) -> None:
+        """Move along a rest-to-rest trajectory to ``target``; a new target starts a new one."""
+        yaw_sp = self.setpoint[3] if self.mode[0] == MAIN_OFFBOARD and self.setpoint else None
+        goal = (tuple(round(c, 3) for c in target), None if yaw_sp is None else round(yaw_sp, 3))
+        if goal != self._traj_goal:
+            traj = Trajectory(self.pos, self.yaw, self.speed, self.accel)
+            dn, de = target[0] - self.pos[0], target[1] - self.pos[1]
+            if self.vehicle == "rover" and math.hypot(dn, de) > 0.05:
+                traj.turn(math.atan2(de, dn), self.turn_rate)  # NED yaw of the direction of travel
+            traj.move(target)
+            if self.vehicle == "quad" and yaw_sp is not None:
+                traj.yaw_to(yaw_sp, self.turn_rate)
+            self._traj, self._traj_goal, self._traj_t0 = traj, goal, self.sim_s
+        pos, yaw = self._traj.at(self.sim_s - self._traj_t0)
+        self.pos, self.yaw = [float(c) for c in pos], float(yaw)
         if self.pos[2] > 0:
-            self.pos[2], self.vel[2] = 0.0, 0.0
+            self.pos[2] = 0.0
 
     # -- telemetry --------------------------------------------------------------------
+    def geodetic(self, north_m: float, east_m: float) -> tuple[float, float]:
+        """Latitude and longitude (deg) of a local NED point: flat earth about the mission
+        origin (HOME_LAT_DEG, HOME_LON_DEG), which lies ``home_enu_m`` west-south of home."""
+        n, e = self.home_enu_m[1] + north_m, self.home_enu_m[0] + east_m
+        return (HOME_LAT_DEG + n / _M_PER_DEG_LAT,
+                HOME_LON_DEG + e / (_M_PER_DEG_LAT * math.cos(math.radians(HOME_LAT_DEG))))
+
     def heartbeat(self) -> None:
         m = mavlink
         base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (m.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
@@ -267,30 +347,56 @@ class Px4Emulator(asyncio.DatagramProtocol):
         self.mav.send(self.mav.heartbeat_encode(kind, m.MAV_AUTOPILOT_PX4, base,
                                                 px4_custom_mode(*self.mode), status))
 
-    async def _telemetry(self) -> None:
+    def _slow_telemetry(self) -> None:
+        """HEARTBEAT, SYS_STATUS, BATTERY_STATUS, HOME_POSITION: 1 Hz."""
         m = mavlink
-        k = 0
+        self.heartbeat()
+        sensors = (m.MAV_SYS_STATUS_SENSOR_3D_GYRO | m.MAV_SYS_STATUS_SENSOR_3D_ACCEL |
+                   m.MAV_SYS_STATUS_SENSOR_3D_MAG | m.MAV_SYS_STATUS_SENSOR_GPS |
+                   m.MAV_SYS_STATUS_PREARM_CHECK)
+        pct = self.battery_pct
+        volts_mv = int(14000 + 2800 * pct / 100)  # 4S LiPo, linear between 14.0 and 16.8 V
+        remaining = self.battery.remaining_s
+        self.mav.send(self.mav.sys_status_encode(sensors, sensors, sensors, 100, volts_mv, 500,
+                                                 int(pct), 0, 0, 0, 0, 0, 0))
+        state = (m.MAV_BATTERY_CHARGE_STATE_EMERGENCY if pct <= BAT_EMERGEN_PCT else
+                 m.MAV_BATTERY_CHARGE_STATE_CRITICAL if pct <= BAT_CRIT_PCT else
+                 m.MAV_BATTERY_CHARGE_STATE_OK)
+        self.mav.send(self.mav.battery_status_encode(
+            0, m.MAV_BATTERY_FUNCTION_ALL, m.MAV_BATTERY_TYPE_LIPO, 2500, [volts_mv // 4] * 4 + [65535] * 6,
+            500, -1, -1, int(pct), 0 if math.isinf(remaining) else int(remaining), state))
+        home_lat, home_lon = self.geodetic(0.0, 0.0)
+        self.mav.send(self.mav.home_position_encode(
+            int(home_lat * 1e7), int(home_lon * 1e7), int(HOME_ALT_M * 1000),
+            0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0))
+
+    def _position_telemetry(self) -> None:
+        """LOCAL_POSITION_NED and GLOBAL_POSITION_INT: 30 Hz of vehicle time."""
+        t_ms = int(self.now() * 1000) & 0xFFFFFFFF
+        self.mav.send(self.mav.local_position_ned_encode(t_ms, *self.pos, *self.vel))
+        lat, lon = self.geodetic(self.pos[0], self.pos[1])
+        hdg = int(math.degrees(self.yaw) % 360 * 100)
+        self.mav.send(self.mav.global_position_int_encode(
+            t_ms, int(lat * 1e7), int(lon * 1e7), int((HOME_ALT_M - self.pos[2]) * 1000),
+            int(-self.pos[2] * 1000), *(int(v * 100) for v in self.vel), hdg))
+
+    async def _telemetry(self) -> None:
+        """PX4's rates (HEARTBEAT and status 1 Hz, EXTENDED_SYS_STATE 5 Hz, position 30 Hz)
+        in vehicle time, as SITL's speed factor runs them, each capped in wall time (20, 50,
+        100 Hz). The safety timers (auto-disarm, offboard loss) stay on wall time."""
+        def period(hz, cap_hz):
+            return 1.0 / min(hz * self.speedup, cap_hz)
+
+        slow, ext, fast = period(1, 20), period(5, 50), period(30, 100)
+        next_slow = next_ext = time.monotonic()
         while True:
-            t_ms = int(self.now() * 1000) & 0xFFFFFFFF
-            if k % 30 == 0:  # 1 Hz
-                self.heartbeat()
-                sensors = (m.MAV_SYS_STATUS_SENSOR_3D_GYRO | m.MAV_SYS_STATUS_SENSOR_3D_ACCEL |
-                           m.MAV_SYS_STATUS_SENSOR_3D_MAG | m.MAV_SYS_STATUS_SENSOR_GPS |
-                           m.MAV_SYS_STATUS_PREARM_CHECK)
-                self.mav.send(self.mav.sys_status_encode(sensors, sensors, sensors, 100, 16000, 500, 80,
-                                                         0, 0, 0, 0, 0, 0))
-                self.mav.send(self.mav.home_position_encode(
-                    int(HOME_LAT_DEG * 1e7), int(HOME_LON_DEG * 1e7), int(HOME_ALT_M * 1000),
-                    0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0))
-            if k % 6 == 0:  # 5 Hz
-                landed = m.MAV_LANDED_STATE_ON_GROUND if self.landed else m.MAV_LANDED_STATE_IN_AIR
+            now = time.monotonic()
+            if now >= next_slow:
+                self._slow_telemetry()
+                next_slow = max(next_slow + slow, now)
+            if now >= next_ext:
+                landed = mavlink.MAV_LANDED_STATE_ON_GROUND if self.landed else mavlink.MAV_LANDED_STATE_IN_AIR
                 self.mav.send(self.mav.extended_sys_state_encode(0, landed))
-            self.mav.send(self.mav.local_position_ned_encode(t_ms, *self.pos, *self.vel))  # 30 Hz
-            lat = HOME_LAT_DEG + self.pos[0] / _M_PER_DEG_LAT
-            lon = HOME_LON_DEG + self.pos[1] / (_M_PER_DEG_LAT * math.cos(math.radians(HOME_LAT_DEG)))
-            hdg = int(math.degrees(self.yaw) % 360 * 100)
-            self.mav.send(self.mav.global_position_int_encode(
-                t_ms, int(lat * 1e7), int(lon * 1e7), int((HOME_ALT_M - self.pos[2]) * 1000),
-                int(-self.pos[2] * 1000), *(int(v * 100) for v in self.vel), hdg))
-            k += 1
-            await asyncio.sleep(1 / 30)
+                next_ext = max(next_ext + ext, now)
+            self._position_telemetry()
+            await asyncio.sleep(fast)

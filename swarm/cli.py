@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -320,6 +321,16 @@ def _plot_scale(table, path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def _floats(text: str, n: int, flag: str, expected: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != n or not all(math.isfinite(v) for v in values):
+        raise InputError(f"{flag} {text!r}: expected {expected}")
+    return values
+
+
 def _cmd_autopilot(args) -> int:
     import asyncio
 
@@ -327,10 +338,17 @@ def _cmd_autopilot(args) -> int:
 
     if not 0 <= args.instance <= 254:
         raise InputError(f"--instance {args.instance}: expected 0 .. 254 (system id 1+i, ports 14580+i / 14540+i)")
+    home = _floats(args.home, 2, "--home", "X,Y in metres, e.g. 1.5,1.5")
+    for flag, value in (("--speedup", args.speedup), ("--flight-time-s", args.flight_time_s),
+                        ("--swap-s", args.swap_s)):
+        if value is not None and not value > 0:
+            raise InputError(f"{flag} {value}: expected a positive number")
 
     async def main():
         try:
-            emu = await Px4Emulator(args.instance, args.vehicle, args.failsafe).start()
+            emu = await Px4Emulator(args.instance, args.vehicle, args.failsafe, speedup=args.speedup,
+                                    home_enu_m=home, flight_time_s=args.flight_time_s,
+                                    swap_s=args.swap_s).start()
         except OSError as exc:
             raise InputError(f"autopilot: cannot bind UDP 127.0.0.1:{14580 + args.instance} ({exc.strerror})") from None
         print(f"emulated PX4 {args.vehicle} {args.instance}: bound udp 127.0.0.1:{emu.local[1]}, "
@@ -475,6 +493,16 @@ def parser() -> argparse.ArgumentParser:
     apl.add_argument("--vehicle", choices=("quad", "rover"), default="quad")
     apl.add_argument("--failsafe", choices=("hold", "rtl"), default="hold",
                      help="mode after the offboard stream is lost for 1 s")
+    apl.add_argument("--home", default="0,0", metavar="X,Y",
+                     help="launch point in the mission frame (ENU m from the map's south-west "
+                          "corner): places the vehicle's global position; default 0,0")
+    apl.add_argument("--speedup", type=float, default=1.0,
+                     help="vehicle motion and telemetry run this many times faster than real time "
+                          "(as SITL's speed factor); safety timers stay real time")
+    apl.add_argument("--flight-time-s", type=float, default=1080.0,
+                     help="battery flight time of a quad, s (PX4's failsafes: RTL at 7 %%, land at 5 %%)")
+    apl.add_argument("--swap-s", type=float, default=None,
+                     help="a ground crew swaps a landed, disarmed quad's battery after this many s")
     apl.set_defaults(func=_cmd_autopilot)
 
     sc = sub.add_parser("scenarios", help="generate or list the thesis scenarios",

@@ -59,3 +59,49 @@ async def test_a_silent_autopilot_is_a_clear_error():
             await d.connect()
     finally:
         await d.close()
+
+
+async def test_battery_drains_in_flight_px4s_failsafe_lands_it_and_the_ground_crew_swaps_it():
+    i = random.randint(180, 199)
+    emu = await Px4Emulator(i, speedup=20, flight_time_s=60, swap_s=10).start()
+    d = MavlinkDriver(14540 + i, (0.0, 0.0, 0.0), hover_m=1.5, flight_time_s=60, swap_timeout_s=10)
+    try:
+        await d.connect()
+        await d.arm_takeoff()
+        b0, t0 = d.battery_s(), time.monotonic()
+        await asyncio.sleep(1.0)
+        b1, dt = d.battery_s(), time.monotonic() - t0
+        # 20 vehicle seconds per wall second drain 20 s of flight time (1 s telemetry granularity)
+        assert abs((b0 - b1) - 20 * dt) <= 2.0, (b0, b1, dt)
+        modes = set()
+        for _ in range(400):  # hovering on: PX4's battery failsafe returns and lands it
+            modes.add(px4_mode_of(d.heartbeat.custom_mode))
+            if not d._armed():
+                break
+            await asyncio.sleep(0.02)
+        assert not d._armed() and emu.landed
+        assert {(MAIN_AUTO, 5), (MAIN_AUTO, SUB_LAND)} & modes  # RTL at 7 %, land at 5 %
+        assert d.battery_s() < 0.1 * 60
+        d.airborne = False
+        await d.swap_battery()  # the emulator's ground crew: 10 vehicle seconds on the pad
+        assert d.battery_s() >= 0.95 * 60
+    finally:
+        await d.close()
+        await emu.stop()
+
+
+async def test_a_refused_offboard_switch_is_retried_with_backoff_until_accepted():
+    i = random.randint(160, 179)
+    emu = await Px4Emulator(i, reject_offboard=2).start()
+    d = MavlinkDriver(14540 + i, (0.0, 0.0, 0.0), hover_m=1.5)
+    try:
+        await d.connect()
+        t0 = time.monotonic()
+        await d.arm_takeoff()
+        switches = [r for c, r in emu.commands if c == 176]  # MAV_CMD_DO_SET_MODE
+        assert switches == [1, 1, 0]  # MAV_RESULT_TEMPORARILY_REJECTED twice, then ACCEPTED
+        assert time.monotonic() - t0 >= 0.2 + 0.4  # the backoff waited
+        assert d.airborne
+    finally:
+        await d.close()
+        await emu.stop()

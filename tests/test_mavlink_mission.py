@@ -20,6 +20,14 @@ async def test_a_20_beam_mission_completes_over_udp_mavlink(tmp_path):
     # the drone flew at its goals' height (top layer, 9.5 m) within the 1 m arrival tolerance
     assert all(abs(float(r["uav_z"]) - 9.5) <= 1.0 for r in rows)
     assert summary["ugv_distance_m"] > 10 and summary["uav_distance_m"] > 10
+    # the emulator moves with sim.kinematics: the mission takes about as long as the same
+    # beams in the kinematic fast simulation (measured: 137 s against 121 s at speedup 10;
+    # the rest is autopilot handshakes and message hops stretched by the speedup)
+    from sim.fastsim import FastSim
+
+    kinematic = FastSim(build(load_sim_config(REPO / "configs/missions/mavlink_pair.yaml",
+                                              ["runtime.driver=simulated"]))).run()
+    assert abs(summary["mission_time_s"] / kinematic["mission_time_s"] - 1) <= 0.2
 
 
 async def test_a_drone_whose_heartbeat_stops_is_unavailable_and_its_tasks_are_reassigned(tmp_path):
@@ -55,3 +63,48 @@ async def test_a_drone_whose_heartbeat_stops_is_unavailable_and_its_tasks_are_re
     log = (out / "agents" / "uav1.log").read_text()
     assert "autopilot link lost" in log
     assert "uav1 lost" in (out / "agents" / "allocator.log").read_text()
+
+
+async def test_an_offboard_switch_refused_every_time_is_reported_as_a_failed_task(tmp_path):
+    import asyncio
+    import time
+
+    from agents.launch import make_agent
+    from sim.autopilot import Px4Emulator
+    from swarm import protocol
+    from swarm.bus import Bus, open_session, zenoh_config
+
+    setup = build(load_sim_config(REPO / "configs/missions/mavlink_pair.yaml", [
+        "name=mode_refused", "runtime.emulate=false"]))
+    emu = await Px4Emulator(0, "quad", speedup=10, reject_offboard=1000).start()
+    session = open_session(zenoh_config("peer"))
+    bus = Bus(session, asyncio.get_running_loop())
+    keys = protocol.Keys("mode_refused")
+    statuses = bus.subscribe(keys.status("uav"))
+    agent = make_agent("uav", "uav0", setup, bus, keys, tmp_path)
+    stop = asyncio.Event()
+    run = asyncio.create_task(agent.run(stop))
+    try:
+        await asyncio.sleep(1.0)  # the agent connects to its autopilot
+        bus.put(keys.control(), protocol.encode(protocol.Control("start", time.time(), 10.0, 0.0)))
+        x, y, _ = setup.uavs["uav0"]
+        bus.put(keys.goal("uav", "uav0"), protocol.encode(protocol.Goal(7, (x, y, 5.5), None, 0.0)))
+        t0 = time.monotonic()
+        failed = None
+        while failed is None and time.monotonic() - t0 < 30:
+            for _, payload, _ in await asyncio.wait_for(statuses.batch(), 30):
+                msg = protocol.decode(protocol.Status, payload)
+                if msg.event == "failed":
+                    failed = msg
+        assert failed is not None and failed.task_id == 7
+        assert "mode switch to offboard refused 5 times" in failed.reason
+        assert time.monotonic() - t0 >= 0.2 + 0.4 + 0.8 + 1.6  # retried with backoff
+        assert [r for c, r in emu.commands if c == 176] == [1] * 5  # TEMPORARILY_REJECTED
+        assert not run.done()  # the agent goes on
+    finally:
+        stop.set()
+        await asyncio.wait_for(run, 10)
+        bus.undeclare(statuses.subscriber)
+        bus.close()
+        session.close()
+        await emu.stop()

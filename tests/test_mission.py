@@ -194,7 +194,7 @@ def test_a_lost_drone_gets_no_more_work_and_its_tasks_go_to_the_others(mode):
     setup = build(load_sim_config(None, ["beams=60", "swarm.ugvs=2", "swarm.uavs=2", f"swarm.mode={mode}",
                                          "strategy.kind=random"]))
     mission = make_mission(setup, np.random.default_rng(0))
-    seen = mission.start()
+    mission.start()
     queued = len(mission.vehicles["uav1"].queue) + (mission.vehicles["uav1"].active is not None)
     void, new = mission.vehicle_lost("uav1", 0.0)
     assert len(void) == queued > 0 and mission.reassigned > 0

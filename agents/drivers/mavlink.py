@@ -52,11 +52,13 @@ class MavlinkDriver(asyncio.DatagramProtocol):
         Full battery in seconds, to turn the reported percentage into seconds.
     link_timeout_s : float
         Without an autopilot HEARTBEAT for this long (wall s), :meth:`linked` is False.
+    swap_timeout_s : float
+        How long (wall s) :meth:`swap_battery` waits for a fresh battery.
     """
 
     def __init__(self, listen_port: int, home_enu_m, hover_m: float = 1.5, ground: bool = False,
                  host: str = "127.0.0.1", stream_hz: float = 20.0, timeout_s: float = 5.0,
-                 flight_time_s: float = 1080.0, link_timeout_s: float = 3.0):
+                 flight_time_s: float = 1080.0, link_timeout_s: float = 3.0, swap_timeout_s: float = 900.0):
         self.port, self.host = listen_port, host
         self.origin_m = tuple(float(c) for c in home_enu_m)
         self.hover_m, self.ground = hover_m, ground
@@ -66,6 +68,7 @@ class MavlinkDriver(asyncio.DatagramProtocol):
         self.stream_hz, self.timeout_s = stream_hz, timeout_s
         self.flight_time_s = flight_time_s
         self.link_timeout_s = link_timeout_s
+        self.swap_timeout_s = swap_timeout_s
         self.heartbeat_at = -math.inf
         self.mav = mavlink.MAVLink(self, srcSystem=245, srcComponent=191)
         self.transport = None
@@ -75,12 +78,15 @@ class MavlinkDriver(asyncio.DatagramProtocol):
         self.heartbeat = None
         self.ned = None  # (x, y, z) of the latest LOCAL_POSITION_NED
         self.battery_pct = None
+        self.battery_left_s = None  # BATTERY_STATUS.time_remaining, when the autopilot estimates it
         self.setpoint = None  # NED
         self.yaw = 0.0
         self.stream_sent = 0
         self._acks: dict[int, asyncio.Future] = {}
         self._tasks: list[asyncio.Task] = []
         self._heard = asyncio.Event()
+        self._news = asyncio.Event()
+        """Set on every datagram from the autopilot: waits re-check their condition."""
         self._odometer = 0.0
         self._last = None
         self.airborne = False
@@ -95,6 +101,7 @@ class MavlinkDriver(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr) -> None:
         self.peer = addr
+        self._news.set()
         try:
             msgs = self.mav.parse_buffer(data) or []
         except mavlink.MAVError:
@@ -114,6 +121,8 @@ class MavlinkDriver(asyncio.DatagramProtocol):
                 self._last = self.ned = p
             elif kind == "SYS_STATUS" and m.battery_remaining >= 0:
                 self.battery_pct = m.battery_remaining
+            elif kind == "BATTERY_STATUS" and m.id == 0:
+                self.battery_left_s = m.time_remaining if m.time_remaining > 0 else None
             elif kind == "COMMAND_ACK":
                 fut = self._acks.pop(m.command, None)
                 if fut is not None and not fut.done():
@@ -182,11 +191,17 @@ class MavlinkDriver(asyncio.DatagramProtocol):
             raise MavlinkError(f"command {cmd}: refused with MAV_RESULT {result}")
 
     async def _until(self, pred, what: str, timeout_s: float) -> None:
-        for _ in range(int(timeout_s / 0.05)):
-            if pred():
-                return
-            await asyncio.sleep(0.05)
-        raise MavlinkError(f"{what}: not confirmed within {timeout_s:.0f} s")
+        """Until ``pred()`` holds, checked on every message from the autopilot."""
+        deadline = time.monotonic() + timeout_s
+        while not pred():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise MavlinkError(f"{what}: not confirmed within {timeout_s:.0f} s")
+            self._news.clear()
+            try:
+                await asyncio.wait_for(self._news.wait(), min(left, 0.1))
+            except asyncio.TimeoutError:
+                pass
 
     def _armed(self) -> bool:
         return bool(self.heartbeat and self.heartbeat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -250,8 +265,11 @@ class MavlinkDriver(asyncio.DatagramProtocol):
             await asyncio.sleep(1.0 / rate_hz)
 
     def battery_s(self) -> float | None:
+        """The autopilot's remaining-time estimate, else the percentage of ``flight_time_s``."""
         if self.ground or self.battery_pct is None:
             return None
+        if self.battery_left_s is not None:
+            return float(self.battery_left_s)
         return self.flight_time_s * self.battery_pct / 100.0
 
     def distance_m(self) -> float:
@@ -278,9 +296,14 @@ class MavlinkDriver(asyncio.DatagramProtocol):
     follows_paths = False
     """The autopilot flies straight to a setpoint: the agent feeds it the path's waypoints."""
 
-    async def swap_battery(self) -> None:
-        raise MavlinkError("swap_battery: a real battery swap needs the operator; land the vehicle "
-                           "and restart its agent")
+    async def swap_battery(self, full_pct: float = 95.0) -> None:
+        """Wait on the pad until the autopilot reports a fresh battery (>= ``full_pct``).
+
+        Someone has to swap it: the operator on a real vehicle (a swap that reboots the
+        autopilot shows as a link loss and return), the emulator's ground crew in tests."""
+        if self.airborne:
+            raise MavlinkError("swap_battery: land first")
+        await self._until(lambda: (self.battery_pct or 0) >= full_pct, "battery swap", self.swap_timeout_s)
 
     async def close(self) -> None:
         for t in self._tasks:
