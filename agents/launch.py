@@ -76,7 +76,10 @@ def agent_list(setup: Setup) -> list[tuple[str, str]]:
 
 
 def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys, log_dir: Path | None,
-               run: RunFolder | None = None, on_progress=None, speedup: float | None = None):
+               run: RunFolder | None = None, on_progress=None, speedup: float | None = None,
+               mavlink: str | None = None):
+    """One agent of the mission. ``mavlink``: a vehicle's autopilot link (default UDP
+    14540 + its instance on 127.0.0.1)."""
     cfg = setup.cfg
     clock = MissionClock()
     if role in ("ugv", "uav"):
@@ -93,7 +96,7 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
             from agents.drivers.mavlink import MavlinkDriver
 
             home = homes[aid]
-            driver = MavlinkDriver(14540 + autopilot_instance(setup, role, aid), (home[0], home[1], 0.0),
+            driver = MavlinkDriver(mavlink or 14540 + autopilot_instance(setup, role, aid), (home[0], home[1], 0.0),
                                    hover_m=float(home[2]), ground=ground,
                                    flight_time_s=cfg.uav.flight_time_s or 1080.0,
                                    link_timeout_s=cfg.runtime.link_timeout_s)
@@ -206,7 +209,7 @@ def _agent_process(role: str, aid: str, cfg_data: dict, endpoint: str, out_dir: 
 
 
 async def run_agent(role: str, aid: str, cfg: SimConfig, conf, out_dir: Path | None,
-                    speedup: float | None = None, own_folder: bool = True) -> int:
+                    speedup: float | None = None, own_folder: bool = True, mavlink: str | None = None) -> int:
     """One agent until the mission stops. The allocator writes the run folder."""
     setup = build(cfg)
     stop = asyncio.Event()
@@ -220,7 +223,7 @@ async def run_agent(role: str, aid: str, cfg: SimConfig, conf, out_dir: Path | N
         if role == "allocator":
             run = RunFolder(out_dir, dump(cfg)) if own_folder else RunFolder.open_existing(out_dir)
             run.record(setup.world, setup.truth, cfg.name)
-        agent = make_agent(role, aid, setup, bus, keys, log_dir, run, speedup=speedup)
+        agent = make_agent(role, aid, setup, bus, keys, log_dir, run, speedup=speedup, mavlink=mavlink)
         summary = await _supervise([agent], stop, agent if role == "allocator" else None)
         if run is not None:
             run.finish(summary)

@@ -12,6 +12,7 @@ import asyncio
 import numpy as np
 
 from agents.base import Agent, MissionClock
+from agents.drivers.base import DriverError
 from swarm import protocol
 from swarm.config import SimConfig
 from swarm.world import World
@@ -66,7 +67,12 @@ class VehicleAgent(Agent):
         # the current state on request: sensors read the pose at the instant they measure
         self._entities.append(self.bus.queryable(self.keys.state(self.kind, self.id),
                                                  lambda: protocol.encode(self.state())))
-        await self.driver.connect()
+        try:
+            await self.driver.connect()
+        except DriverError as exc:
+            self.log.error("cannot reach the vehicle: %s", exc)
+            self.close()
+            raise DriverError(f"{self.kind} {self.id}: {exc}") from None
         try:
             starter = asyncio.create_task(self._wait_start(control, stop))
             stopper = asyncio.create_task(stop.wait())

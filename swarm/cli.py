@@ -167,7 +167,13 @@ def _cmd_agent(args) -> int:
     cfg = load_sim_config(Path(args.config), args.set or [])
     conf = config_from_args(args, default_mode="client" if args.connect else "peer")
     out = Path(args.out) if args.out else (default_run_dir(cfg.name) if args.role == "allocator" else None)
-    code = asyncio.run(run_agent(args.role, args.id, cfg, conf, out, args.speedup))
+    if args.mavlink and (args.role not in ("ugv", "uav") or cfg.runtime.driver != "mavlink"):
+        raise InputError("--mavlink: only for a ugv or uav agent of a config with runtime.driver: mavlink")
+    if args.mavlink:
+        from agents.drivers.mavlink import parse_link
+
+        parse_link(args.mavlink)
+    code = asyncio.run(run_agent(args.role, args.id, cfg, conf, out, args.speedup, mavlink=args.mavlink))
     if args.role == "allocator":
         print(f"run folder: {out}")
     return code
@@ -296,10 +302,9 @@ def _cmd_scale(args) -> int:
 
 
 def _plot_scale(table, path: Path, title: str) -> None:
-    import matplotlib
+    from swarm.report import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
     ns = [r["N"] for r in table]
@@ -435,6 +440,9 @@ def parser() -> argparse.ArgumentParser:
     ag.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key")
     ag.add_argument("--out", metavar="DIR", help="run folder (allocator) or log folder")
     ag.add_argument("--speedup", type=float, help="allocator: mission clock / real time")
+    ag.add_argument("--mavlink", metavar="LINK",
+                    help="vehicle agents with runtime.driver mavlink: the autopilot link, "
+                         "udp:HOST:PORT or serial:DEVICE[:BAUD] (default udp:127.0.0.1:14540+instance)")
     add_zenoh_flags(ag)
     ag.set_defaults(func=_cmd_agent)
 
@@ -530,6 +538,11 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"swarm: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
+    except RuntimeError as exc:  # a vehicle that cannot be reached, a mission that cannot go on
+        if type(exc).__module__.startswith(("agents", "swarm", "sim")) or type(exc) is RuntimeError:
+            print(f"swarm: error: {exc}", file=sys.stderr)
+            return 1
+        raise
     except KeyboardInterrupt:
         print("swarm: interrupted", file=sys.stderr)
         return 130

@@ -1,8 +1,23 @@
 """The one error type for bad input: config, files and messages."""
 
+import importlib
+
 
 class InputError(ValueError):
     """Bad user input. The message names the key, field or file and what was expected.
 
     The CLI prints it on one line and exits with status 2.
     """
+
+
+def require(module: str, extra: str = "planner"):
+    """Import an optional dependency, or fail with a one-line hint naming the extra.
+
+    The onboard install (vehicle and sensor agents) leaves out the planner's, recorder's
+    and reports' dependencies (OR-Tools, rerun-sdk, matplotlib); see docs/deploy.md.
+    """
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise InputError(f"{module.split('.')[0]} is not installed (the allocator, simulator, "
+                         f"recording and reports need it): pip install 'plume-swarm[{extra}]'") from None

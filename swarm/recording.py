@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm.errors import require
 from swarm.world import World
 
 
@@ -75,7 +76,7 @@ def _colours(values: np.ndarray, vmax: float) -> np.ndarray:
     """Viridis RGB (uint8) for values in 0 .. vmax."""
     global _LUT
     if _LUT is None:
-        import matplotlib
+        matplotlib = require("matplotlib")
 
         _LUT = (np.asarray(matplotlib.colormaps["viridis"](np.linspace(0, 1, 256)))[:, :3] * 255).astype(np.uint8)
     idx = np.clip(np.asarray(values, float) / (vmax or 1.0), 0, 1) * 255
@@ -99,8 +100,7 @@ class Recorder:
 
     def __init__(self, path: Path, world: World, truth: np.ndarray | None, name: str = "plume-swarm",
                  estimate_every: int = 50, live_url: str | None = None):
-        import rerun as rr
-
+        rr = require("rerun")
         self.rr, self.world = rr, world
         self.rec = rr.RecordingStream("plume-swarm", recording_id=name)
         if live_url:

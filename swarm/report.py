@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.errors import InputError
+from swarm.errors import InputError, require
 
 _ERROR_AXES = (("beam", "beams", "valid beams"), ("time_s", "time", "mission time (s)"),
                ("ugv_distance_m", "ugv_distance", "rover distance travelled (m)"))
@@ -61,18 +61,15 @@ def _fleet_distance(run, kind):
     return np.array(events), total
 
 
-def _figure():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+def pyplot():
+    """matplotlib.pyplot on the file-only Agg backend."""
+    require("matplotlib").use("Agg")
+    return require("matplotlib.pyplot")
 
 
 def plot_run(run: dict) -> list[Path]:
     """Write the per-run plots; returns their paths."""
-    plt = _figure()
+    plt = pyplot()
     out = run["dir"] / "plots"
     out.mkdir(exist_ok=True)
     c, name, written = run["cols"], run["name"], []
@@ -131,7 +128,7 @@ def _plot_volumes(plt, run, out) -> list[Path]:
 
 
 def plot_comparison(runs: list[dict], out: Path) -> list[Path]:
-    plt = _figure()
+    plt = pyplot()
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for key, stem, label in _ERROR_AXES:
@@ -148,7 +145,5 @@ def plot_comparison(runs: list[dict], out: Path) -> list[Path]:
 
 def _save(fig, path: Path) -> Path:
     fig.savefig(path, dpi=100)
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
+    pyplot().close(fig)
     return path

@@ -19,7 +19,7 @@ import os
 import time
 from pathlib import Path
 
-from swarm.errors import InputError
+from swarm.errors import InputError, require
 
 BEAM_COLUMNS = ("beam", "time_s", "ugv_distance_m", "uav_distance_m", "value", "n_voxels",
                 "beam_length_m", "plume_error", "pattern", "ugv_x", "ugv_y", "ugv_z",
@@ -84,6 +84,8 @@ class RunFolder:
     @staticmethod
     def prepare(path: Path, config_yaml: str) -> None:
         """Create the folder with its config.yaml; refuse a folder that is not empty."""
+        for module in ("rerun", "ortools"):  # a run records, and plans: fail before any file exists
+            require(module)
         path = Path(path)
         if path.exists() and (not path.is_dir() or any(path.iterdir())):
             raise InputError(f"--out {path}: exists and is not an empty folder")

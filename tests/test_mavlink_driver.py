@@ -1,6 +1,7 @@
 """The MAVLink driver against the PX4 emulator, over real UDP on loopback."""
 
 import asyncio
+import os
 import random
 import time
 
@@ -105,3 +106,68 @@ async def test_a_refused_offboard_switch_is_retried_with_backoff_until_accepted(
     finally:
         await d.close()
         await emu.stop()
+
+
+class _PtyBridge(asyncio.DatagramProtocol):
+    """A serial line: the driver opens the pty's slave as a UART; the master end is wired to
+    the emulator's UDP ports, byte for byte (no framing: MAVLink parsers resynchronise)."""
+
+    def __init__(self, instance):
+        self.master, slave = os.openpty()
+        self.device = os.ttyname(slave)
+        self.slave = slave
+        self.emulator = ("127.0.0.1", 14580 + instance)
+        self.transport = None
+
+    def connection_made(self, transport):
+        self.transport = transport
+        asyncio.get_running_loop().add_reader(self.master, self._from_driver)
+
+    def _from_driver(self):
+        self.transport.sendto(os.read(self.master, 4096), self.emulator)
+
+    def datagram_received(self, data, addr):
+        os.write(self.master, data)
+
+    def close(self):
+        asyncio.get_running_loop().remove_reader(self.master)
+        self.transport.close()
+        os.close(self.master)
+        os.close(self.slave)
+
+
+async def test_the_driver_flies_over_a_serial_line():
+    i = random.randint(140, 159)
+    emu = await Px4Emulator(i, speedup=5).start()
+    bridge = _PtyBridge(i)
+    await asyncio.get_running_loop().create_datagram_endpoint(lambda: bridge, local_addr=("127.0.0.1", 14540 + i))
+    d = MavlinkDriver(f"serial:{bridge.device}:921600", (0.0, 0.0, 0.0), hover_m=1.5)
+    try:
+        await d.connect()
+        assert d.autopilot == "px4" and d.where.startswith("serial /dev/")
+        await d.arm_takeoff()
+        await d.go_to((2.0, 3.0, 2.5), tolerance_m=0.3)
+        assert abs(emu.pos[0] - 3.0) < 0.35 and abs(emu.pos[1] - 2.0) < 0.35  # north = y, east = x
+        await d.land()
+    finally:
+        await d.close()
+        bridge.close()
+        await emu.stop()
+
+
+def test_a_bad_link_string_is_a_clear_error():
+    from agents.drivers.mavlink import parse_link
+    from swarm.errors import InputError
+
+    assert parse_link("udp:0.0.0.0:14540") == ("udp", "0.0.0.0", 14540)
+    assert parse_link("serial:/dev/ttyAMA0") == ("serial", "/dev/ttyAMA0", 921600)
+    for bad in ("tcp:1.2.3.4:5", "udp:14540", "serial:", "serial:/dev/x:fast", "udp:h:70000"):
+        with pytest.raises(InputError, match="expected udp:HOST:PORT"):
+            parse_link(bad)
+
+
+async def test_a_missing_serial_device_is_a_clear_error():
+    d = MavlinkDriver("serial:/dev/does-not-exist:57600", (0.0, 0.0, 0.0))
+    with pytest.raises(MavlinkError, match="cannot open serial /dev/does-not-exist at 57600 baud"):
+        await d.connect()
+    await d.close()

@@ -108,3 +108,18 @@ async def test_an_offboard_switch_refused_every_time_is_reported_as_a_failed_tas
         bus.close()
         session.close()
         await emu.stop()
+
+
+def test_a_silent_autopilot_at_start_is_a_one_line_error_from_swarm_agent(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-m", "swarm.cli", "agent", "uav", "--id", "uav0",
+                        str(REPO / "configs/missions/mavlink_pair.yaml"), "--out", str(tmp_path),
+                        "--mavlink", "udp:127.0.0.1:14539"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1
+    assert r.stderr.strip() == ("swarm: error: uav uav0: connect: no autopilot HEARTBEAT on udp "
+                                "127.0.0.1:14539 within 5 s")
+    assert time.monotonic() - t0 < 15

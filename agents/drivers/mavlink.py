@@ -1,4 +1,9 @@
-"""The MAVLink driver: PX4 (OFFBOARD) or ArduPilot (GUIDED) over UDP, asyncio, pymavlink.
+"""The MAVLink driver: PX4 (OFFBOARD) or ArduPilot (GUIDED) over UDP or serial, asyncio, pymavlink.
+
+Links: ``udp:HOST:PORT`` listens on HOST:PORT and answers whoever sends (PX4 SITL and the
+emulator send to 14540+i; a companion computer's mavlink-router or PX4's own UDP link the
+same way); ``serial:DEVICE[:BAUD]`` opens a UART or USB port (pyserial, the ``onboard``
+extra; default 921600 baud, PX4's TELEM2 default for companions).
 
 Frames: the mission frame is ENU about the map's south-west corner; the autopilot's local
 frame is NED about its home. ``home_enu_m`` (the vehicle's launch point in the mission frame,
@@ -24,6 +29,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from agents.drivers.base import DriverError  # noqa: E402
+from swarm.errors import InputError, require  # noqa: E402
 from sim.autopilot import MAIN_OFFBOARD, px4_custom_mode  # noqa: E402
 from swarm.world import PoseEnu  # noqa: E402
 
@@ -34,12 +40,33 @@ class MavlinkError(DriverError):
     """A MAVLink command failed or timed out."""
 
 
+def parse_link(link) -> tuple[str, str, int]:
+    """``("udp", host, port)`` or ``("serial", device, baud)`` from a port number or a link
+    string ``udp:HOST:PORT`` / ``serial:DEVICE[:BAUD]``."""
+    if isinstance(link, int):
+        return "udp", "127.0.0.1", link
+    kind, _, rest = str(link).partition(":")
+    try:
+        if kind == "udp":
+            host, _, port = rest.rpartition(":")
+            if host and 0 < int(port) < 65536:
+                return "udp", host, int(port)
+        elif kind == "serial" and rest:
+            device, _, baud = rest.partition(":")
+            return "serial", device, int(baud) if baud else 921600
+    except ValueError:
+        pass
+    raise InputError(f"MAVLink link {link!r}: expected udp:HOST:PORT (e.g. udp:127.0.0.1:14540) or "
+                     f"serial:DEVICE[:BAUD] (e.g. serial:/dev/ttyAMA0:921600)")
+
+
 class MavlinkDriver(asyncio.DatagramProtocol):
-    """One vehicle over UDP: listens on ``listen_port`` (PX4 SITL: 14540+i), answers the peer.
+    """One vehicle over UDP (listens, answers the peer) or a serial port.
 
     Parameters
     ----------
-    listen_port : int
+    link : int or str
+        A UDP port on ``host`` (PX4 SITL: 14540+i), or ``udp:HOST:PORT`` / ``serial:DEVICE[:BAUD]``.
     home_enu_m : (x, y, z)
         The vehicle's launch point in the mission frame (ground), metres: the origin of its
         local NED frame. ``home_m`` is then, as for the simulated driver, the hover point
@@ -56,10 +83,14 @@ class MavlinkDriver(asyncio.DatagramProtocol):
         How long (wall s) :meth:`swap_battery` waits for a fresh battery.
     """
 
-    def __init__(self, listen_port: int, home_enu_m, hover_m: float = 1.5, ground: bool = False,
+    def __init__(self, link, home_enu_m, hover_m: float = 1.5, ground: bool = False,
                  host: str = "127.0.0.1", stream_hz: float = 20.0, timeout_s: float = 5.0,
                  flight_time_s: float = 1080.0, link_timeout_s: float = 3.0, swap_timeout_s: float = 900.0):
-        self.port, self.host = listen_port, host
+        self.kind, a, b = parse_link(link if not isinstance(link, int) else f"udp:{host}:{link}")
+        self.host, self.port = (a, b) if self.kind == "udp" else (None, None)
+        self.device, self.baud = (a, b) if self.kind == "serial" else (None, None)
+        self.where = f"udp {a}:{b}" if self.kind == "udp" else f"serial {a} at {b} baud"
+        self._serial = None
         self.origin_m = tuple(float(c) for c in home_enu_m)
         self.hover_m, self.ground = hover_m, ground
         x0, y0, z0 = self.origin_m
@@ -93,8 +124,21 @@ class MavlinkDriver(asyncio.DatagramProtocol):
 
     # -- transport --------------------------------------------------------------------
     def write(self, buf: bytes) -> None:
-        if self.transport is not None and self.peer is not None:
+        if self._serial is not None:
+            try:
+                self._serial.write(buf)
+            except Exception:  # unplugged: the missing HEARTBEATs report the link lost
+                pass
+        elif self.transport is not None and self.peer is not None:
             self.transport.sendto(buf, self.peer)
+
+    def _on_serial(self) -> None:
+        try:
+            data = self._serial.read(4096)
+        except Exception:
+            return
+        if data:
+            self.datagram_received(data, None)
 
     def connection_made(self, transport) -> None:
         self.transport = transport
@@ -140,15 +184,23 @@ class MavlinkDriver(asyncio.DatagramProtocol):
     # -- interface --------------------------------------------------------------------
     async def connect(self) -> None:
         loop = asyncio.get_running_loop()
-        try:
-            await loop.create_datagram_endpoint(lambda: self, local_addr=(self.host, self.port))
-        except OSError as exc:
-            raise MavlinkError(f"connect: cannot listen on udp {self.host}:{self.port} ({exc.strerror})") from None
+        if self.kind == "serial":
+            serial = require("serial", "onboard")
+            try:
+                self._serial = serial.Serial(self.device, self.baud, timeout=0)
+            except (serial.SerialException, OSError) as exc:
+                raise MavlinkError(f"connect: cannot open {self.where} ({exc})") from None
+            loop.add_reader(self._serial.fileno(), self._on_serial)
+        else:
+            try:
+                await loop.create_datagram_endpoint(lambda: self, local_addr=(self.host, self.port))
+            except OSError as exc:
+                raise MavlinkError(f"connect: cannot listen on {self.where} ({exc.strerror})") from None
         self._tasks.append(asyncio.create_task(self._heartbeats()))
         try:
             await asyncio.wait_for(self._heard.wait(), self.timeout_s)
         except asyncio.TimeoutError:
-            raise MavlinkError(f"connect: no autopilot HEARTBEAT on udp {self.host}:{self.port} within "
+            raise MavlinkError(f"connect: no autopilot HEARTBEAT on {self.where} within "
                                f"{self.timeout_s:.0f} s") from None
         for _ in range(int(self.timeout_s / 0.05)):  # a pose before anything else
             if self.ned is not None:
@@ -312,3 +364,7 @@ class MavlinkDriver(asyncio.DatagramProtocol):
         if self.transport is not None:
             self.transport.close()
             self.transport = None
+        if self._serial is not None:
+            asyncio.get_running_loop().remove_reader(self._serial.fileno())
+            self._serial.close()
+            self._serial = None

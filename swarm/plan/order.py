@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+from swarm.errors import require
 
 _SCALE = 1000.0
 
@@ -27,6 +28,8 @@ def tsp_order(start_cost: np.ndarray, cost: np.ndarray, solution_limit: int = 10
     list of int
         A permutation of ``range(n)``.
     """
+    cs = require("ortools.constraint_solver.pywrapcp")
+    pywrapcp, routing_enums_pb2 = cs, require("ortools.constraint_solver.routing_enums_pb2")
     n = len(start_cost)
     if n <= 1:
         return list(range(n))
