@@ -47,24 +47,45 @@ def autopilot_instance(setup: Setup, role: str, aid: str) -> int:
     return len(setup.uavs) + list(setup.ugvs).index(aid)
 
 
-async def start_emulators(setup: Setup, speedup: float) -> list:
-    """One PX4 emulator per vehicle (sim/autopilot), for missions with driver mavlink: the
-    vehicles' speeds, rates and battery from the config, home at their start cells, and a
-    ground crew that swaps a landed drone's battery after ``uav.swap_s``."""
-    from sim.autopilot import Px4Emulator
-
+def emulator_specs(setup: Setup, speedup: float) -> list[dict]:
+    """Px4Emulator arguments, one per vehicle of a mission with driver mavlink: the vehicles'
+    speeds, rates and battery from the config, home at their start cells, and a ground crew
+    that swaps a landed drone's battery after ``uav.swap_s``."""
     cfg = setup.cfg
-    emus = []
+    specs = []
     for role, homes in (("uav", setup.uavs), ("ugv", setup.ugvs)):
         for aid, home in homes.items():
             v = cfg.uav if role == "uav" else cfg.ugv
-            emus.append(await Px4Emulator(
-                autopilot_instance(setup, role, aid), "quad" if role == "uav" else "rover",
-                speed_mps=v.speed_mps, accel_mps2=v.accel_mps2,
-                turn_rate_dps=cfg.uav.yaw_rate_dps if role == "uav" else cfg.ugv.turn_rate_dps,
-                speedup=speedup, home_enu_m=home[:2], flight_time_s=cfg.uav.flight_time_s,
-                swap_s=cfg.uav.swap_s).start())
-    return emus
+            specs.append(dict(instance=autopilot_instance(setup, role, aid),
+                              vehicle="quad" if role == "uav" else "rover",
+                              speed_mps=v.speed_mps, accel_mps2=v.accel_mps2,
+                              turn_rate_dps=cfg.uav.yaw_rate_dps if role == "uav" else cfg.ugv.turn_rate_dps,
+                              speedup=speedup, home_enu_m=tuple(map(float, home[:2])),
+                              flight_time_s=cfg.uav.flight_time_s, swap_s=cfg.uav.swap_s))
+    return specs
+
+
+async def start_emulators(setup: Setup, speedup: float) -> list:
+    """One PX4 emulator per vehicle (sim/autopilot), in this process."""
+    from sim.autopilot import Px4Emulator
+
+    return [await Px4Emulator(**spec).start() for spec in emulator_specs(setup, speedup)]
+
+
+def _emulator_process(spec: dict) -> None:
+    """Entry point of one spawned emulator process (stops on SIGINT or SIGTERM)."""
+    from sim.autopilot import Px4Emulator
+
+    async def main():
+        stop = asyncio.Event()
+        _install_sigint(stop)
+        emu = await Px4Emulator(**spec).start()
+        try:
+            await stop.wait()
+        finally:
+            await emu.stop()
+
+    asyncio.run(main())
 
 
 def agent_list(setup: Setup) -> list[tuple[str, str]]:
@@ -247,7 +268,13 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None) -> 
     ctx = multiprocessing.get_context("spawn")
     data = cfg.model_dump(mode="json")
     procs = {}
+    emulators = []
     try:
+        if cfg.runtime.driver == "mavlink" and cfg.runtime.emulate:
+            for spec in emulator_specs(setup, speedup or cfg.runtime.speedup):
+                p = ctx.Process(target=_emulator_process, args=(spec,), name=f"px4-emulator-{spec['instance']}")
+                p.start()
+                emulators.append(p)
         for role, aid in agent_list(setup):
             p = ctx.Process(target=_agent_process, args=(role, aid, data, endpoint, str(out_dir), speedup),
                             name=f"swarm-{role}-{aid}")
@@ -276,6 +303,9 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None) -> 
             if p.is_alive():
                 p.terminate()
                 p.join(5)
+        for p in emulators:
+            p.terminate()
+            p.join(5)
         router.close()
     summary_path = out_dir / "summary.json"
     if not summary_path.exists():

@@ -123,3 +123,15 @@ def test_a_silent_autopilot_at_start_is_a_one_line_error_from_swarm_agent(tmp_pa
     assert r.stderr.strip() == ("swarm: error: uav uav0: connect: no autopilot HEARTBEAT on udp "
                                 "127.0.0.1:14539 within 5 s")
     assert time.monotonic() - t0 < 15
+
+
+def test_multi_process_mode_starts_an_emulator_process_per_vehicle(tmp_path):
+    import multiprocessing
+
+    from agents.launch import run_processes
+
+    setup = build(load_sim_config(REPO / "configs/missions/mavlink_pair.yaml", ["name=mavlink_procs", "beams=6"]))
+    summary = run_processes(setup, tmp_path / "run", speedup=10)
+    assert summary["beams"] == 6 and not summary["interrupted"]
+    assert {p.name for p in multiprocessing.active_children()} == set()  # emulators and agents gone
+    assert "mission started" in (tmp_path / "run" / "agents" / "uav0.log").read_text()
