@@ -283,18 +283,28 @@ class MavlinkDriver(asyncio.DatagramProtocol):
     async def arm_takeoff(self) -> None:
         """Arm, enter OFFBOARD (GUIDED) and, for a drone on the ground, climb to ``hover_m``.
 
-        Also brings a vehicle back under control after a failsafe (Hold, RTL, landed)."""
+        PX4: arm, then OFFBOARD with the stream already at the hover point (the climb is a
+        setpoint). ArduPilot (from its Copter guided-mode docs; not run against ArduPilot
+        here): GUIDED first, arm, then MAV_CMD_NAV_TAKEOFF. Also brings a vehicle back under
+        control after a failsafe (Hold, RTL, landed)."""
         in_offboard = self.heartbeat is not None and self.heartbeat.custom_mode == self._offboard()[1]
         if self._armed() and (self.ground or self.airborne) and in_offboard:
             return
+        ardupilot = self.autopilot == "ardupilot"
         if not self._armed():
             self.airborne = False
-            await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-            await self._until(self._armed, "arm", 3.0)
         climb = not self.ground and not self.airborne
         self.setpoint = (self.ned[0], self.ned[1], -self.hover_m) if climb else self.ned
-        await self.set_mode_offboard()
+        if ardupilot and not in_offboard:
+            await self.set_mode_offboard()
+        if not self._armed():
+            await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            await self._until(self._armed, "arm", 3.0)
+        if not ardupilot:
+            await self.set_mode_offboard()
         if climb:
+            if ardupilot:
+                await self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, self.hover_m)
             await self._until(lambda: abs(self.ned[2] + self.hover_m) < 0.3, "take-off", 60.0)
             self.airborne = True
 
