@@ -9,6 +9,7 @@ starts a router session here and each agent in its own spawned process as a clie
 from __future__ import annotations
 
 import asyncio
+import logging
 import multiprocessing
 import os
 import signal
@@ -230,7 +231,8 @@ def _agent_process(role: str, aid: str, cfg_data: dict, endpoint: str, out_dir: 
 
 
 async def run_agent(role: str, aid: str, cfg: SimConfig, conf, out_dir: Path | None,
-                    speedup: float | None = None, own_folder: bool = True, mavlink: str | None = None) -> int:
+                    speedup: float | None = None, own_folder: bool = True, mavlink: str | None = None,
+                    echo: bool = False) -> int:
     """One agent until the mission stops. The allocator writes the run folder."""
     setup = build(cfg)
     stop = asyncio.Event()
@@ -245,6 +247,10 @@ async def run_agent(role: str, aid: str, cfg: SimConfig, conf, out_dir: Path | N
             run = RunFolder(out_dir, dump(cfg)) if own_folder else RunFolder.open_existing(out_dir)
             run.record(setup.world, setup.truth, cfg.name)
         agent = make_agent(role, aid, setup, bus, keys, log_dir, run, speedup=speedup, mavlink=mavlink)
+        if echo:  # an agent on its own computer: its log also goes to stderr (the journal)
+            handler = logging.StreamHandler()
+            handler.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
+            agent.log.addHandler(handler)
         summary = await _supervise([agent], stop, agent if role == "allocator" else None)
         if run is not None:
             run.finish(summary)

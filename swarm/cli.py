@@ -173,7 +173,8 @@ def _cmd_agent(args) -> int:
         from agents.drivers.mavlink import parse_link
 
         parse_link(args.mavlink)
-    code = asyncio.run(run_agent(args.role, args.id, cfg, conf, out, args.speedup, mavlink=args.mavlink))
+    code = asyncio.run(run_agent(args.role, args.id, cfg, conf, out, args.speedup, mavlink=args.mavlink,
+                                 echo=True))
     if args.role == "allocator":
         print(f"run folder: {out}")
     return code
