@@ -120,8 +120,10 @@ def test_a_silent_autopilot_at_start_is_a_one_line_error_from_swarm_agent(tmp_pa
                         str(REPO / "configs/missions/mavlink_pair.yaml"), "--out", str(tmp_path),
                         "--mavlink", "udp:127.0.0.1:14539"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 1
-    assert r.stderr.strip() == ("swarm: error: uav uav0: connect: no autopilot HEARTBEAT on udp "
-                                "127.0.0.1:14539 within 5 s")
+    # the agent's log goes to stderr too; the error itself is the last line, once
+    assert r.stderr.strip().splitlines()[-1] == ("swarm: error: uav uav0: connect: no autopilot HEARTBEAT "
+                                                 "on udp 127.0.0.1:14539 within 5 s")
+    assert "Traceback" not in r.stderr
     assert time.monotonic() - t0 < 15
 
 
