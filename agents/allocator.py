@@ -60,6 +60,9 @@ class AllocatorAgent(Agent):
         self._gone: set[str] = set()
         """Vehicles out of the mission for a reason of their own (link, agent, sensor)."""
         self._stall_logged = False
+        self.replayed = 0
+        self.readings = 0
+        """Distinct valid readings heard of (live or replayed): all of them are in the estimate."""
 
     async def wait_for_agents(self, stop: asyncio.Event) -> None:
         want = {self.keys.alive(role, aid) for role, aid in self.expected}
@@ -85,11 +88,23 @@ class AllocatorAgent(Agent):
         self._entities.append(alive.subscriber)
         done = asyncio.Event()
         try:
-            await self.wait_for_agents(stop)
-            epoch = time.time() + 0.05
+            running = await self.mission_in_progress()
+            if running is None:
+                await self.wait_for_agents(stop)
+                epoch = time.time() + 0.05
+            else:  # a restarted allocator: same clock, estimate rebuilt from the sensors' logs
+                epoch, self.speedup = running.epoch_s, running.speedup
             self.clock.start(epoch, self.speedup)
-            self.publish(self.keys.control(), protocol.Control("start", epoch, self.speedup, 0.0))
-            self.log.info("all %d agents alive; mission started at x%.1f", len(self.expected), self.speedup)
+            self.started = protocol.Control("start", epoch, self.speedup, 0.0)
+            self.serve_clock()
+            self.publish(self.keys.control(), self.started)
+            if running is None:
+                self.log.info("all %d agents alive; mission started at x%.1f", len(self.expected), self.speedup)
+            else:
+                await self._replay()
+                self.log.warning("resumed the mission in progress at t=%.1f s: %d readings replayed from "
+                                 "the sensors' logs, %d beams in the estimate", self.clock.now_s(),
+                                 self.replayed, self.mission.measured)
             self._dispatch(self.mission.start())
             loops = [asyncio.create_task(self._pump(meas, self._on_measurement, done))]
             loops += [asyncio.create_task(self._pump(s, self._on_status, done)) for s in status]
@@ -103,6 +118,8 @@ class AllocatorAgent(Agent):
             for t in loops + [stopper, finished]:
                 t.cancel()
             await asyncio.gather(*loops, return_exceptions=True)
+            if not self.interrupted:  # readings published while the last ones were handled
+                await self._sweep_logs()
         finally:
             self.wall_s = time.perf_counter() - t_wall
             self.publish(self.keys.control(), protocol.Control("stop", self.clock.epoch_s if
@@ -212,23 +229,73 @@ class AllocatorAgent(Agent):
         msg = self.decode(protocol.Measurement, key, payload)
         if msg is None or (msg.sensor, msg.seq) in self._seen:
             return
-        self._seen.add((msg.sensor, msg.seq))
-        if msg.task_id not in self._dispatched:
-            self.log.warning("measurement %s/%d for unknown or finished task %d ignored",
-                             msg.sensor, msg.seq, msg.task_id)
+        if msg.task_id not in self._dispatched:  # voided, timed out, or the previous allocator's
+            self._record_untasked(msg, write_row=True)
             return
+        self._seen.add((msg.sensor, msg.seq))
         self._dispatched.pop(msg.task_id)
         task = self.mission.task(msg.task_id)
         if not msg.valid:
             self._dispatch(self.mission.on_failed(msg.task_id, msg.time_s, "no line of sight"))
             return
+        self.readings += 1
         rec, new = self.mission.on_measurement(
             Measurement(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s))
         if rec.valid:
-            self._row(msg, task, rec)
+            self._row(msg, task.pattern, rec)
         self._dispatch(new)
 
-    def _row(self, msg, task, rec) -> None:
+    def _record_untasked(self, msg: protocol.Measurement, write_row: bool) -> None:
+        """A reading no current task waits for still goes into the estimate, once."""
+        if msg.sensor not in self.sensor_ugv or msg.ugv_id not in self.views or msg.uav_id not in self.views:
+            self.rejected += 1
+            self.log.warning("measurement %s/%d names vehicles or a sensor not in this mission: dropped",
+                             msg.sensor, msg.seq)
+            return
+        self._seen.add((msg.sensor, msg.seq))
+        if not msg.valid:
+            return
+        self.readings += 1
+        rec = self.mission.record(Measurement(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s))
+        if rec.valid and write_row:
+            self._row(msg, "untasked", rec)
+
+    async def _replay(self) -> None:
+        """Rebuild the estimate from every sensor's durable log (a restarted allocator)."""
+        written = {(r["ugv_id"], r["uav_id"], round(float(r["time_s"]), 3))
+                   for r in (self.run_folder.rows_before if self.run_folder is not None else [])}
+        for r in (self.run_folder.rows_before if self.run_folder is not None else []):
+            t, err = float(r["time_s"]), float(r["plume_error"])
+            self.mission_time_s = max(self.mission_time_s, t)
+            for thr in ERROR_THRESHOLDS:
+                if self.time_to_error[thr] is None and err <= thr:
+                    self.time_to_error[thr] = t
+        logged = await self._logged()
+        for m in logged:
+            if (m.sensor, m.seq) not in self._seen:
+                self._record_untasked(m, write_row=(m.ugv_id, m.uav_id, round(m.time_s, 3)) not in written)
+        self.replayed = len(logged)
+        self.mission.skip_task_ids(1 + max((m.task_id for m in logged), default=-1))
+
+    async def _logged(self) -> list[protocol.Measurement]:
+        """Every reading in the sensors' durable logs, in time order."""
+        logged = []
+        for sensor in self.sensor_ugv:
+            key = self.keys.log(sensor)
+            logged += [m for m in (self.decode(protocol.Measurement, key, p)
+                                   for p in await self.bus.get(f"{key}?since=0", timeout_s=2.0)) if m]
+        return sorted(logged, key=lambda m: (m.time_s, m.sensor, m.seq))
+
+    async def _sweep_logs(self) -> None:
+        """At the end: readings still on their way are in the logs; none is left out."""
+        late = [m for m in await self._logged() if (m.sensor, m.seq) not in self._seen]
+        for m in late:
+            self._record_untasked(m, write_row=True)
+        if late:
+            self.log.info("%d late reading(s) taken from the sensors' logs at the end", len(late))
+            self.mission.recon.solve()
+
+    def _row(self, msg, pattern: str, rec) -> None:
         t = msg.time_s
         self.mission_time_s = max(self.mission_time_s, t)
         err = plume_error(self.mission.estimate, self.setup.truth)
@@ -236,10 +303,10 @@ class AllocatorAgent(Agent):
         for thr in ERROR_THRESHOLDS:
             if self.time_to_error[thr] is None and err <= thr:
                 self.time_to_error[thr] = t
-        ugv, uav = self.views[task.ugv_id], self.views[task.uav_id]
+        ugv, uav = self.views[msg.ugv_id], self.views[msg.uav_id]
         ugv.pos_m, uav.pos_m = np.array(msg.ugv_m), np.array(msg.uav_m)
         if self.run_folder is not None:
-            self.run_folder.beam(beam_row(rec, t, msg.value, err, task.pattern, ugv, uav), self.mission.estimate)
+            self.run_folder.beam(beam_row(rec, t, msg.value, err, pattern, ugv, uav), self.mission.estimate)
         x = self.mission.estimate.astype("<f4").tobytes()
         self.publish(self.keys.estimate(), protocol.Estimate(rec.beam, t, len(self.mission.estimate), x, err))
         if self.on_progress:
@@ -268,5 +335,6 @@ class AllocatorAgent(Agent):
             "runtime": "zenoh", "speedup": self.speedup,
             "messages_rejected": self.rejected,
             "vehicles_lost": self.vehicles_lost, "tasks_reassigned": self.mission.reassigned,
+            "readings": self.readings, "readings_replayed": self.replayed,
             "interrupted": self.interrupted,
         }

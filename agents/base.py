@@ -65,6 +65,7 @@ class Agent:
         self.log = logging.getLogger(f"swarm.agent.{role}.{aid}.{id(self)}")
         self.log.setLevel(logging.INFO)
         self.log.propagate = False
+        self.log_dir = log_dir
         self._handler = None
         if log_dir is not None:
             log_dir.mkdir(parents=True, exist_ok=True)
@@ -75,6 +76,8 @@ class Agent:
         self._rejected_from: set[str] = set()
         self._token = None
         self._entities: list = []
+        self.started: protocol.Control | None = None
+        """The start of the mission this agent is in (what it answers on its clock key)."""
 
     async def claim(self) -> None:
         """Declare this agent's liveliness token; refuse if the id is taken."""
@@ -84,6 +87,20 @@ class Agent:
                                  f"the bus ({key}); refusing to start a second one")
         self._token = self.bus.token(key)
         self.log.info("%s %s alive as %s", self.role, self.id, key)
+
+    def serve_clock(self) -> None:
+        """Answer queries on this agent's clock key with the start of its mission."""
+        self._entities.append(self.bus.queryable(
+            self.keys.clock(self.role, self.id),
+            lambda: None if self.started is None else protocol.encode(self.started)))
+
+    async def mission_in_progress(self) -> protocol.Control | None:
+        """The start of a mission the other agents are already in, if any: an agent that
+        (re)starts mid-mission joins it on the same clock instead of waiting for a start."""
+        key = self.keys.clock()
+        starts = [m for m in (self.decode(protocol.Control, key, p) for p in await self.bus.get(key))
+                  if m is not None and m.command == "start"]
+        return max(starts, key=lambda m: m.epoch_s) if starts else None
 
     def subscribe(self, keyexpr: str, maxlen: int = 4096):
         inbox = self.bus.subscribe(keyexpr, maxlen)

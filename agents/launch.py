@@ -14,6 +14,7 @@ import multiprocessing
 import os
 import signal
 import socket
+import sys
 import time
 from pathlib import Path
 
@@ -220,19 +221,18 @@ def free_port() -> int:
 
 
 def _agent_process(role: str, aid: str, cfg_data: dict, endpoint: str, out_dir: str,
-                   speedup: float | None) -> None:
+                   speedup: float | None, resume: bool = False) -> None:
     """Entry point of one spawned agent process."""
     cfg = validate(SimConfig, cfg_data, "config")
-    conf = zenoh_config("client", connect=[endpoint])
-    out = Path(out_dir)
-    code = asyncio.run(run_agent(role, aid, cfg, conf, out if role != "allocator" else out,
-                                 speedup=speedup, own_folder=False))
+    conf = zenoh_config("client", connect=[endpoint], cfg=[f"transport/link/tx/lease:{LEASE_MS}"])
+    code = asyncio.run(run_agent(role, aid, cfg, conf, Path(out_dir), speedup=speedup, own_folder=False,
+                                 resume=resume))
     raise SystemExit(code)
 
 
 async def run_agent(role: str, aid: str, cfg: SimConfig, conf, out_dir: Path | None,
                     speedup: float | None = None, own_folder: bool = True, mavlink: str | None = None,
-                    echo: bool = False) -> int:
+                    echo: bool = False, resume: bool = False) -> int:
     """One agent until the mission stops. The allocator writes the run folder."""
     setup = build(cfg)
     stop = asyncio.Event()
@@ -244,7 +244,8 @@ async def run_agent(role: str, aid: str, cfg: SimConfig, conf, out_dir: Path | N
     try:
         log_dir = out_dir / "agents" if out_dir is not None else None
         if role == "allocator":
-            run = RunFolder(out_dir, dump(cfg)) if own_folder else RunFolder.open_existing(out_dir)
+            run = RunFolder(out_dir, dump(cfg)) if own_folder and not resume else \
+                RunFolder.open_existing(out_dir, resume=resume)
             run.record(setup.world, setup.truth, cfg.name)
         agent = make_agent(role, aid, setup, bus, keys, log_dir, run, speedup=speedup, mavlink=mavlink)
         if echo:  # an agent on its own computer: its log also goes to stderr (the journal)
@@ -263,18 +264,37 @@ async def run_agent(role: str, aid: str, cfg: SimConfig, conf, out_dir: Path | N
         session.close()
 
 
-def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None) -> dict:
-    """A router here and each agent in its own spawned process (Zenoh clients)."""
+MAX_RESTARTS = 20
+"""Per agent, how often ``run_processes`` restarts a process that died (as systemd would)."""
+LEASE_MS = 2000
+"""Zenoh lease of spawned agents: a frozen agent's liveliness token goes within ~2 s."""
+
+
+def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_start=None) -> dict:
+    """A router here and each agent in its own spawned process (Zenoh clients).
+
+    Like a service manager, it restarts an agent process that dies (non-zero exit, killed):
+    a vehicle or sensor agent joins the mission in progress, the allocator resumes it and
+    rebuilds the estimate from the sensors' logs. ``on_start(procs)`` is called once every
+    process is started (tests use it to kill and freeze agents)."""
     import json
 
     cfg = setup.cfg
     RunFolder.prepare(out_dir, dump(cfg))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = open_session(zenoh_config("router", listen=[endpoint]))
+    router = open_session(zenoh_config("router", listen=[endpoint], cfg=[f"transport/link/tx/lease:{LEASE_MS}"]))
     ctx = multiprocessing.get_context("spawn")
     data = cfg.model_dump(mode="json")
-    procs = {}
+    procs: dict = {}
     emulators = []
+
+    def spawn(role: str, aid: str, resume: bool = False):
+        p = ctx.Process(target=_agent_process, args=(role, aid, data, endpoint, str(out_dir), speedup, resume),
+                        name=f"swarm-{role}-{aid}")
+        p.start()
+        return p
+
+    restarts = {}
     try:
         if cfg.runtime.driver == "mavlink" and cfg.runtime.emulate:
             for spec in emulator_specs(setup, speedup or cfg.runtime.speedup):
@@ -282,18 +302,25 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None) -> 
                 p.start()
                 emulators.append(p)
         for role, aid in agent_list(setup):
-            p = ctx.Process(target=_agent_process, args=(role, aid, data, endpoint, str(out_dir), speedup),
-                            name=f"swarm-{role}-{aid}")
-            p.start()
-            procs[(role, aid)] = p
-        alloc = procs[("allocator", "allocator")]
+            procs[(role, aid)] = spawn(role, aid)
+        if on_start is not None:
+            on_start(procs)
         try:
-            while alloc.is_alive():
+            while True:
+                alloc = procs[("allocator", "allocator")]
                 alloc.join(0.2)
-                dead = [k for k, p in procs.items() if not p.is_alive() and p.exitcode not in (0, None)]
-                if dead:
-                    raise RuntimeError(f"agent process {dead[0][0]} {dead[0][1]} exited with code "
-                                       f"{procs[dead[0]].exitcode}; see {out_dir}/agents/")
+                if not alloc.is_alive() and alloc.exitcode == 0:
+                    break
+                for key, p in list(procs.items()):
+                    if p.is_alive() or p.exitcode == 0:
+                        continue
+                    restarts[key] = restarts.get(key, 0) + 1
+                    if restarts[key] > MAX_RESTARTS:
+                        raise RuntimeError(f"agent process {key[0]} {key[1]} died {restarts[key]} times "
+                                           f"(last exit code {p.exitcode}); see {out_dir}/agents/")
+                    print(f"swarm run: {key[0]} {key[1]} exited with code {p.exitcode}; restarting it",
+                          file=sys.stderr)
+                    procs[key] = spawn(*key, resume=key[0] == "allocator")
         except KeyboardInterrupt:
             # a terminal's Ctrl-C reaches the children too; a lone SIGINT is passed on
             for p in procs.values():
@@ -316,4 +343,6 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None) -> 
     summary_path = out_dir / "summary.json"
     if not summary_path.exists():
         raise RuntimeError(f"the allocator wrote no summary; see {out_dir}/agents/allocator.log")
-    return json.loads(summary_path.read_text())
+    summary = json.loads(summary_path.read_text())
+    summary["restarts"] = {f"{r} {a}": n for (r, a), n in restarts.items()}
+    return summary

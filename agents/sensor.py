@@ -2,7 +2,9 @@
 
 It learns its rover's tasks, waits until both the rover and the task's drone report
 arrival, holds for the dwell time, then measures between the two vehicles' latest actual
-poses and publishes the reading (numbered per sensor).
+poses, appends the reading to its durable log (fsync) and only then publishes it, numbered
+per sensor. The log answers queries (``Keys.log``), so that a restarted allocator rebuilds
+the estimate from it; a restarted sensor continues its numbering from it.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import asyncio
 import numpy as np
 
 from agents.base import Agent, MissionClock
+from agents.journal import Journal
 from swarm import protocol
 
 
@@ -36,9 +39,47 @@ class SensorAgent(Agent):
         self._poses: dict[str, tuple[float, float, float]] = {}
         self._measuring: set[int] = set()
         self._jobs: set[asyncio.Task] = set()
+        self.journal: Journal | None = None
+
+    def _begin(self, start: protocol.Control) -> None:
+        """Join the mission that ``start`` began: its clock, and its measurement log."""
+        self.clock.start(start.epoch_s, start.speedup)
+        if self.started is not None and self.started.epoch_s == start.epoch_s:
+            return
+        self.started = start
+        if self.journal is not None:
+            self.journal.close()
+        self.journal = None
+        if self.log_dir is None:
+            self.log.warning("no log folder: measurements are not kept on disk")
+            return
+        self.journal = Journal(self.log_dir.parent / "measurements" / f"{self.id}-{int(start.epoch_s * 1000)}.mlog")
+        if self.journal.dropped_bytes:
+            self.log.warning("measurement log %s: dropped a damaged tail of %d bytes",
+                             self.journal.path, self.journal.dropped_bytes)
+        if self.journal.records:
+            last = protocol.decode(protocol.Measurement, self.journal.records[-1])
+            self.seq = last.seq
+            self.log.info("measurement log %s: %d readings kept, continuing after seq %d",
+                          self.journal.path, len(self.journal.records), self.seq)
+
+    def _answer_log(self, params: dict) -> list[tuple[str, bytes]]:
+        """Replies to a log query: every record with seq > ``since`` (Zenoh's thread)."""
+        try:
+            since = int(params.get("since", 0))
+        except ValueError:
+            since = 0
+        records = list(self.journal.records) if self.journal is not None else []
+        return [(self.keys.log(self.id, since + 1 + i), r) for i, r in enumerate(records[since:])]
 
     async def run(self, stop: asyncio.Event) -> None:
         await self.claim()
+        running = await self.mission_in_progress()
+        if running is not None:
+            self._begin(running)
+            self.log.info("joined the mission in progress at t=%.1f s", self.clock.now_s())
+        self._entities.append(self.bus.queryable(self.keys.log(self.id), self._answer_log, many=True))
+        self.serve_clock()
         inboxes = [
             (self.subscribe(self.keys.task(self.ugv_id)), self._on_task),
             (self.subscribe(self.keys.status("ugv", self.ugv_id)), self._on_status),
@@ -54,6 +95,8 @@ class SensorAgent(Agent):
                 t.cancel()
             await asyncio.gather(*loops, *self._jobs, return_exceptions=True)
             self.close()
+            if self.journal is not None:
+                self.journal.close()
 
     async def _pump(self, inbox, handler) -> None:
         while True:
@@ -63,7 +106,7 @@ class SensorAgent(Agent):
     def _on_control(self, key, payload) -> None:
         msg = self.decode(protocol.Control, key, payload)
         if msg and msg.command == "start":
-            self.clock.start(msg.epoch_s, msg.speedup)
+            self._begin(msg)
         elif msg and msg.command == "stop":
             self._stop.set()
 
@@ -114,7 +157,10 @@ class SensorAgent(Agent):
         msg = protocol.Measurement(self.id, self.seq, t.task_id, t.ugv_id, t.uav_id, ugv_m, uav_m,
                                    0.0 if value is None else float(value), value is not None,
                                    self.clock.now_s())
-        self.publish(self.keys.measurement(self.id, self.seq), msg)
+        payload = protocol.encode(msg)
+        if self.journal is not None:
+            self.journal.append(payload)  # on disk before anyone hears of it
+        self.bus.put(self.keys.measurement(self.id, self.seq), payload)
         self._tasks.pop(t.task_id, None)
         self._arrived.discard((t.ugv_id, t.task_id))
         self._arrived.discard((t.uav_id, t.task_id))

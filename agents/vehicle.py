@@ -74,17 +74,27 @@ class VehicleAgent(Agent):
             self.close()
             raise DriverError(f"{self.kind} {self.id}: {exc}") from None
         try:
-            starter = asyncio.create_task(self._wait_start(control, stop))
-            stopper = asyncio.create_task(stop.wait())
-            await asyncio.wait({starter, stopper}, return_when=asyncio.FIRST_COMPLETED)
-            starter.cancel()
-            stopper.cancel()
-            if stop.is_set():
-                return
+            running = await self.mission_in_progress()
+            if running is not None:
+                self.clock.start(running.epoch_s, running.speedup)
+                self.started = running
+                self.log.info("joined the mission in progress at t=%.1f s", self.clock.now_s())
+            else:
+                starter = asyncio.create_task(self._wait_start(control, stop))
+                stopper = asyncio.create_task(stop.wait())
+                await asyncio.wait({starter, stopper}, return_when=asyncio.FIRST_COMPLETED)
+                starter.cancel()
+                stopper.cancel()
+                if stop.is_set():
+                    return
+            self.serve_clock()
             self.log.info("mission started; clock x%.1f", self.clock.speedup)
+            allocator = self.bus.liveliness(self.keys.alive("allocator", "allocator"))
+            self._entities.append(allocator.subscriber)
             loops = [asyncio.create_task(self._publish_state(stop)),
                      asyncio.create_task(self._goals(goals)),
                      asyncio.create_task(self._watch_link()),
+                     asyncio.create_task(self._watch_allocator(allocator)),
                      asyncio.create_task(self._until_stop(control, stop))]
             await stop.wait()
             for t in loops + ([self._move] if self._move else []):
@@ -100,6 +110,7 @@ class VehicleAgent(Agent):
                 msg = self.decode(protocol.Control, key, payload)
                 if msg and msg.command == "start":
                     self.clock.start(msg.epoch_s, msg.speedup)
+                    self.started = msg
                     return
                 if msg and msg.command == "stop":
                     stop.set()
@@ -169,6 +180,22 @@ class VehicleAgent(Agent):
                 self.log.info("autopilot link back: vehicle available")
                 self.mode = "idle"
                 self._status(None, "available")
+
+    async def _watch_allocator(self, inbox) -> None:
+        """Without the allocator (gone, or this agent cut off from the bus) hold: never fly
+        on to a goal that may have been given to someone else meanwhile."""
+        while True:
+            for _, _, deleted in await inbox.batch():
+                if deleted:
+                    if self._move is not None:
+                        self._move.cancel()
+                        self._move = None
+                    self.driver.hold()
+                    if self.mode != "unavailable":
+                        self.mode = "idle"
+                    self.log.warning("allocator gone from the bus (task %s): holding for new goals", self.task_id)
+                else:
+                    self.log.info("allocator on the bus")
 
     def _status(self, task_id: int | None, event: str, reason: str = "") -> None:
         self.publish(self.keys.state(self.kind, self.id), self.state())

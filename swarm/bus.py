@@ -176,20 +176,29 @@ class Bus:
                                                                         history=True)
         return inbox
 
-    def queryable(self, key: str, answer):
-        """Answer queries on ``key`` with ``answer() -> bytes`` (runs on Zenoh's thread;
-        it must only read local state)."""
+    def queryable(self, key: str, answer, many: bool = False):
+        """Answer queries on ``key`` with ``answer() -> bytes | None`` (None: no reply), or,
+        ``many``, with ``answer(parameters: dict) -> [(key, bytes), ...]`` (one reply each).
+        Runs on Zenoh's thread: it must only read local state."""
         def on_query(query):
             try:
-                query.reply(key, answer())
+                if many:
+                    params = dict(iter(query.parameters))
+                    for reply_key, payload in answer(params):
+                        query.reply(reply_key, payload)
+                else:
+                    payload = answer()
+                    if payload is not None:
+                        query.reply(key, payload)
             except Exception:  # a failing answer must not take Zenoh's thread down
                 pass
         return self.session.declare_queryable(key, on_query)
 
-    async def get(self, key: str, timeout_s: float = 1.0) -> list[bytes]:
-        """Payloads of every reply to a query on ``key``."""
+    async def get(self, selector: str, timeout_s: float = 1.0) -> list[bytes]:
+        """Payloads of every reply to a query (``key`` or ``key?param=value``), unconsolidated."""
         def query():
-            return [r.ok.payload.to_bytes() for r in self.session.get(key, timeout=timeout_s)
+            return [r.ok.payload.to_bytes() for r in
+                    self.session.get(selector, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE)
                     if r.ok is not None]
         return await asyncio.to_thread(query)
 

@@ -143,12 +143,15 @@ class Mission:
     max_range_m : float
     use_variance : bool
         Compute the estimate's variance for the planner (cost weight v > 0).
+    task_base : int
+        First task id. A restarted allocator starts above every id its predecessor used, so
+        that late messages about old tasks cannot be mistaken for new ones.
     """
 
     def __init__(self, world: World, planners: dict, reconstruction: Reconstruction, beams: int,
                  ugvs: dict, uavs: dict, mode: str, pairs: list[tuple[str, str]], travel: Travel,
                  dwell_s: float, rng: np.random.Generator, traversal: str, max_range_m: float,
-                 use_variance: bool = False):
+                 use_variance: bool = False, task_base: int = 0):
         if mode not in MODES:
             raise ValueError(f"mode {mode!r}, expected one of {MODES}")
         self.world, self.planners, self.recon = world, planners, reconstruction
@@ -166,7 +169,7 @@ class Mission:
         # beam ends claimed by pending tasks: point -> (vehicle id, number of tasks there)
         self._claims: dict[tuple, tuple[str, int]] = {}
         self._pending = np.zeros(world.n_state)
-        self._next_task = 0
+        self._next_task = task_base
         self._next_batch = 0
         self.now_s = 0.0
         self.failures = 0
@@ -202,16 +205,9 @@ class Mission:
         ugv, uav = self.vehicles[t.task.ugv_id], self.vehicles[t.task.uav_id]
         ugv.pos_m, uav.pos_m = np.asarray(m.ugv_m, float), np.asarray(m.uav_m, float)
         self._finish(m.task_id)
-        rows = beam_rows(self.world, ugv.pos_m[None], uav.pos_m[None], self.traversal,
-                         self.max_range_m)
-        valid = bool(rows.valid[0])
-        if valid:
-            self.recon.add(rows.rows, m.value)
-            self._consecutive_failures = 0
-        else:
+        rec = self._record(m)
+        if not rec.valid:
             self._count_failure()
-        rec = Recorded(self.measured if valid else 0, valid, int(rows.n_voxels[0]),
-                       float(rows.length_m[0]))
         if self.done:
             self.recon.solve()
             return rec, []
@@ -261,6 +257,28 @@ class Mission:
     def stalled(self) -> bool:
         """Beams remain but no rover-drone combination is available to measure them."""
         return not self.done and not self._tasks and not self._combos()
+
+    def skip_task_ids(self, below: int) -> None:
+        """Number new tasks from the next multiple of 10**6 at or above ``below`` (a restarted
+        allocator, above its predecessor's tasks)."""
+        if below > self._next_task:
+            self._next_task = -(-below // 10**6) * 10**6
+
+    def record(self, m: Measurement) -> Recorded:
+        """Add a reading that no current task asked for (a log replayed after an allocator
+        restart, or a task of the previous allocator): no measurement is thrown away."""
+        self.now_s = max(self.now_s, m.time_s)
+        return self._record(m)
+
+    def _record(self, m: Measurement) -> Recorded:
+        rows = beam_rows(self.world, np.asarray(m.ugv_m, float)[None], np.asarray(m.uav_m, float)[None],
+                         self.traversal, self.max_range_m)
+        valid = bool(rows.valid[0])
+        if valid:
+            self.recon.add(rows.rows, m.value)
+            self._consecutive_failures = 0
+        return Recorded(self.measured if valid else 0, valid, int(rows.n_voxels[0]),
+                        float(rows.length_m[0]))
 
     def task(self, task_id: int) -> BeamTask:
         return self._tasks[task_id].task

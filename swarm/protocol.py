@@ -10,6 +10,8 @@ key                                        message         from -> to
 ``swarm/<m>/<kind>/<id>/status``           Status          vehicle -> allocator, sensors
 ``swarm/<m>/task/<ugv_id>``                Task            allocator -> that rover's sensor
 ``swarm/<m>/measurement/<sensor>/<seq>``   Measurement     sensor -> allocator
+``swarm/<m>/log/<sensor>/<seq>``           Measurement     sensor's log, queried (``?since=SEQ``)
+``swarm/<m>/clock/<role>/<id>``            Control         an agent's start, queried on (re)start
 ``swarm/<m>/estimate``                     Estimate        allocator -> all
 ``swarm/<m>/control``                      Control         allocator -> all
 ``swarm/<m>/alive/<role>/<id>``            (liveliness)    every agent
@@ -69,6 +71,14 @@ class Keys:
 
     def measurement(self, sensor: str = "*", seq: int | str = "*") -> str:
         return f"{self.root}/measurement/{sensor}/{seq}"
+
+    def log(self, sensor: str = "*", seq: int | str = "*") -> str:
+        """A sensor's durable measurement log (queryable; one reply per record)."""
+        return f"{self.root}/log/{sensor}/{seq}"
+
+    def clock(self, role: str = "*", aid: str = "*") -> str:
+        """Each agent's view of the mission clock (queryable: its start Control, if any)."""
+        return f"{self.root}/clock/{role}/{aid}"
 
     def estimate(self) -> str:
         return f"{self.root}/estimate"

@@ -57,10 +57,16 @@ def default_run_dir(name: str, root: Path = Path("runs")) -> Path:
 class RunFolder:
     """Writes one run's folder; create it only once the input has been validated."""
 
-    def __init__(self, path: Path, config_yaml: str | None, logger_name: str = "swarm"):
+    def __init__(self, path: Path, config_yaml: str | None, logger_name: str = "swarm",
+                 resume: bool = False):
         path = Path(path)
         if config_yaml is not None:
             RunFolder.prepare(path, config_yaml)
+        self.rows_before: list[dict] = []
+        """Rows already in beams.csv when a restarted allocator resumed the run."""
+        if resume and (path / "beams.csv").exists():
+            with open(path / "beams.csv", newline="") as f:
+                self.rows_before = list(csv.DictReader(f))
         self.path = path
         self.log = logging.getLogger(f"{logger_name}.{path.name}")
         self.log.setLevel(logging.INFO)
@@ -68,10 +74,13 @@ class RunFolder:
         self._handler = logging.FileHandler(path / "messages.log")
         self._handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
         self.log.addHandler(self._handler)
-        self._csv_file = open(path / "beams.csv", "w", newline="")
+        appending = resume and (path / "beams.csv").exists()
+        self._csv_file = open(path / "beams.csv", "a" if appending else "w", newline="")
         self._csv = csv.DictWriter(self._csv_file, fieldnames=BEAM_COLUMNS)
-        self._csv.writeheader()
-        self._rows = 0
+        if not appending:
+            self._csv.writeheader()
+        self._rows = len(self.rows_before)
+        self.resumed = resume
 
     recorder = None
 
@@ -79,7 +88,11 @@ class RunFolder:
         """Also write ``recording.rrd`` (rerun) as the run goes (and stream to ``live_url``)."""
         from swarm.recording import Recorder
 
-        self.recorder = Recorder(self.path / "recording.rrd", world, truth, name, live_url=live_url)
+        path, k = self.path / "recording.rrd", 1
+        while self.resumed and path.exists():  # a resumed run records into recording.2.rrd, ...
+            k += 1
+            path = self.path / f"recording.{k}.rrd"
+        self.recorder = Recorder(path, world, truth, name, live_url=live_url)
 
     @staticmethod
     def prepare(path: Path, config_yaml: str) -> None:
@@ -93,9 +106,10 @@ class RunFolder:
         (path / "config.yaml").write_text(config_yaml)
 
     @classmethod
-    def open_existing(cls, path: Path) -> "RunFolder":
-        """Write into a folder :meth:`prepare` made (another process's)."""
-        return cls(path, None)
+    def open_existing(cls, path: Path, resume: bool = False) -> "RunFolder":
+        """Write into a folder :meth:`prepare` made (another process's); ``resume``: keep
+        the beams a previous allocator wrote and append to them."""
+        return cls(path, None, resume=resume)
 
     def beam(self, row: dict, estimate=None) -> None:
         """Append one beam row (and log it, with the current estimate, to the recording)."""

@@ -1,0 +1,115 @@
+"""Faults survived, in multi-process mode on real Zenoh (router + spawned clients):
+agents killed (SIGKILL) or frozen (SIGSTOP), the allocator killed, no reading lost."""
+
+import csv
+import os
+import re
+import signal
+import threading
+import time
+from datetime import datetime
+from pathlib import Path
+
+from agents.journal import Journal
+from agents.launch import run_processes
+from swarm import protocol
+from swarm.build import build
+from swarm.config import load_sim_config
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def setup_of(name, *overrides):
+    return build(load_sim_config(REPO / "configs" / "missions" / f"{name}.yaml", list(overrides)))
+
+
+def rows_of(out):
+    path = out / "beams.csv"
+    return list(csv.DictReader(open(path))) if path.exists() else []
+
+
+def after_beams(out, n, action, timeout_s=90):
+    """Run ``action()`` in a thread once beams.csv has ``n`` rows."""
+    def watch():
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and len(rows_of(out)) < n:
+            time.sleep(0.05)
+        action()
+    t = threading.Thread(target=watch, daemon=True)
+    t.start()
+    return t
+
+
+def valid_logged(out) -> int:
+    """Valid readings in every sensor's durable log."""
+    n = 0
+    for path in sorted((out / "measurements").glob("*.mlog")):
+        j = Journal(path)
+        n += sum(protocol.decode(protocol.Measurement, r).valid for r in j.records)
+        j.close()
+    return n
+
+
+def log_time(line: str) -> float:
+    return datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
+
+
+def test_a_killed_allocator_restarts_rebuilds_from_the_sensor_logs_and_loses_nothing(tmp_path):
+    out = tmp_path / "run"
+    killed = {}
+
+    def on_start(procs):
+        def kill():
+            killed["rows"] = len(rows_of(out))
+            os.kill(procs[("allocator", "allocator")].pid, signal.SIGKILL)
+        after_beams(out, 20, kill)
+
+    summary = run_processes(setup_of("pairs2", "name=killalloc", "beams=60"), out, speedup=50, on_start=on_start)
+    assert killed["rows"] >= 20 and summary["restarts"] == {"allocator allocator": 1}
+    assert not summary["interrupted"] and summary["beams"] >= 60
+    assert summary["readings_replayed"] >= 20
+    # every reading any sensor published is in the final estimate, once
+    assert summary["beams"] == summary["readings"] == valid_logged(out)
+    rows = rows_of(out)
+    assert len(rows) == summary["beams"]
+    assert len({(r["ugv_id"], r["uav_id"], r["time_s"]) for r in rows}) == len(rows)
+    assert "resumed the mission in progress" in (out / "agents" / "allocator.log").read_text()
+
+
+def test_a_killed_drone_agent_loses_its_tasks_restarts_and_rejoins(tmp_path):
+    out = tmp_path / "run"
+
+    def on_start(procs):
+        after_beams(out, 10, lambda: os.kill(procs[("uav", "uav1")].pid, signal.SIGKILL))
+
+    summary = run_processes(setup_of("free_3x5", "name=killuav", "beams=50", "swarm.uavs=3"), out, speedup=50,
+                            on_start=on_start)
+    assert not summary["interrupted"] and summary["beams"] >= 50
+    assert summary["vehicles_lost"] >= 1 and summary["restarts"] == {"uav uav1": 1}
+    log = (out / "agents" / "allocator.log").read_text()
+    assert re.search(r"uav1 lost .*uav agent uav1 gone from the bus", log)
+    assert "uav1 back" in log
+    assert "joined the mission in progress" in (out / "agents" / "uav1.log").read_text()
+    assert summary["beams"] == summary["readings"] == valid_logged(out)
+
+
+def test_a_frozen_rover_agent_is_detected_within_two_seconds_and_its_tasks_reassigned(tmp_path):
+    out = tmp_path / "run"
+    frozen = {}
+
+    def on_start(procs):
+        def freeze():
+            pid = procs[("ugv", "ugv1")].pid
+            frozen["at"] = time.time()
+            os.kill(pid, signal.SIGSTOP)
+            time.sleep(4.0)
+            os.kill(pid, signal.SIGCONT)
+        after_beams(out, 10, freeze)
+
+    summary = run_processes(setup_of("pairs2", "name=freeze", "beams=60"), out, speedup=50, on_start=on_start)
+    assert not summary["interrupted"] and summary["beams"] >= 60
+    lost = [line for line in (out / "agents" / "allocator.log").read_text().splitlines() if "ugv1 lost" in line]
+    assert lost, "the frozen rover was never taken out of the plan"
+    detection_s = log_time(lost[0]) - frozen["at"]
+    assert 0 < detection_s <= 2.5, detection_s
+    assert summary["beams"] == summary["readings"] == valid_logged(out)
