@@ -20,6 +20,10 @@ from swarm.mission import Dispatch, Measurement
 from swarm.runlog import ERROR_THRESHOLDS, beam_row
 
 
+DRAIN_S = 0.5
+"""Wall seconds the allocator keeps recording readings after it has sent the stop."""
+
+
 class _View:
     """What the allocator last heard of a vehicle."""
 
@@ -61,6 +65,8 @@ class AllocatorAgent(Agent):
         """Vehicles out of the mission for a reason of their own (link, agent, sensor)."""
         self._stall_logged = False
         self.replayed = 0
+        self.time_limited = False
+        self._stopped = False
         self.readings = 0
         """Distinct valid readings heard of (live or replayed): all of them are in the estimate."""
 
@@ -102,6 +108,7 @@ class AllocatorAgent(Agent):
                 self.log.info("all %d agents alive; mission started at x%.1f", len(self.expected), self.speedup)
             else:
                 await self._replay()
+                await self._lose_the_missing()
                 self.log.warning("resumed the mission in progress at t=%.1f s: %d readings replayed from "
                                  "the sensors' logs, %d beams in the estimate", self.clock.now_s(),
                                  self.replayed, self.mission.measured)
@@ -120,16 +127,38 @@ class AllocatorAgent(Agent):
             await asyncio.gather(*loops, return_exceptions=True)
             if not self.interrupted:  # readings published while the last ones were handled
                 await self._sweep_logs()
+            self._stop_mission()
+            if not self.interrupted:  # and those taken before the sensors heard the stop
+                await self._drain(meas, DRAIN_S)
         finally:
             self.wall_s = time.perf_counter() - t_wall
-            self.publish(self.keys.control(), protocol.Control("stop", self.clock.epoch_s if
-                                                               np.isfinite(self.clock.epoch_s) else 0.0,
-                                                               self.speedup, self.clock.now_s()))
+            self._stop_mission()
             self.close()
         self.plume_error = plume_error(self.mission.estimate, self.setup.truth)
         if self.run_folder is not None:
             self.run_folder.save_estimate(self.setup.world, self.mission.estimate, self.setup.truth)
         return self.summary()
+
+    def _stop_mission(self) -> None:
+        if self._stopped:
+            return
+        self._stopped = True
+        self.publish(self.keys.control(), protocol.Control(
+            "stop", self.clock.epoch_s if np.isfinite(self.clock.epoch_s) else 0.0, self.speedup,
+            self.clock.now_s()))
+
+    async def _drain(self, inbox, seconds: float) -> None:
+        """Record the readings that still arrive for ``seconds`` (wall) after the stop."""
+        deadline = time.monotonic() + seconds
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                batch = await asyncio.wait_for(inbox.batch(), left)
+            except asyncio.TimeoutError:
+                return
+            for key, payload, _ in batch:
+                msg = self.decode(protocol.Measurement, key, payload)
+                if msg is not None and (msg.sensor, msg.seq) not in self._seen:
+                    self._record_untasked(msg, write_row=True)
 
     async def _pump(self, inbox, handler, done: asyncio.Event) -> None:
         """Feed ``handler(key, payload)`` (liveliness: ``handler(key, deleted)``)."""
@@ -143,9 +172,15 @@ class AllocatorAgent(Agent):
     async def _watchdog(self, done: asyncio.Event) -> None:
         """Give up tasks that take longer than runtime.task_timeout_s on the mission clock."""
         limit = self.setup.cfg.runtime.task_timeout_s
+        budget = self.setup.cfg.runtime.max_mission_s
         while not done.is_set():
             await asyncio.sleep(0.2)
             now = self.clock.now_s()
+            if budget is not None and now >= budget:
+                self.log.info("mission time budget of %.0f s used up with %d beams", budget, self.mission.measured)
+                self.time_limited = True
+                done.set()
+                return
             for task_id, t0 in list(self._dispatched.items()):
                 if now - t0 > limit:
                     self.log.warning("task %d timed out after %.0f s", task_id, now - t0)
@@ -277,6 +312,15 @@ class AllocatorAgent(Agent):
         self.replayed = len(logged)
         self.mission.skip_task_ids(1 + max((m.task_id for m in logged), default=-1))
 
+    async def _lose_the_missing(self) -> None:
+        """At a takeover: agents that died while no allocator was watching are lost now."""
+        alive = set(await self.bus.alive(self.keys.alive_all()))
+        for role, aid in self.expected:
+            if self.keys.alive(role, aid) not in alive:
+                vid = self.sensor_ugv.get(aid) if role == "sensor" else aid
+                if vid in self.views:
+                    self._lose(vid, f"{role} agent {aid} not on the bus at the takeover")
+
     async def _logged(self) -> list[protocol.Measurement]:
         """Every reading in the sensors' durable logs, in time order."""
         logged = []
@@ -336,5 +380,6 @@ class AllocatorAgent(Agent):
             "messages_rejected": self.rejected,
             "vehicles_lost": self.vehicles_lost, "tasks_reassigned": self.mission.reassigned,
             "readings": self.readings, "readings_replayed": self.replayed,
+            "time_limited": self.time_limited,
             "interrupted": self.interrupted,
         }

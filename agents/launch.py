@@ -221,10 +221,15 @@ def free_port() -> int:
 
 
 def _agent_process(role: str, aid: str, cfg_data: dict, endpoint: str, out_dir: str,
-                   speedup: float | None, resume: bool = False) -> None:
-    """Entry point of one spawned agent process."""
+                   speedup: float | None, resume: bool = False, certs: str | None = None) -> None:
+    """Entry point of one spawned agent process (``certs``: a mutual-TLS client with its
+    own certificate from that folder)."""
+    from swarm.security import tls_settings
+
     cfg = validate(SimConfig, cfg_data, "config")
-    conf = zenoh_config("client", connect=[endpoint], cfg=[f"transport/link/tx/lease:{LEASE_MS}"])
+    settings = {"transport/link": tls_settings(Path(certs), aid, router=False)} if certs else None
+    conf = zenoh_config("client", connect=[endpoint], cfg=[f"transport/link/tx/lease:{LEASE_MS}"],
+                        settings=settings)
     code = asyncio.run(run_agent(role, aid, cfg, conf, Path(out_dir), speedup=speedup, own_folder=False,
                                  resume=resume))
     raise SystemExit(code)
@@ -266,12 +271,20 @@ async def run_agent(role: str, aid: str, cfg: SimConfig, conf, out_dir: Path | N
 
 MAX_RESTARTS = 20
 """Per agent, how often ``run_processes`` restarts a process that died (as systemd would)."""
+QUICK_DEATH_S, QUICK_RESTARTS = 5.0, 2
+"""An agent that dies within 5 s of starting is restarted at most twice: a crash loop
+(bad config, unreachable router) stops the run instead."""
 LEASE_MS = 2000
 """Zenoh lease of spawned agents: a frozen agent's liveliness token goes within ~2 s."""
 
 
-def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_start=None) -> dict:
+def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_start=None,
+                  secure: bool = False) -> dict:
     """A router here and each agent in its own spawned process (Zenoh clients).
+
+    ``secure``: a mission CA and one certificate per agent in ``out_dir/certs``; the router
+    accepts only mutual-TLS links and enforces the access-control policy of
+    :func:`swarm.security.acl_policy`.
 
     Like a service manager, it restarts an agent process that dies (non-zero exit, killed):
     a vehicle or sensor agent joins the mission in progress, the allocator resumes it and
@@ -281,15 +294,31 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_
 
     cfg = setup.cfg
     RunFolder.prepare(out_dir, dump(cfg))
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = open_session(zenoh_config("router", listen=[endpoint], cfg=[f"transport/link/tx/lease:{LEASE_MS}"]))
+    certs, settings = None, {}
+    if secure:
+        from swarm import security
+
+        certs = out_dir / "certs"
+        security.init_ca(certs, f"plume-swarm {cfg.name}")
+        for _, aid in [("router", security.ROUTER_ID)] + agent_list(setup):
+            security.issue(certs, aid)
+        settings = {"transport/link": security.tls_settings(certs, security.ROUTER_ID, router=True),
+                    "access_control": security.acl_policy(protocol.Keys(cfg.name), list(setup.ugvs),
+                                                          list(setup.uavs), {sensor_id(u): u for u in setup.ugvs})}
+    endpoint = f"{'tls' if secure else 'tcp'}/127.0.0.1:{free_port()}"
+    router = open_session(zenoh_config("router", listen=[endpoint], cfg=[f"transport/link/tx/lease:{LEASE_MS}"],
+                                       settings=settings))
     ctx = multiprocessing.get_context("spawn")
     data = cfg.model_dump(mode="json")
     procs: dict = {}
     emulators = []
 
+    started: dict = {}
+
     def spawn(role: str, aid: str, resume: bool = False):
-        p = ctx.Process(target=_agent_process, args=(role, aid, data, endpoint, str(out_dir), speedup, resume),
+        started[(role, aid)] = time.monotonic()
+        p = ctx.Process(target=_agent_process, args=(role, aid, data, endpoint, str(out_dir), speedup, resume,
+                                                     None if certs is None else str(certs)),
                         name=f"swarm-{role}-{aid}")
         p.start()
         return p
@@ -315,7 +344,8 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_
                     if p.is_alive() or p.exitcode == 0:
                         continue
                     restarts[key] = restarts.get(key, 0) + 1
-                    if restarts[key] > MAX_RESTARTS:
+                    quick = time.monotonic() - started[key] < QUICK_DEATH_S
+                    if restarts[key] > MAX_RESTARTS or (quick and restarts[key] > QUICK_RESTARTS):
                         raise RuntimeError(f"agent process {key[0]} {key[1]} died {restarts[key]} times "
                                            f"(last exit code {p.exitcode}); see {out_dir}/agents/")
                     print(f"swarm run: {key[0]} {key[1]} exited with code {p.exitcode}; restarting it",

@@ -22,7 +22,7 @@ CONNECT_TIMEOUT_MS = 3000
 
 
 def zenoh_config(mode: str = "peer", connect=(), listen=(), config_file: str | None = None,
-                 cfg: list[str] = (), multicast: bool = False) -> zenoh.Config:
+                 cfg: list[str] = (), multicast: bool = False, settings: dict | None = None) -> zenoh.Config:
     """A ``zenoh.Config`` from the usual command-line flags (as zenoh-python's examples).
 
     Parameters
@@ -32,6 +32,8 @@ def zenoh_config(mode: str = "peer", connect=(), listen=(), config_file: str | N
     config_file : a Zenoh JSON5 config; the other flags are applied on top of it
     cfg : ``KEY:VALUE`` pairs, VALUE in JSON5 (e.g. ``transport/link/tx/lease:2000``)
     multicast : multicast scouting (off by default: endpoints are explicit)
+    settings : ``{config path: value}`` set as JSON (e.g. ``transport/link`` for TLS,
+        ``access_control``; see swarm.security)
     """
     try:
         conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
@@ -49,6 +51,8 @@ def zenoh_config(mode: str = "peer", connect=(), listen=(), config_file: str | N
         conf.insert_json5("connect/exit_on_failure", "true")
     if listen or mode == "peer":
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    for key, value in (settings or {}).items():
+        conf.insert_json5(key, json.dumps(value))
     for item in cfg:
         key, sep, value = item.partition(":")
         if not sep:

@@ -184,6 +184,9 @@ class RuntimeConfig(_Strict):
     autopilot instance j, rover i instance uavs + i, listening on 14540 + instance)."""
     emulate: bool = True
     """With driver mavlink: `swarm run` starts one PX4 emulator (sim/autopilot) per vehicle."""
+    max_mission_s: PosFloat | None = None
+    """End the mission (not as interrupted) once the mission clock passes this, even with
+    beams left: an operation's time budget, and how soak tests run for a set time."""
     link_timeout_s: PosFloat = 3.0
     """With driver mavlink: wall seconds without an autopilot HEARTBEAT after which the
     vehicle is reported unavailable and its tasks are reassigned (MAVSDK's default is 3 s)."""

@@ -113,3 +113,19 @@ def test_a_frozen_rover_agent_is_detected_within_two_seconds_and_its_tasks_reass
     detection_s = log_time(lost[0]) - frozen["at"]
     assert 0 < detection_s <= 2.5, detection_s
     assert summary["beams"] == summary["readings"] == valid_logged(out)
+
+
+def test_a_short_soak_loses_no_reading_and_detects_every_fault(tmp_path):
+    """bench/soak.py at a small scale: 3 pairs, 12 simulated minutes at x40, a fault every 2
+    minutes, the allocator killed once (the full run's figures are in docs/reliability.md)."""
+    import sys
+
+    sys.path.insert(0, str(REPO / "bench"))
+    from soak import soak
+
+    report = soak(pairs=3, minutes=12, speedup=40, every_min=2, allocator_kills=1, out=tmp_path / "soak")
+    assert report["mission_finished"] and report["faults"] == 5 and report["allocator_kills"] == 1
+    assert report["readings_published"] == report["beams_in_estimate"] == report["rows_in_beams_csv"] > 0
+    assert report["faults_not_detected"] == 0
+    assert report["longest_detection_s"] is None or report["longest_detection_s"] <= 2.5
+    assert report["longest_allocator_takeover_s"] is not None
