@@ -27,7 +27,7 @@ def zenoh_config(mode: str = "peer", connect=(), listen=(), config_file: str | N
 
     Parameters
     ----------
-    mode : {"peer", "client", "router"}
+    mode : {"peer", "client", "router"} or None (the config file's)
     connect, listen : endpoints such as ``tcp/127.0.0.1:7447``
     config_file : a Zenoh JSON5 config; the other flags are applied on top of it
     cfg : ``KEY:VALUE`` pairs, VALUE in JSON5 (e.g. ``transport/link/tx/lease:2000``)
@@ -39,9 +39,10 @@ def zenoh_config(mode: str = "peer", connect=(), listen=(), config_file: str | N
         conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
     except Exception as exc:
         raise InputError(f"zenoh config {config_file}: {exc}") from None
-    if mode not in ("peer", "client", "router"):
-        raise InputError(f"--mode {mode!r}, expected peer, client or router")
-    conf.insert_json5("mode", json.dumps(mode))
+    if mode is not None:  # None: the config file's mode
+        if mode not in ("peer", "client", "router"):
+            raise InputError(f"--mode {mode!r}, expected peer, client or router")
+        conf.insert_json5("mode", json.dumps(mode))
     if not config_file or multicast:
         conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
     conf.insert_json5("scouting/delay", "0")
@@ -49,7 +50,7 @@ def zenoh_config(mode: str = "peer", connect=(), listen=(), config_file: str | N
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
         conf.insert_json5("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))
         conf.insert_json5("connect/exit_on_failure", "true")
-    if listen or mode == "peer":
+    if listen or (mode == "peer" and not config_file):
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     for key, value in (settings or {}).items():
         conf.insert_json5(key, json.dumps(value))
@@ -92,9 +93,11 @@ def add_zenoh_flags(ap) -> None:
 
 
 def config_from_args(args, default_mode: str) -> zenoh.Config:
+    """A session config from the flags; with ``-c FILE`` and no ``--mode`` the file's mode."""
     if args.zenoh_config and not Path(args.zenoh_config).exists():
         raise InputError(f"--config {args.zenoh_config}: file not found")
-    return zenoh_config(args.mode or default_mode, args.connect, args.listen, args.zenoh_config, args.cfg)
+    mode = args.mode or (None if args.zenoh_config and not args.connect else default_mode)
+    return zenoh_config(mode, args.connect, args.listen, args.zenoh_config, args.cfg)
 
 
 class Inbox:

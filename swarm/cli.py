@@ -134,6 +134,7 @@ def _cmd_run(args) -> int:
     out = Path(args.out) if args.out else default_run_dir(cfg.name)
     speedup = args.speedup or cfg.runtime.speedup
     view_url = None
+    args.processes = args.processes or args.secure
     if args.view or args.view_url:
         from swarm.recording import DEFAULT_VIEWER_URL, ensure_viewer
 
@@ -142,10 +143,12 @@ def _cmd_run(args) -> int:
         view_url = ensure_viewer(args.view_url or DEFAULT_VIEWER_URL)
     n = 1 + len(setup.ugvs) * 2 + len(setup.uavs)
     where = f"{n} processes and a router" if args.processes else "one process on one embedded Zenoh session"
+    if args.secure:
+        where += " (mutual TLS, access control; certificates in the run folder's certs/)"
     print(f"swarm run: {len(setup.ugvs)} rovers, {len(setup.uavs)} drones ({cfg.swarm.mode}), "
           f"{n} agents in {where}, speedup {speedup:g}", file=sys.stderr)
     if args.processes:
-        summary = run_processes(setup, out, speedup)
+        summary = run_processes(setup, out, speedup, secure=args.secure)
     else:
         with _progress(cfg.beams, quiet=args.quiet) as on_progress:
             summary = asyncio.run(run_local(setup, out, speedup, on_progress, view_url=view_url))
@@ -185,10 +188,12 @@ def _cmd_router(args) -> int:
 
     from swarm.bus import config_from_args, open_session
 
-    if not args.listen:
+    if not args.listen and not args.zenoh_config:
         args.listen = ["tcp/127.0.0.1:7447"]
-    session = open_session(config_from_args(args, default_mode="router"))
-    print(f"zenoh router listening on {', '.join(args.listen)} (Ctrl-C stops)", file=sys.stderr)
+    conf = config_from_args(args, default_mode="router")
+    session = open_session(conf)
+    where = ", ".join(args.listen) or conf.get_json("listen/endpoints")
+    print(f"zenoh router listening on {where} (Ctrl-C stops)", file=sys.stderr)
     try:
         while True:
             time.sleep(3600)
@@ -327,6 +332,44 @@ def _plot_scale(table, path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def _cmd_certs(args) -> int:
+    from swarm import security
+
+    folder = Path(args.dir)
+    if args.action == "init":
+        path = security.init_ca(folder, args.name)
+        print(f"mission CA: {path} (keep {folder / 'ca.key'} off the vehicles)")
+    else:
+        if not args.agent:
+            raise InputError("swarm certs issue: --agent ID is required, e.g. --agent uav0")
+        for agent in args.agent:
+            cert, key = security.issue(folder, agent, tuple(args.host or ("localhost", "127.0.0.1")))
+            print(f"{agent}: {cert}, {key}")
+    return 0
+
+
+def _cmd_acl(args) -> int:
+    from agents.launch import sensor_id
+    from swarm import protocol, security
+    from swarm.build import build
+    from swarm.config import load_sim_config
+
+    setup = build(load_sim_config(Path(args.config), args.set or []))
+    acl = security.acl_policy(protocol.Keys(setup.cfg.name), list(setup.ugvs), list(setup.uavs),
+                              {sensor_id(u): u for u in setup.ugvs})
+    router = {"mode": "router", "listen": {"endpoints": [args.listen]},
+              "scouting": {"multicast": {"enabled": False}},
+              "transport": {"link": security.tls_settings(Path(args.certs), security.ROUTER_ID, router=True)},
+              "access_control": acl}
+    text = security.zenoh_json5(router)
+    if args.out:
+        Path(args.out).write_text(text)
+        print(f"router config with {len(acl['subjects'])} subjects: {args.out}", file=sys.stderr)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
 def _floats(text: str, n: int, flag: str, expected: str) -> tuple[float, ...]:
     try:
         values = tuple(float(v) for v in text.split(","))
@@ -424,6 +467,9 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--out", metavar="DIR", help="run folder (default runs/<time>-<name>)")
     run.add_argument("--speedup", type=float, help="mission clock / real time (default runtime.speedup, 20)")
     run.add_argument("--processes", action="store_true", help="one OS process per agent, with a router")
+    run.add_argument("--secure", action="store_true",
+                     help="as --processes, with a mission CA and a certificate per agent; the router "
+                          "accepts only mutual TLS and enforces `swarm acl`'s access control")
     run.add_argument("--view", action="store_true",
                      help="stream live to the rerun viewer at 127.0.0.1:9876 (started if none runs)")
     run.add_argument("--view-url", metavar="URL",
@@ -513,6 +559,30 @@ def parser() -> argparse.ArgumentParser:
     apl.add_argument("--swap-s", type=float, default=None,
                      help="a ground crew swaps a landed, disarmed quad's battery after this many s")
     apl.set_defaults(func=_cmd_autopilot)
+
+    ce = sub.add_parser("certs", help="a mission CA and agent certificates (mutual TLS)",
+                        description="`init DIR` creates DIR/ca.pem and ca.key; `issue DIR --agent ID` "
+                                    "issues DIR/ID.pem and ID.key (CN = ID) signed by it. Agent ids are "
+                                    "ugv0, uav0, tdlas_ugv0, allocator; the router's is 'router'.")
+    ce.add_argument("action", choices=("init", "issue"))
+    ce.add_argument("dir", metavar="DIR")
+    ce.add_argument("--agent", action="append", metavar="ID", help="agent id (repeatable)")
+    ce.add_argument("--host", action="append", default=None, metavar="NAME_OR_IP",
+                    help="subject alternative names (the router's address; default localhost, 127.0.0.1)")
+    ce.add_argument("--name", default="plume-swarm mission", help="CA name")
+    ce.set_defaults(func=_cmd_certs)
+
+    acl = sub.add_parser("acl", help="a secure router config (mutual TLS + access control) for a mission",
+                         description="Write a Zenoh router config for the mission: TLS only, mutual TLS "
+                                     "with the CA in --certs, and an access-control policy in which each "
+                                     "agent may publish only its own keys and subscribe only to its own "
+                                     "goals, tasks and the shared estimate (docs/reliability.md).")
+    acl.add_argument("config", help="mission config YAML")
+    acl.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key")
+    acl.add_argument("--certs", default="certs", metavar="DIR", help="folder from `swarm certs` (default certs)")
+    acl.add_argument("--listen", default="tls/127.0.0.1:7447", metavar="ENDPOINT")
+    acl.add_argument("--out", metavar="FILE", help="write here instead of stdout")
+    acl.set_defaults(func=_cmd_acl)
 
     sc = sub.add_parser("scenarios", help="generate or list the thesis scenarios",
                         description="The 5 thesis maps x 5 plumes. 'generate' writes the maps "
