@@ -274,8 +274,8 @@ MAX_RESTARTS = 20
 QUICK_DEATH_S, QUICK_RESTARTS = 5.0, 2
 """An agent that dies within 5 s of starting is restarted at most twice: a crash loop
 (bad config, unreachable router) stops the run instead."""
-LEASE_MS = 2000
-"""Zenoh lease of spawned agents: a frozen agent's liveliness token goes within ~2 s."""
+LEASE_MS = 1500
+"""Zenoh lease of spawned agents (ms): a frozen agent's liveliness token goes within 2 s."""
 
 
 def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_start=None,

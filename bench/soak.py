@@ -137,9 +137,11 @@ def soak(pairs: int = 8, minutes: float = 60.0, speedup: float = 20.0, every_min
         vid = _vehicle_of(f["agent"])
         if vid is None:
             continue
-        hits = [t for ln, t in lost if f" {vid} lost at" in ln and t >= f["at"] - 0.05]
+        # a detection belongs to this fault if it comes within the freeze and a lease after it
+        window = f.get("held_s", 0.0) + LEASE_MS / 1000 + 1.0
+        hits = [t for ln, t in lost if f" {vid} lost at" in ln and f["at"] - 0.05 <= t <= f["at"] + window]
         f["detected_after_s"] = hits[0] - f["at"] if hits else None
-        if hits and hits[0] - f["at"] < 30:
+        if hits:
             detections.append(hits[0] - f["at"])
         elif f["kind"] == "freeze" and f["held_s"] < LEASE_MS / 1000:
             ridden_out += 1  # back before its lease ran out: nothing to reassign

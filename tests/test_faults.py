@@ -111,7 +111,7 @@ def test_a_frozen_rover_agent_is_detected_within_two_seconds_and_its_tasks_reass
     lost = [line for line in (out / "agents" / "allocator.log").read_text().splitlines() if "ugv1 lost" in line]
     assert lost, "the frozen rover was never taken out of the plan"
     detection_s = log_time(lost[0]) - frozen["at"]
-    assert 0 < detection_s <= 2.5, detection_s
+    assert 0 < detection_s <= 2.0, detection_s
     assert summary["beams"] == summary["readings"] == valid_logged(out)
 
 
@@ -127,5 +127,5 @@ def test_a_short_soak_loses_no_reading_and_detects_every_fault(tmp_path):
     assert report["mission_finished"] and report["faults"] == 5 and report["allocator_kills"] == 1
     assert report["readings_published"] == report["beams_in_estimate"] == report["rows_in_beams_csv"] > 0
     assert report["faults_not_detected"] == 0
-    assert report["longest_detection_s"] is None or report["longest_detection_s"] <= 2.5
+    assert report["longest_detection_s"] is None or report["longest_detection_s"] <= 2.0
     assert report["longest_allocator_takeover_s"] is not None
