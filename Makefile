@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo sim-demo test bench scenarios clean
+.PHONY: demo sim-demo test bench soak scenarios clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +24,9 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/bench_core.py
 	$(BIN)/python bench/bench_runtime.py
+
+soak: $(STAMP)
+	$(BIN)/python bench/soak.py
 
 scenarios: $(STAMP)
 	$(BIN)/swarm scenarios generate

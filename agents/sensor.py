@@ -73,6 +73,14 @@ class SensorAgent(Agent):
         return [(self.keys.log(self.id, since + 1 + i), r) for i, r in enumerate(records[since:])]
 
     async def run(self, stop: asyncio.Event) -> None:
+        # subscribed before the liveliness claim: the allocator starts the mission (and sends
+        # the first tasks) as soon as it sees every token, so nothing after it may be missed
+        inboxes = [
+            (self.subscribe(self.keys.task(self.ugv_id)), self._on_task),
+            (self.subscribe(self.keys.status("ugv", self.ugv_id)), self._on_status),
+            (self.subscribe(self.keys.status("uav")), self._on_status),
+            (self.subscribe(self.keys.control()), self._on_control),
+        ]
         await self.claim()
         running = await self.mission_in_progress()
         if running is not None:
@@ -80,12 +88,6 @@ class SensorAgent(Agent):
             self.log.info("joined the mission in progress at t=%.1f s", self.clock.now_s())
         self._entities.append(self.bus.queryable(self.keys.log(self.id), self._answer_log, many=True))
         self.serve_clock()
-        inboxes = [
-            (self.subscribe(self.keys.task(self.ugv_id)), self._on_task),
-            (self.subscribe(self.keys.status("ugv", self.ugv_id)), self._on_status),
-            (self.subscribe(self.keys.status("uav")), self._on_status),
-            (self.subscribe(self.keys.control()), self._on_control),
-        ]
         self._stop = stop
         loops = [asyncio.create_task(self._pump(inbox, handler)) for inbox, handler in inboxes]
         try:

@@ -61,9 +61,9 @@ class VehicleAgent(Agent):
 
     # -- loops ------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event) -> None:
-        await self.claim()
-        goals = self.subscribe(self.keys.goal(self.kind, self.id))
+        goals = self.subscribe(self.keys.goal(self.kind, self.id))  # before the claim, as the sensor
         control = self.subscribe(self.keys.control())
+        await self.claim()
         # the current state on request: sensors read the pose at the instant they measure
         self._entities.append(self.bus.queryable(self.keys.state(self.kind, self.id),
                                                  lambda: protocol.encode(self.state())))

@@ -112,6 +112,8 @@ def test_a_frozen_rover_agent_is_detected_within_two_seconds_and_its_tasks_reass
     assert lost, "the frozen rover was never taken out of the plan"
     detection_s = log_time(lost[0]) - frozen["at"]
     assert 0 < detection_s <= 2.0, detection_s
+    # thawed, it found itself cut off from the allocator and held instead of flying on
+    assert "allocator gone from the bus" in (out / "agents" / "ugv1.log").read_text()
     assert summary["beams"] == summary["readings"] == valid_logged(out)
 
 
@@ -129,3 +131,15 @@ def test_a_short_soak_loses_no_reading_and_detects_every_fault(tmp_path):
     assert report["faults_not_detected"] == 0
     assert report["longest_detection_s"] is None or report["longest_detection_s"] <= 2.0
     assert report["longest_allocator_takeover_s"] is not None
+
+
+async def test_a_drone_at_its_battery_reserve_goes_home_swaps_and_comes_back(tmp_path):
+    from agents.launch import run_local
+
+    out = tmp_path / "run"
+    summary = await run_local(setup_of("pair", "name=battery", "beams=40", "uav.flight_time_s=150",
+                                       "uav.reserve_s=60", "uav.swap_s=30"), out, speedup=100)
+    assert summary["beams"] == 40 and not summary["interrupted"]
+    log = (out / "agents" / "uav0.log").read_text()
+    swaps = log.count("battery swapped")
+    assert swaps >= 2 and log.count("home for a swap") == swaps  # and it came back: all 40 beams
