@@ -30,7 +30,7 @@ from sim.kinematics import Battery, Motion
 from sim.tdlas import SimTDLAS
 from swarm import protocol
 from swarm.build import Setup, build, make_mission
-from swarm.bus import Bus, open_session, zenoh_config
+from swarm.bus import LEASE_MS, Bus, open_session, zenoh_config
 from swarm.config import SimConfig, dump, validate
 from swarm.errors import InputError
 from swarm.runlog import RunFolder
@@ -274,8 +274,6 @@ MAX_RESTARTS = 20
 QUICK_DEATH_S, QUICK_RESTARTS = 5.0, 2
 """An agent that dies within 5 s of starting is restarted at most twice: a crash loop
 (bad config, unreachable router) stops the run instead."""
-LEASE_MS = 1500
-"""Zenoh lease of spawned agents (ms): a frozen agent's liveliness token goes within 2 s."""
 
 
 def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_start=None,

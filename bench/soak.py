@@ -32,7 +32,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from agents.journal import Journal  # noqa: E402
-from agents.launch import LEASE_MS, run_processes  # noqa: E402
+from agents.launch import run_processes  # noqa: E402
+from swarm.bus import LEASE_MS  # noqa: E402
 from swarm import protocol  # noqa: E402
 from swarm.build import build  # noqa: E402
 from swarm.config import load_sim_config  # noqa: E402

@@ -19,6 +19,10 @@ import zenoh
 from swarm.errors import InputError
 
 CONNECT_TIMEOUT_MS = 3000
+LEASE_MS = 1500
+"""Zenoh link lease of every agent and router session (ms): a frozen or cut-off agent's
+liveliness token goes within 2 s (Zenoh's default is 10 s). ``--cfg transport/link/tx/lease:MS``
+overrides it, e.g. for a lossy WLAN."""
 
 
 def zenoh_config(mode: str = "peer", connect=(), listen=(), config_file: str | None = None,
@@ -97,7 +101,8 @@ def config_from_args(args, default_mode: str) -> zenoh.Config:
     if args.zenoh_config and not Path(args.zenoh_config).exists():
         raise InputError(f"--config {args.zenoh_config}: file not found")
     mode = args.mode or (None if args.zenoh_config and not args.connect else default_mode)
-    return zenoh_config(mode, args.connect, args.listen, args.zenoh_config, args.cfg)
+    lease = [] if args.zenoh_config else [f"transport/link/tx/lease:{LEASE_MS}"]  # a file keeps its own
+    return zenoh_config(mode, args.connect, args.listen, args.zenoh_config, [*lease, *args.cfg])
 
 
 class Inbox:
