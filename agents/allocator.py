@@ -17,7 +17,7 @@ from swarm import protocol
 from swarm.errors import InputError
 from swarm.estimate import plume_error
 from swarm.mission import Dispatch, Measurement
-from swarm.runlog import ERROR_THRESHOLDS, beam_row
+from swarm.runlog import ERROR_THRESHOLDS, beam_row, note_crossings
 
 
 DRAIN_S = 0.5
@@ -61,8 +61,6 @@ class AllocatorAgent(Agent):
         self.wall_s = 0.0
         self.sensor_ugv = sensor_ugv or {}
         self.vehicles_lost = 0
-        self._gone: set[str] = set()
-        """Vehicles out of the mission for a reason of their own (link, agent, sensor)."""
         self._stall_logged = False
         self.replayed = 0
         self.time_limited = False
@@ -195,9 +193,8 @@ class AllocatorAgent(Agent):
 
     # -- vehicles lost and back ---------------------------------------------------------
     def _lose(self, vid: str, why: str) -> None:
-        if vid in self._gone:
+        if vid in self.mission.lost:
             return
-        self._gone.add(vid)
         self.vehicles_lost += 1
         now = self.clock.now_s()
         void, new = self.mission.vehicle_lost(vid, now)
@@ -208,16 +205,19 @@ class AllocatorAgent(Agent):
         self._dispatch(new)
 
     def _back(self, vid: str, why: str) -> None:
-        if vid not in self._gone:
+        if vid not in self.mission.lost:
             return
-        self._gone.discard(vid)
         self._stall_logged = False
         self.log.info("%s back at t=%.1f s (%s)", vid, self.clock.now_s(), why)
         self._dispatch(self.mission.vehicle_back(vid, self.views[vid].pos_m, self.clock.now_s()))
 
+    def _vehicle_of(self, role: str, aid: str) -> str | None:
+        """The vehicle an agent stands for: itself, or a sensor's rover (None: the allocator)."""
+        return self.sensor_ugv.get(aid) if role == "sensor" else aid if role in ("ugv", "uav") else None
+
     def _on_alive(self, key, deleted: bool) -> None:
         role, aid = str(key).split("/")[-2:]
-        vid = self.sensor_ugv.get(aid) if role == "sensor" else aid if role in ("ugv", "uav") else None
+        vid = self._vehicle_of(role, aid)
         if vid not in self.views:
             return
         if deleted:
@@ -300,11 +300,9 @@ class AllocatorAgent(Agent):
         written = {(r["ugv_id"], r["uav_id"], round(float(r["time_s"]), 3))
                    for r in (self.run_folder.rows_before if self.run_folder is not None else [])}
         for r in (self.run_folder.rows_before if self.run_folder is not None else []):
-            t, err = float(r["time_s"]), float(r["plume_error"])
+            t = float(r["time_s"])
             self.mission_time_s = max(self.mission_time_s, t)
-            for thr in ERROR_THRESHOLDS:
-                if self.time_to_error[thr] is None and err <= thr:
-                    self.time_to_error[thr] = t
+            note_crossings(self.time_to_error, t, float(r["plume_error"]))
         logged = await self._logged()
         for m in logged:
             if (m.sensor, m.seq) not in self._seen:
@@ -317,7 +315,7 @@ class AllocatorAgent(Agent):
         alive = set(await self.bus.alive(self.keys.alive_all()))
         for role, aid in self.expected:
             if self.keys.alive(role, aid) not in alive:
-                vid = self.sensor_ugv.get(aid) if role == "sensor" else aid
+                vid = self._vehicle_of(role, aid)
                 if vid in self.views:
                     self._lose(vid, f"{role} agent {aid} not on the bus at the takeover")
 
@@ -344,9 +342,7 @@ class AllocatorAgent(Agent):
         self.mission_time_s = max(self.mission_time_s, t)
         err = plume_error(self.mission.estimate, self.setup.truth)
         self.plume_error = err
-        for thr in ERROR_THRESHOLDS:
-            if self.time_to_error[thr] is None and err <= thr:
-                self.time_to_error[thr] = t
+        note_crossings(self.time_to_error, t, err)
         ugv, uav = self.views[msg.ugv_id], self.views[msg.uav_id]
         ugv.pos_m, uav.pos_m = np.array(msg.ugv_m), np.array(msg.uav_m)
         if self.run_folder is not None:

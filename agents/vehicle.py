@@ -160,6 +160,13 @@ class VehicleAgent(Agent):
                 self._move.cancel()
             self._move = asyncio.create_task(self._go(latest))
 
+    def _halt(self) -> None:
+        """Give up the current move and hold where the vehicle is."""
+        if self._move is not None:
+            self._move.cancel()
+            self._move = None
+        self.driver.hold()
+
     async def _watch_link(self, period_s: float = 0.1) -> None:
         """Report the vehicle unavailable while its driver's link is down, and back after.
 
@@ -168,10 +175,7 @@ class VehicleAgent(Agent):
         while True:
             await asyncio.sleep(period_s)
             if not self.driver.linked() and self.mode != "unavailable":
-                if self._move is not None:
-                    self._move.cancel()
-                    self._move = None
-                self.driver.hold()
+                self._halt()
                 self.log.warning("autopilot link lost (task %s): vehicle unavailable", self.task_id)
                 self.mode = "unavailable"
                 self._status(self.task_id, "unavailable", "autopilot link lost")
@@ -187,10 +191,7 @@ class VehicleAgent(Agent):
         while True:
             for _, _, deleted in await inbox.batch():
                 if deleted:
-                    if self._move is not None:
-                        self._move.cancel()
-                        self._move = None
-                    self.driver.hold()
+                    self._halt()
                     if self.mode != "unavailable":
                         self.mode = "idle"
                     self.log.warning("allocator gone from the bus (task %s): holding for new goals", self.task_id)

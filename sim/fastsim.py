@@ -21,7 +21,7 @@ from sim.tdlas import SimTDLAS
 from swarm.build import Setup, make_mission
 from swarm.estimate import plume_error
 from swarm.mission import Dispatch, Measurement
-from swarm.runlog import ERROR_THRESHOLDS, beam_row
+from swarm.runlog import ERROR_THRESHOLDS, beam_row, note_crossings
 
 
 
@@ -222,9 +222,7 @@ class FastSim:
         self.mission_time_s = t_s
         err = plume_error(self.mission.estimate, self.setup.truth)
         self.plume_error = err
-        for thr in ERROR_THRESHOLDS:
-            if self.time_to_error[thr] is None and err <= thr:
-                self.time_to_error[thr] = t_s
+        note_crossings(self.time_to_error, t_s, err)
         if self.on_beam:
             self.on_beam(beam_row(rec, t_s, value, err, task.pattern, ugv, uav))
         if self.on_progress:

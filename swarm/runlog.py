@@ -30,6 +30,13 @@ ERROR_THRESHOLDS = (0.5, 0.37, 0.3)
 """Plume errors whose first crossing time summary.json reports (time_to_error_s)."""
 
 
+def note_crossings(time_to_error: dict, t_s: float, err: float) -> None:
+    """Record ``t_s`` for every threshold that ``err`` reaches for the first time."""
+    for thr in ERROR_THRESHOLDS:
+        if time_to_error[thr] is None and err <= thr:
+            time_to_error[thr] = t_s
+
+
 def beam_row(rec, t_s, value, err, pattern, ugv, uav) -> dict:
     """One beams.csv row (``ugv``/``uav`` have ``id``, ``pos_m``, ``distance_m``)."""
     return {

@@ -159,15 +159,15 @@ def acl_policy(keys: Keys, ugvs: list[str], uavs: list[str], sensors: dict[str, 
                   declare_liveliness_subscriber=[keys.alive("allocator", "allocator")],
                   liveliness_query=alive)
     for s, ugv in sensors.items():
-        own_queryables = [f"{r}/log/{s}/*", keys.log(s, "**"), keys.clock("sensor", s)]
-        grant(s, put=[f"{r}/measurement/{s}/*"],
+        own_queryables = [keys.log(s), keys.clock("sensor", s)]
+        grant(s, put=[keys.measurement(s)],
               declare_subscriber=[keys.task(ugv), keys.status("ugv", ugv), keys.status("uav"), keys.control()],
-              declare_queryable=own_queryables, reply=own_queryables + [f"{r}/log/{s}/**"],
+              declare_queryable=own_queryables, reply=own_queryables,
               query=[keys.state("ugv"), keys.state("uav"), f"{r}/clock/**"],
               liveliness_token=[keys.alive("sensor", s)], liveliness_query=alive)
     allocator_queryables = [keys.clock("allocator", "allocator")]
     grant("allocator", put=[keys.goal("ugv", "*"), keys.goal("uav", "*"), keys.task(), keys.estimate(), keys.control()],
-          declare_subscriber=[keys.measurement(), f"{r}/measurement/**", keys.status("ugv"), keys.status("uav"),
+          declare_subscriber=[keys.measurement(), keys.status("ugv"), keys.status("uav"),
                               keys.state("ugv"), keys.state("uav")],
           declare_queryable=allocator_queryables, reply=allocator_queryables,
           query=[f"{r}/log/**", f"{r}/clock/**"], liveliness_token=[keys.alive("allocator", "allocator")],
