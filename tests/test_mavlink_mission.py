@@ -23,7 +23,7 @@ async def test_a_20_beam_mission_completes_over_udp_mavlink(tmp_path):
     assert all(abs(float(r["uav_z"]) - 9.5) <= 1.0 for r in rows)
     assert summary["ugv_distance_m"] > 10 and summary["uav_distance_m"] > 10
     # the emulator moves with sim.kinematics: the mission takes about as long as the same
-    # beams in the kinematic fast simulation (measured: 138-150 s against 121 s at speedup
+    # beams in the kinematic fast simulation (measured: 137-147 s, median 138, against 121 s at speedup
     # 10; the rest is autopilot handshakes and message hops stretched by the speedup)
     from sim.fastsim import FastSim
 
