@@ -137,6 +137,7 @@ async def test_a_drone_at_its_battery_reserve_goes_home_swaps_and_comes_back(tmp
     from agents.launch import run_local
 
     out = tmp_path / "run"
+    # the fast simulator needs 3 swaps for these 40 beams with 150 s of flight time
     summary = await run_local(setup_of("pair", "name=battery", "beams=40", "uav.flight_time_s=150",
                                        "uav.reserve_s=60", "uav.swap_s=30"), out, speedup=100)
     assert summary["beams"] == 40 and not summary["interrupted"]
