@@ -29,6 +29,7 @@ class _View:
 
     def __init__(self, vid: str, pos_m):
         self.id, self.pos_m, self.distance_m = vid, np.asarray(pos_m, float), 0.0
+        self.battery_s: float | None = None
 
 
 class AllocatorAgent(Agent):
@@ -54,6 +55,8 @@ class AllocatorAgent(Agent):
         self._seen: set[tuple[str, int]] = set()
         self._sent_tasks: set[int] = set()
         self._dispatched: dict[int, float] = {}
+        self._swaps: dict[int, float] = {}
+        """Battery swaps ordered and not yet reported done: id -> mission time sent."""
         self.mission_time_s = 0.0
         self.plume_error = plume_error(mission.estimate, setup.truth)
         self.time_to_error = {t: None for t in ERROR_THRESHOLDS}
@@ -184,6 +187,11 @@ class AllocatorAgent(Agent):
                     self.log.warning("task %d timed out after %.0f s", task_id, now - t0)
                     self._dispatched.pop(task_id, None)
                     self._dispatch(self.mission.on_failed(task_id, now, "timeout"))
+            for swap_id, t0 in list(self._swaps.items()):
+                if now - t0 > limit:
+                    self.log.warning("battery swap %d not reported after %.0f s: planning as if done",
+                                     swap_id, now - t0)
+                    self._swapped(swap_id, now, None)
             if self.mission.done:
                 done.set()
             elif self.mission.stalled and not self._stall_logged:
@@ -200,6 +208,7 @@ class AllocatorAgent(Agent):
         void, new = self.mission.vehicle_lost(vid, now)
         for task_id in void:
             self._dispatched.pop(task_id, None)
+            self._swaps.pop(task_id, None)
         self.log.warning("%s lost at t=%.1f s (%s): %d task(s) taken from it, %d reassigned so far",
                          vid, now, why, len(void), self.mission.reassigned)
         self._dispatch(new)
@@ -230,6 +239,11 @@ class AllocatorAgent(Agent):
         now = self.clock.now_s()
         for d in dispatches:
             t = d.task
+            if d.is_swap:
+                self._swaps[t.task_id] = now
+                self.log.info("%s: home for a battery swap (%d)", d.vehicle_id, t.task_id)
+                self.publish(self.keys.goal("uav", d.vehicle_id), protocol.Goal(t.task_id, d.goal_m, None, now, True))
+                continue
             if t.task_id not in self._sent_tasks:
                 self._sent_tasks.add(t.task_id)
                 self._dispatched[t.task_id] = now
@@ -240,12 +254,16 @@ class AllocatorAgent(Agent):
             face = None if d.is_ugv else t.ugv_goal_m
             self.publish(self.keys.goal(kind, d.vehicle_id), protocol.Goal(t.task_id, d.goal_m, face, now))
 
+    def _swapped(self, swap_id: int, time_s: float, battery_s: float | None) -> None:
+        if self._swaps.pop(swap_id, None) is not None:
+            self._dispatch(self.mission.on_swapped(swap_id, time_s, battery_s))
+
     def _on_state(self, key, payload) -> None:
         msg = self.decode(protocol.VehicleState, key, payload)
         if msg and msg.id in self.views:
             v = self.views[msg.id]
             v.distance_m = max(v.distance_m, msg.distance_m)
-            v.pos_m = np.array(msg.pos_m)
+            v.pos_m, v.battery_s = np.array(msg.pos_m), msg.battery_s
 
     def _on_status(self, key, payload) -> None:
         msg = self.decode(protocol.Status, key, payload)
@@ -255,6 +273,10 @@ class AllocatorAgent(Agent):
                 self._lose(msg.id, msg.reason or "unavailable")
             else:
                 self._back(msg.id, "available again")
+        elif msg and msg.task_id in self._swaps and msg.event in ("swapped", "failed"):
+            if msg.event == "failed":
+                self.log.warning("battery swap %d of %s failed: %s", msg.task_id, msg.id, msg.reason)
+            self._swapped(msg.task_id, msg.time_s, self.views[msg.id].battery_s)
         elif msg and msg.event == "failed" and msg.task_id in self._dispatched:
             self.log.warning("task %d failed at %s: %s", msg.task_id, msg.id, msg.reason)
             self._dispatched.pop(msg.task_id, None)
@@ -275,7 +297,8 @@ class AllocatorAgent(Agent):
             return
         self.readings += 1
         rec, new = self.mission.on_measurement(
-            Measurement(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s))
+            Measurement(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s,
+                        self.views[msg.uav_id].battery_s))
         if rec.valid:
             self._row(msg, task.pattern, rec)
         self._dispatch(new)

@@ -207,6 +207,10 @@ class VehicleAgent(Agent):
     async def _go(self, goal: protocol.Goal) -> None:
         self.task_id, self.mode = goal.task_id, "moving"
         try:
+            if goal.swap:
+                await self._swap_battery(f"swap {goal.task_id}")
+                self._status(goal.task_id, "swapped")
+                return
             if self.kind == "uav":
                 await self._battery_rule(goal)
             await self.driver.arm_takeoff()  # a rover arms (and enters offboard); a drone also climbs
@@ -239,10 +243,18 @@ class VehicleAgent(Agent):
         need = leg.duration_s + self.cfg.time.dwell_s + back.duration_s + lift
         if d.battery_s() - need >= self.cfg.uav.reserve_s:
             return
-        self.log.info("battery %.0f s left: home for a swap before task %d", d.battery_s(), goal.task_id)
-        self.mode = "returning"
-        await d.return_home()
-        await d.land()
+        await self._swap_battery(f"before task {goal.task_id}")
+
+    async def _swap_battery(self, why: str) -> None:
+        """Home, land, swap; the drone stays on its pad until its next goal."""
+        d = self.driver
+        if self.kind != "uav":
+            raise DriverError("only a drone swaps batteries")
+        self.log.info("battery %.0f s left: home for a swap (%s)", d.battery_s(), why)
+        if d.airborne:
+            self.mode = "returning"
+            await d.return_home()
+            await d.land()
         self.mode = "landed"
         await d.swap_battery()
         self.log.info("battery swapped at t=%.1f s", self.clock.now_s())

@@ -63,6 +63,7 @@ class _Event:
     seq: int
     task_id: int = field(compare=False)
     reached: bool = field(compare=False, default=True)
+    swapped: bool = field(compare=False, default=False)
 
 
 def seeded_rngs(seed: int, n: int) -> list[np.random.Generator]:
@@ -159,8 +160,29 @@ class FastSim:
         v.mark_s = now
         return now + leg.arrival_s(self.arrival_m)
 
+    def _swap(self, v: _Drone, now: float) -> float:
+        """Home, land, swap; returns when the drone stands on its pad with a full battery."""
+        if v.airborne:
+            v.battery.drain(now - v.mark_s)
+            pos, heading = v.pose_at(now)
+            home = self.uav_motion.leg(pos, v.home_m, heading)
+            v.follow(home, now)
+            lift = self.uav_motion.vertical_s(float(v.home_m[2]))
+            v.battery.drain(home.duration_s + lift)
+            v.distance_m += float(v.home_m[2])
+            v.airborne = False
+            now += home.duration_s + lift
+        v.battery.swap()
+        if self.log:
+            self.log.info("%s: battery swap at t=%.1f s (%d so far)", v.id, now, v.battery.swaps)
+        return now + v.battery.swap_s
+
     def _dispatch(self, d: Dispatch, now: float) -> None:
         task = d.task
+        if d.is_swap:
+            ready = self._swap(self.uavs[d.vehicle_id], now)
+            heapq.heappush(self._heap, _Event(ready, next(self._seq), task.task_id, swapped=True))
+            return
         try:
             if d.is_ugv:
                 v = self.ugvs[d.vehicle_id]
@@ -199,6 +221,10 @@ class FastSim:
 
     def _handle(self, ev: _Event) -> None:
         t = ev.time_s
+        if ev.swapped:
+            for d in self.mission.on_swapped(ev.task_id, t):
+                self._dispatch(d, t)
+            return
         self._arrivals.pop(ev.task_id, None)
         task = self.mission.task(ev.task_id)
         ugv, uav = self.ugvs[task.ugv_id], self.uavs[task.uav_id]
@@ -211,7 +237,7 @@ class FastSim:
         if value is None:
             new = self.mission.on_failed(ev.task_id, t, "no line of sight" if ev.reached else "unreachable")
         else:
-            m = Measurement(ev.task_id, tuple(ugv.pos_m), tuple(uav.pos_m), value, t)
+            m = Measurement(ev.task_id, tuple(ugv.pos_m), tuple(uav.pos_m), value, t, uav.battery.remaining_s)
             rec, new = self.mission.on_measurement(m)
             if rec.valid:
                 self._row(t, task, rec, value, ugv, uav)

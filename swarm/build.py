@@ -13,7 +13,7 @@ import numpy as np
 from swarm.config import SimConfig
 from swarm.errors import InputError
 from swarm.estimate import Reconstruction
-from swarm.mission import Mission
+from swarm.mission import BatteryBudget, Mission
 from swarm.plan.cost import CostWeights
 from swarm.plan.paths import GridGraph
 from swarm.plan.patterns import PatternSpec
@@ -177,6 +177,13 @@ def make_mission(setup: Setup, rng: np.random.Generator) -> Mission:
     cfg = setup.cfg
     recon = Reconstruction(setup.world.n_state, cfg.reconstruction.r, cfg.reconstruction.atol,
                            cfg.reconstruction.btol, cfg.reconstruction.iter_lim)
+    u = cfg.uav
+    battery = None
+    if u.flight_time_s is not None:
+        home_z_m = max(float(p[2]) for p in setup.uavs.values())
+        # the kinematic legs there and home also accelerate and yaw (up to half a turn)
+        margin_s = 0.0 if cfg.time.model == "thesis" else 2 * (u.speed_mps / u.accel_mps2 + 180 / u.yaw_rate_dps)
+        battery = BatteryBudget(u.flight_time_s, u.reserve_s, u.swap_s, home_z_m / u.speed_mps, margin_s)
     return Mission(setup.world, setup.planners, recon, cfg.beams, setup.ugvs, setup.uavs,
                    cfg.swarm.mode, setup.pairs, setup.travel, cfg.time.dwell_s, rng,
-                   cfg.reconstruction.traversal, cfg.sensor.max_range_m, cfg.cost.v > 0)
+                   cfg.reconstruction.traversal, cfg.sensor.max_range_m, cfg.cost.v > 0, battery)

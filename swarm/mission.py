@@ -16,7 +16,11 @@ Allocation (``mode``):
 
 Every vehicle works through its own FIFO queue; tasks enter the queues in one global order,
 so the lowest pending task is at the head of both its vehicles' queues and the swarm never
-deadlocks. Estimates use the thesis time model (:class:`swarm.plan.strategies.Travel`).
+deadlocks. Estimates use the thesis time model (:class:`swarm.plan.strategies.Travel`) and,
+for drones, a flight-time budget (:class:`BatteryBudget`): a task that the drone's battery
+would not afford is estimated after a trip home and a swap, as the drone will really fly
+it. Idle drones low on battery are sent for a swap (:class:`SwapTask`), in a free swarm one
+at a time, so that the other drones cover for them.
 """
 
 from __future__ import annotations
@@ -56,18 +60,34 @@ class BeamTask:
 
 
 @dataclass(frozen=True)
+class SwapTask:
+    """Drone ``uav_id`` flies home, lands and has its battery swapped; it stays landed
+    until its next task (mission frame, m)."""
+
+    task_id: int
+    uav_id: str
+    home_m: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
 class Dispatch:
-    """Vehicle ``vehicle_id`` should now go to its end of ``task``."""
+    """Vehicle ``vehicle_id`` should now go to its end of ``task`` (or swap its battery)."""
 
     vehicle_id: str
-    task: BeamTask
+    task: BeamTask | SwapTask
+
+    @property
+    def is_swap(self) -> bool:
+        return isinstance(self.task, SwapTask)
 
     @property
     def is_ugv(self) -> bool:
-        return self.vehicle_id == self.task.ugv_id
+        return not self.is_swap and self.vehicle_id == self.task.ugv_id
 
     @property
     def goal_m(self) -> tuple[float, float, float]:
+        if self.is_swap:
+            return self.task.home_m
         return self.task.ugv_goal_m if self.is_ugv else self.task.uav_goal_m
 
 
@@ -81,6 +101,26 @@ class Measurement:
     uav_m: tuple[float, float, float]
     value: float
     time_s: float
+    uav_battery_s: float | None = None
+    """The drone's remaining flight time at the reading, s (None: not known)."""
+
+
+@dataclass(frozen=True)
+class BatteryBudget:
+    """A drone's flight-time budget as the allocator plans with it (THESIS.md §7: 18 min).
+
+    A task is planned after a swap when it would leave less than ``reserve_s`` for the way
+    home; the mission core then orders that swap before the task. The drones keep the same
+    rule as a safety net. ``lift_s`` is one take-off or landing at home; ``margin_s`` what
+    the thesis-model estimates leave out of the legs there and home (acceleration, yaw),
+    so that the core's swaps come before the drones' own. All in seconds.
+    """
+
+    flight_time_s: float
+    reserve_s: float
+    swap_s: float
+    lift_s: float
+    margin_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -105,15 +145,37 @@ class _Vehicle:
     """Where it will be after its queue."""
     plan_free_s: float = 0.0
     """When it is estimated to finish its queue (mission clock)."""
+    plan_battery_s: float = np.inf
+    """Drones: estimated flight time left after its queue, s."""
+    plan_airborne: bool = False
+    """Drones: whether it is estimated to be in the air after its queue (it starts landed)."""
+    swap: int | None = None
+    """Drones: the battery swap it is carrying out (it takes no task until it is done)."""
 
     def __post_init__(self):
         self.plan_pos_m = self.pos_m.copy()
+        self.home_m = self.pos_m.copy()
 
 
 @dataclass
 class _Task:
     task: BeamTask
     beam: PlannedBeam
+    uav_battery_s: float = np.inf
+    """The drone's estimated flight time left after this task, s."""
+    swap: bool = False
+    """The drone is estimated to swap its battery before this task."""
+
+
+@dataclass(frozen=True)
+class _Estimate:
+    done_s: float
+    ugv_s: float
+    uav_s: float
+    uav_battery_s: float
+    swap: bool
+    air_s: float = 0.0
+    """The drone's estimated airborne time for the task (from its queue's end or its swap)."""
 
 
 class Mission:
@@ -143,6 +205,8 @@ class Mission:
     max_range_m : float
     use_variance : bool
         Compute the estimate's variance for the planner (cost weight v > 0).
+    battery : BatteryBudget or None
+        Drones' flight-time budget for the estimates; None for unlimited.
     task_base : int
         First task id. A restarted allocator starts above every id its predecessor used, so
         that late messages about old tasks cannot be mistaken for new ones.
@@ -151,18 +215,20 @@ class Mission:
     def __init__(self, world: World, planners: dict, reconstruction: Reconstruction, beams: int,
                  ugvs: dict, uavs: dict, mode: str, pairs: list[tuple[str, str]], travel: Travel,
                  dwell_s: float, rng: np.random.Generator, traversal: str, max_range_m: float,
-                 use_variance: bool = False, task_base: int = 0):
+                 use_variance: bool = False, battery: BatteryBudget | None = None,
+                 task_base: int = 0):
         if mode not in MODES:
             raise ValueError(f"mode {mode!r}, expected one of {MODES}")
         self.world, self.planners, self.recon = world, planners, reconstruction
         self.target, self.mode, self.travel, self.dwell_s = beams, mode, travel, dwell_s
         self.rng, self.traversal, self.max_range_m = rng, traversal, max_range_m
-        self.use_variance = use_variance
+        self.use_variance, self.battery = use_variance, battery
         self.vehicles: dict[str, _Vehicle] = {}
         for vid, p in ugvs.items():
             self.vehicles[vid] = _Vehicle(vid, True, np.asarray(p, float))
+        full_s = np.inf if battery is None else battery.flight_time_s
         for vid, p in uavs.items():
-            self.vehicles[vid] = _Vehicle(vid, False, np.asarray(p, float))
+            self.vehicles[vid] = _Vehicle(vid, False, np.asarray(p, float), plan_battery_s=full_s)
         self.ugv_ids, self.uav_ids = list(ugvs), list(uavs)
         self.pair_of = dict(pairs)
         self._tasks: dict[int, _Task] = {}
@@ -174,6 +240,8 @@ class Mission:
         self.now_s = 0.0
         self.failures = 0
         self._consecutive_failures = 0
+        self._air_s, self._air_n = 0.0, 0
+        """Estimated airborne time of all tasks so far, s, and their number."""
         self.lost: set[str] = set()
         """Vehicles out of the mission (link or agent lost) until they are back."""
         self.reassigned = 0
@@ -205,6 +273,8 @@ class Mission:
         ugv, uav = self.vehicles[t.task.ugv_id], self.vehicles[t.task.uav_id]
         ugv.pos_m, uav.pos_m = np.asarray(m.ugv_m, float), np.asarray(m.uav_m, float)
         self._finish(m.task_id)
+        if m.uav_battery_s is not None and self.battery is not None:
+            self._sync_battery(uav, t, float(m.uav_battery_s))
         rec = self._record(m)
         if not rec.valid:
             self._count_failure()
@@ -222,24 +292,41 @@ class Mission:
         self._refill()
         return self._dispatch_idle()
 
+    def on_swapped(self, task_id: int, time_s: float, battery_s: float | None = None) -> list[Dispatch]:
+        """Drone swap ``task_id`` is done: the drone stands on its pad with ``battery_s``
+        (s, None: full)."""
+        self.now_s = max(self.now_s, time_s)
+        v = next((v for v in self.vehicles.values() if v.swap == task_id), None)
+        if v is None:
+            raise KeyError(f"unknown or finished swap {task_id}")
+        v.swap = None
+        v.pos_m = v.home_m.copy()
+        if v.active is None and not v.queue:
+            v.plan_pos_m, v.plan_free_s, v.plan_airborne = v.home_m.copy(), self.now_s, False
+            v.plan_battery_s = self.battery.flight_time_s if battery_s is None else float(battery_s)
+        self._refill()
+        return self._dispatch_idle()
+
     def vehicle_lost(self, vehicle_id: str, time_s: float) -> tuple[list[int], list[Dispatch]]:
         """A vehicle dropped out (autopilot link or agent lost): its tasks go to the others.
 
         Returns the ids of the tasks taken from it (void from now on; their beams are
-        re-assigned as new tasks where another rover-drone combination can take them) and
-        what the vehicles do next."""
+        re-assigned as new tasks where another rover-drone combination can take them), and
+        of its battery swap if one was under way, and what the vehicles do next."""
         self.now_s = max(self.now_s, time_s)
         v = self.vehicles[vehicle_id]
         if vehicle_id in self.lost:
             return [], []
         self.lost.add(vehicle_id)
+        swap = [v.swap] if v.swap is not None else []
+        v.swap = None
         void = ([v.active] if v.active is not None else []) + list(v.queue)
         beams = [self._finish(task_id) for task_id in void]
         for t in beams:
             if self._assign(t.beam, t.task.ugv_id):
                 self.reassigned += 1
         self._refill()
-        return void, self._dispatch_idle()
+        return swap + void, self._dispatch_idle()
 
     def vehicle_back(self, vehicle_id: str, pos_m, time_s: float) -> list[Dispatch]:
         """A lost vehicle is available again at ``pos_m`` (m)."""
@@ -308,10 +395,18 @@ class Mission:
                 v.active = None
             elif task_id in v.queue:
                 v.queue.remove(task_id)
-            if not v.queue and v.active is None:
+            if not v.queue and v.active is None and v.swap is None:
                 v.plan_free_s = self.now_s
                 v.plan_pos_m = v.pos_m.copy()
         return t
+
+    def _sync_battery(self, uav: _Vehicle, done: _Task, battery_s: float) -> None:
+        """Correct the drone's battery estimate by what its reading reported; a swap
+        estimated in its queue makes the rest independent of the battery now."""
+        uav.plan_airborne = True
+        later = ([uav.active] if uav.active is not None else []) + list(uav.queue)
+        if not any(self._tasks[i].swap for i in later):
+            uav.plan_battery_s += battery_s - done.uav_battery_s
 
     def _remaining(self) -> int:
         return self.target - self.measured - len(self._tasks)
@@ -319,10 +414,71 @@ class Mission:
     def _dispatch_idle(self) -> list[Dispatch]:
         out = []
         for v in self.vehicles.values():
-            if v.active is None and v.queue:
+            if v.active is not None or v.swap is not None or v.id in self.lost:
+                continue
+            if not v.ground and v.queue and self._tasks[v.queue[0]].swap:
+                self._tasks[v.queue[0]].swap = False  # planned after a swap: swap first
+                out.append(self._start_swap(v, planned=True))
+            elif v.queue:
                 v.active = v.queue.popleft()
                 out.append(Dispatch(v.id, self._tasks[v.active].task))
+            elif not v.ground and self._swap_now(v):
+                out.append(self._start_swap(v))
         return out
+
+    def _left_s(self, v: _Vehicle) -> float:
+        """A drone's estimated flight time left now, s (it hovers while it waits)."""
+        idle_s = max(0.0, self.now_s - v.plan_free_s) if v.plan_airborne else 0.0
+        return v.plan_battery_s - idle_s
+
+    def _swap_now(self, v: _Vehicle) -> bool:
+        """Whether an idle drone should go for a battery swap now.
+
+        Always when it probably cannot afford its next task (the mission's average airborne
+        time per task from here, then the way home). In a free swarm also when no drone is
+        swapping, it is the one that must swap soonest, and another must swap before this
+        one's swap would be over: swaps then come one at a time and the other drones cover
+        for the one swapping. Drones that all start full would otherwise all swap at once,
+        and every rover would wait.
+        """
+        b = self.battery
+        if b is None or not v.plan_airborne or not self._air_n:
+            return False
+        slack = self._swap_slack_s(v)
+        if slack < 0:
+            return True
+        if self.mode != "free":
+            return False  # a fixed pair's rover waits for its drone's swap whenever it comes
+        drones = [self.vehicles[a] for a in self.uav_ids if a not in self.lost and a != v.id]
+        if any(o.swap is not None for o in drones):
+            return False
+        swap_s = 2 * (self.travel.uav_s(v.home_m, v.pos_m) + b.lift_s) + b.swap_s  # there and back
+        # when each other drone will have to swap, from now
+        others = [self._swap_slack_s(o) + max(0.0, o.plan_free_s - self.now_s) for o in drones if o.plan_airborne]
+        if any(r < slack for r in others):
+            return False  # another drone's turn comes first
+        return any(r < slack + swap_s for r in others)
+
+    def _swap_slack_s(self, v: _Vehicle) -> float:
+        """Flight time a drone has after its queue beyond an average task, the way home and
+        the reserve, s (negative: it should swap before its next task)."""
+        b = self.battery
+        home_s = self.travel.uav_s(v.home_m, v.plan_pos_m)
+        return self._left_s(v) - self._air_s / self._air_n - home_s - b.lift_s - b.margin_s - b.reserve_s
+
+    def _start_swap(self, v: _Vehicle, planned: bool = False) -> Dispatch:
+        """Send a drone home for a swap: one its next task was planned after (``planned``:
+        the queue's estimates include it), or an idle one, now rather than when its next
+        task comes."""
+        b = self.battery
+        task = SwapTask(self._next_task, v.id, tuple(map(float, v.home_m)))
+        self._next_task += 1
+        v.swap = task.task_id
+        if planned:
+            return Dispatch(v.id, task)
+        v.plan_free_s = self.now_s + self.travel.uav_s(v.home_m, v.pos_m) + b.lift_s + b.swap_s
+        v.plan_pos_m, v.plan_battery_s, v.plan_airborne = v.home_m.copy(), b.flight_time_s, False
+        return Dispatch(v.id, task)
 
     def _refill(self) -> None:
         """Plan for every rover with nothing left to do.
@@ -368,25 +524,48 @@ class Mission:
                 combos = [c for c in combos if c[idx] == owner[0]] or combos
         return combos
 
+    def _estimate(self, g: _Vehicle, a: _Vehicle, beam: PlannedBeam) -> _Estimate:
+        """When rover ``g`` and drone ``a`` would complete ``beam`` after their queues."""
+        t_g = max(g.plan_free_s, self.now_s) + self.travel.ugv_s(g.plan_pos_m, beam.ugv_m)
+        start = max(a.plan_free_s, self.now_s)
+        b = self.battery
+        if b is None:
+            t_a = start + self.travel.uav_s(a.plan_pos_m, beam.uav_m)
+            return _Estimate(max(t_g, t_a) + self.dwell_s, t_g, t_a, np.inf, False)
+        home_s = self.travel.uav_s(a.home_m, beam.uav_m)
+        if a.plan_airborne:
+            battery = a.plan_battery_s - (start - a.plan_free_s)  # hovering until then
+            t_a = start + self.travel.uav_s(a.plan_pos_m, beam.uav_m)
+        else:
+            battery, t_a = a.plan_battery_s, start + b.lift_s + home_s
+        done = max(t_g, t_a) + self.dwell_s
+        left = battery - (done - start)
+        if not a.plan_airborne or left - home_s - b.lift_s - b.margin_s >= b.reserve_s:
+            return _Estimate(done, t_g, t_a, left, False, a.plan_battery_s - left)
+        landed = start + self.travel.uav_s(a.plan_pos_m, a.home_m) + b.lift_s + b.swap_s
+        t_a = landed + b.lift_s + home_s
+        done = max(t_g, t_a) + self.dwell_s
+        return _Estimate(done, t_g, t_a, b.flight_time_s - (done - landed), True, done - landed)
+
     def _assign(self, beam: PlannedBeam, planning_ugv: str) -> bool:
         """Queue ``beam`` for the combination that completes it first; False if none may."""
         best, best_key = None, (np.inf, np.inf)
         for g_id, a_id in self._candidates(beam, planning_ugv):
-            g, a = self.vehicles[g_id], self.vehicles[a_id]
-            t_g = max(g.plan_free_s, self.now_s) + self.travel.ugv_s(g.plan_pos_m, beam.ugv_m)
-            t_a = max(a.plan_free_s, self.now_s) + self.travel.uav_s(a.plan_pos_m, beam.uav_m)
+            est = self._estimate(self.vehicles[g_id], self.vehicles[a_id], beam)
             # earliest completion first; among equals, the vehicles that get there soonest
-            key = (round(max(t_g, t_a) + self.dwell_s, 6), t_g + t_a)
+            key = (round(est.done_s, 6), est.ugv_s + est.uav_s)
             if key < best_key:
-                best, best_key = (g_id, a_id), key
+                best, best_key, best_est = (g_id, a_id), key, est
         if best is None:
             return False
-        g_id, a_id = best
-        best_t = best_key[0]
+        return self._commit(beam, best, best_est)
+
+    def _commit(self, beam: PlannedBeam, combo: tuple[str, str], best_est: _Estimate) -> bool:
+        g_id, a_id = combo
         task = BeamTask(self._next_task, self._next_batch, g_id, a_id,
                         tuple(map(float, beam.ugv_m)), tuple(map(float, beam.uav_m)), beam.pattern)
         self._next_task += 1
-        self._tasks[task.task_id] = _Task(task, beam)
+        self._tasks[task.task_id] = _Task(task, beam, best_est.uav_battery_s, best_est.swap)
         self._pending[beam.cols] += 1.0
         for point, vid in ((_point(beam.ugv_m, 0), g_id), (_point(beam.uav_m, 1), a_id)):
             owner, n = self._claims.get(point, (vid, 0))
@@ -394,6 +573,10 @@ class Mission:
         for vid, goal in ((g_id, beam.ugv_m), (a_id, beam.uav_m)):
             v = self.vehicles[vid]
             v.queue.append(task.task_id)
-            v.plan_free_s = best_t
+            v.plan_free_s = best_est.done_s
             v.plan_pos_m = np.asarray(goal, float)
+        drone = self.vehicles[a_id]
+        self._air_s += best_est.air_s
+        self._air_n += 1
+        drone.plan_battery_s, drone.plan_airborne = best_est.uav_battery_s, True
         return True

@@ -34,7 +34,7 @@ import msgpack
 
 from swarm.errors import InputError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 MAX_COORD_M = 1e5
 MAX_STR = 128
@@ -177,24 +177,29 @@ class VehicleState:
 
 @dataclass(frozen=True)
 class Goal:
-    """Go to ``pos_m``; a drone then faces ``face_m`` (the rover). Measured for ``task_id``."""
+    """Go to ``pos_m``; a drone then faces ``face_m`` (the rover). Measured for ``task_id``.
+
+    ``swap``: a drone instead flies home (``pos_m``), lands, has its battery swapped and
+    reports ``swapped``; it takes off again with its next goal."""
 
     task_id: int
     pos_m: tuple[float, float, float]
     face_m: tuple[float, float, float] | None
     time_s: float
+    swap: bool = False
 
-    CHECKS = {"task_id": _int, "pos_m": _vec3, "face_m": _opt(_vec3), "time_s": lambda v, n: _num(v, n, 0)}
+    CHECKS = {"task_id": _int, "pos_m": _vec3, "face_m": _opt(_vec3), "time_s": lambda v, n: _num(v, n, 0),
+              "swap": _bool}
 
 
-STATUS_EVENTS = ("arrived", "failed", "unavailable", "available")
+STATUS_EVENTS = ("arrived", "failed", "unavailable", "available", "swapped")
 
 
 @dataclass(frozen=True)
 class Status:
     """A vehicle arrived at (within the arrival tolerance of) its goal, or gave it up; or it
     became unavailable (autopilot link lost: it holds, its tasks go elsewhere) or available
-    again. ``task_id`` is None when no task is concerned."""
+    again; or a drone's battery swap is done. ``task_id`` is None when no task is concerned."""
 
     id: str
     task_id: int | None

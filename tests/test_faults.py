@@ -10,6 +10,8 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+import pytest
+
 from agents.journal import Journal
 from agents.launch import run_processes
 from swarm import protocol
@@ -144,3 +146,20 @@ async def test_a_drone_at_its_battery_reserve_goes_home_swaps_and_comes_back(tmp
     log = (out / "agents" / "uav0.log").read_text()
     swaps = log.count("battery swapped")
     assert swaps >= 2 and log.count("home for a swap") == swaps  # and it came back: all 40 beams
+
+
+async def test_a_free_swarm_sends_an_idle_drone_low_on_battery_for_a_swap(tmp_path):
+    from agents.launch import run_local
+    from sim.fastsim import FastSim
+
+    args = ("name=battery", "beams=60", "swarm.mode=free", "swarm.ugvs=1", "swarm.uavs=2",
+            "uav.flight_time_s=300", "uav.reserve_s=60", "uav.swap_s=30")
+    fast = FastSim(setup_of("pair", *args)).run()
+    out = tmp_path / "run"
+    summary = await run_local(setup_of("pair", *args), out, speedup=50)
+    assert summary["beams"] == 60 and not summary["interrupted"]
+    ordered = (out / "agents" / "allocator.log").read_text().count("home for a battery swap")
+    done = sum((out / "agents" / f"uav{j}.log").read_text().count("home for a swap (swap") for j in (0, 1))
+    assert ordered >= 1 and done == ordered
+    # the runtime and the fast simulator drive the same core: same mission time within 15 %
+    assert summary["mission_time_s"] == pytest.approx(fast["mission_time_s"], rel=0.15)

@@ -163,28 +163,103 @@ def test_two_drones_are_never_sent_to_the_same_point_at_once():
     assert seen and max(seen) == 1
 
 
-def _drive(mission, dispatches, lose=None, back=None):
-    """Measure every task whose two vehicles are both on it; ``lose``/``back``: {beam: vid}."""
+def _drive(mission, dispatches, lose=None, back=None, battery=None):
+    """Measure every task whose two vehicles are both on it; ``lose``/``back``: {beam: vid};
+    ``battery(task)``: the drone's flight time left that the reading reports (s). Battery
+    swaps ordered are done 10 s later."""
     from swarm.mission import Measurement
 
     seen = list(dispatches)
+    swaps = [d for d in seen if d.is_swap]
     t = 0.0
     while not mission.done:
+        t += 10.0
+        for d in swaps:
+            seen += mission.on_swapped(d.task.task_id, t)
+        swaps = []
         ready = [v.active for v in mission.vehicles.values() if v.active is not None and
                  mission.vehicles[mission.task(v.active).ugv_id].active == v.active and
                  mission.vehicles[mission.task(v.active).uav_id].active == v.active]
         assert ready, "deadlock: no task has both its vehicles"
         task = mission.task(ready[0])
-        t += 10.0
-        _, new = mission.on_measurement(Measurement(task.task_id, task.ugv_goal_m, task.uav_goal_m, 1.0, t))
-        seen += new
+        left = battery(task) if battery else None
+        _, new = mission.on_measurement(Measurement(task.task_id, task.ugv_goal_m, task.uav_goal_m, 1.0, t, left))
         if lose and mission.measured in lose:
-            void, new = mission.vehicle_lost(lose.pop(mission.measured), t)
-            seen += new
+            void, more = mission.vehicle_lost(lose.pop(mission.measured), t)
+            new += more
         if back and mission.measured in back:
             vid = back.pop(mission.measured)
-            seen += mission.vehicle_back(vid, mission.vehicles[vid].pos_m, t)
+            new += mission.vehicle_back(vid, mission.vehicles[vid].pos_m, t)
+        seen += new
+        swaps += [d for d in new if d.is_swap]
     return seen
+
+
+def _battery_mission(mode, ugvs, uavs, beams=30):
+    from swarm.build import make_mission
+
+    setup = build(load_sim_config(None, [f"beams={beams}", f"swarm.ugvs={ugvs}", f"swarm.uavs={uavs}",
+                                         f"swarm.mode={mode}", "strategy.kind=random",
+                                         "uav.flight_time_s=600", "uav.reserve_s=60", "uav.swap_s=100"]))
+    return make_mission(setup, np.random.default_rng(0))
+
+
+def test_a_task_the_battery_cannot_afford_is_planned_after_a_swap_that_is_ordered_first():
+    from swarm.mission import Measurement
+
+    mission = _battery_mission("pairs", 1, 1)
+    first = mission.start()[0].task
+    # the reading reports the drone just above its reserve: its next task needs a swap first
+    _, new = mission.on_measurement(Measurement(first.task_id, first.ugv_goal_m, first.uav_goal_m, 1.0, 10.0, 65.0))
+    swap = next(d for d in new if d.vehicle_id == "uav0")
+    assert swap.is_swap and swap.goal_m == tuple(mission.vehicles["uav0"].home_m)
+    drone = mission.vehicles["uav0"]
+    planned = mission._tasks[drone.queue[0]]
+    assert planned.uav_battery_s > 400  # from a fresh battery, less that task
+    assert drone.plan_free_s > 10.0 + mission.battery.swap_s  # the swap is on the estimated clock
+    after = mission.on_swapped(swap.task.task_id, 150.0)
+    assert [d.task.task_id for d in after if d.vehicle_id == "uav0"] == [planned.task.task_id]
+
+
+def test_an_idle_drone_low_on_battery_is_sent_for_a_swap_and_works_again_after_it():
+    mission = _battery_mission("free", 1, 2)
+    # every reading reports uav1 just above its reserve, uav0 with plenty left
+    seen = _drive(mission, mission.start(), battery=lambda t: 65.0 if t.uav_id == "uav1" else 500.0)
+    swaps = [d for d in seen if d.is_swap]
+    assert mission.measured == 30 and swaps and swaps[0].vehicle_id == "uav1"
+    assert swaps[0].goal_m == tuple(mission.vehicles["uav1"].home_m)
+    first_swap = seen.index(swaps[0])
+    assert any(not d.is_swap and d.task.uav_id == "uav1" for d in seen[first_swap:])  # back at work
+
+
+def test_free_swarm_drones_swap_one_at_a_time_once_they_used_their_share():
+    mission = _battery_mission("free", 1, 3)
+    mission.start()
+    drones = [v for v in mission.vehicles.values() if not v.ground]
+    idle = [v for v in drones if v.active is None and not v.queue]
+    assert len(idle) == 2
+    # the idle drones have used more than a third of their usable battery, none is at its
+    # reserve; the busy one has more left
+    for v in drones:
+        v.plan_airborne = True
+        v.plan_battery_s = 500.0 if v not in idle else 300.0 + 10 * idle.index(v)
+    mission._air_s, mission._air_n = 50.0, 1
+    swaps = [d for d in mission._dispatch_idle() if d.is_swap]
+    assert [d.vehicle_id for d in swaps] == [idle[0].id]  # one, the lowest
+    assert not [d for d in mission._dispatch_idle() if d.is_swap]  # the other waits for it
+    after = mission.on_swapped(swaps[0].task.task_id, 200.0)
+    assert mission.vehicles[idle[0].id].plan_battery_s == mission.battery.flight_time_s
+    assert [d.vehicle_id for d in after if d.is_swap] == [idle[1].id]  # now its turn
+
+
+def test_fixed_pairs_do_not_swap_early():
+    mission = _battery_mission("pairs", 2, 2)
+    mission.start()
+    for v in mission.vehicles.values():
+        if not v.ground:
+            v.plan_airborne, v.plan_battery_s = True, 300.0
+    mission._air_s, mission._air_n = 50.0, 1
+    assert not [d for d in mission._dispatch_idle() if d.is_swap]
 
 
 @pytest.mark.parametrize("mode", ["pairs", "free"])

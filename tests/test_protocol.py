@@ -19,7 +19,7 @@ MESSAGES = {
     protocol.VehicleState: st.builds(protocol.VehicleState, ids, st.sampled_from(protocol.VEHICLE_KINDS), t, vec,
                                      st.floats(-3.2, 3.2), st.sampled_from(protocol.VEHICLE_MODES),
                                      st.none() | seq, st.floats(0, 1e5), st.none() | st.floats(0, 2000)),
-    protocol.Goal: st.builds(protocol.Goal, seq, vec, st.none() | vec, t),
+    protocol.Goal: st.builds(protocol.Goal, seq, vec, st.none() | vec, t, st.booleans()),
     protocol.Status: st.builds(protocol.Status, ids, seq, st.sampled_from(protocol.STATUS_EVENTS), vec, t,
                                st.text(max_size=50)),
     protocol.Task: st.builds(protocol.Task, seq, seq, ids, ids, vec, vec, st.text(max_size=40), t),
@@ -75,7 +75,7 @@ def test_bad_fields_are_named(field, value, words):
 
 def test_foreign_version_unknown_and_missing_fields_are_rejected():
     body = _body(GOOD)
-    for change, words in ((lambda b: b.update(v=2), "schema version 2"),
+    for change, words in ((lambda b: b.update(v=protocol.SCHEMA_VERSION + 1), "schema version"),
                           (lambda b: b.update(extra=1), "unknown field"),
                           (lambda b: b.pop("value"), "missing"),
                           (lambda b: b.update(type="Goal"), "expected Measurement")):

@@ -100,7 +100,7 @@ async def test_malformed_messages_are_dropped_and_counted(tmp_path):
             while not stop.is_set():
                 s.put("swarm/pair/measurement/rogue/1", b"\xc1garbage")
                 s.put("swarm/pair/ugv/ugv0/goal", msgpack.packb({"v": 99, "type": "Goal"}))
-                s.put("swarm/pair/measurement/rogue/2", msgpack.packb({"v": 1, "type": "Measurement",
+                s.put("swarm/pair/measurement/rogue/2", msgpack.packb({"v": protocol.SCHEMA_VERSION, "type": "Measurement",
                                                                       "value": float("nan")}))
                 time.sleep(0.01)
         finally:
