@@ -16,7 +16,7 @@ from agents.base import Agent, MissionClock
 from swarm import protocol
 from swarm.errors import InputError
 from swarm.estimate import plume_error
-from swarm.mission import Dispatch, Measurement
+from swarm.mission import BeamTask, Dispatch, Measurement
 from swarm.runlog import ERROR_THRESHOLDS, beam_row, note_crossings
 
 
@@ -53,7 +53,8 @@ class AllocatorAgent(Agent):
         self.on_progress = on_progress
         self.views = {v: _View(v, p) for v, p in {**setup.ugvs, **setup.uavs}.items()}
         self._seen: set[tuple[str, int]] = set()
-        self._sent_tasks: set[int] = set()
+        self._sent_tasks: dict[int, BeamTask] = {}
+        """Task id -> the BeamTask its sensor was sent (sent again if a drone takes it over)."""
         self._dispatched: dict[int, float] = {}
         self._swaps: dict[int, float] = {}
         """Battery swaps ordered and not yet reported done: id -> mission time sent."""
@@ -244,9 +245,12 @@ class AllocatorAgent(Agent):
                 self.log.info("%s: home for a battery swap (%d)", d.vehicle_id, t.task_id)
                 self.publish(self.keys.goal("uav", d.vehicle_id), protocol.Goal(t.task_id, d.goal_m, None, now, True))
                 continue
-            if t.task_id not in self._sent_tasks:
-                self._sent_tasks.add(t.task_id)
-                self._dispatched[t.task_id] = now
+            if self._sent_tasks.get(t.task_id) != t:
+                if t.task_id not in self._sent_tasks:
+                    self._dispatched[t.task_id] = now
+                else:
+                    self.log.info("task %d taken over by %s", t.task_id, t.uav_id)
+                self._sent_tasks[t.task_id] = t
                 self.publish(self.keys.task(t.ugv_id),
                              protocol.Task(t.task_id, t.batch_id, t.ugv_id, t.uav_id, t.ugv_goal_m,
                                            t.uav_goal_m, t.pattern, now))

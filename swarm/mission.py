@@ -26,7 +26,7 @@ at a time, so that the other drones cover for them.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -165,6 +165,8 @@ class _Task:
     """The drone's estimated flight time left after this task, s."""
     swap: bool = False
     """The drone is estimated to swap its battery before this task."""
+    est: "_Estimate" = None
+    """The estimate it was allocated with."""
 
 
 @dataclass(frozen=True)
@@ -242,6 +244,8 @@ class Mission:
         self._consecutive_failures = 0
         self._air_s, self._air_n = 0.0, 0
         """Estimated airborne time of all tasks so far, s, and their number."""
+        self._drone_waits_s = self._rover_waits_s = 0.0
+        """Estimated time drones waited for rovers, and rovers for drones, over all tasks, s."""
         self.lost: set[str] = set()
         """Vehicles out of the mission (link or agent lost) until they are back."""
         self.reassigned = 0
@@ -424,7 +428,56 @@ class Mission:
                 out.append(Dispatch(v.id, self._tasks[v.active].task))
             elif not v.ground and self._swap_now(v):
                 out.append(self._start_swap(v))
+            elif not v.ground and self.mode == "free" and (taken := self._take_over(v)) is not None:
+                out.append(taken)
         return out
+
+    def _take_over(self, a: _Vehicle) -> Dispatch | None:
+        """An idle drone takes over the task a rover is on while that task's drone is still
+        busy with another, when the delay to that task is less than the flight time it
+        saves the busy drone (free swarm).
+
+        Only when drones are clearly the bottleneck (rovers have waited more than twice as
+        long for drones as drones for rovers, in the estimates so far): the greedy
+        allocation gives each beam to the drone that finishes it first, which can keep a
+        near, busy drone busier while another stands idle. Otherwise rovers are the
+        bottleneck and a delay to their task costs more than the drone time saved."""
+        if 2 * self._drone_waits_s > self._rover_waits_s:
+            return None
+        best, best_gain = None, 0.0
+        for g_id in self.ugv_ids:
+            tid = self.vehicles[g_id].active
+            if tid is None:
+                continue
+            t = self._tasks[tid]
+            b = self.vehicles[t.task.uav_id]
+            if b is a or b.active == tid or not b.queue or b.queue[0] != tid or t.swap \
+                    or self._claims[_point(t.task.uav_goal_m, 1)][1] > 1:
+                continue
+            cur = self._tasks[b.active] if b.active is not None else None
+            b_from = cur.task.uav_goal_m if cur is not None else b.pos_m
+            b_start = max(self.now_s, cur.est.done_s if cur is not None else self.now_s)
+            b_leg = self.travel.uav_s(b_from, t.task.uav_goal_m)
+            old = max(t.est.ugv_s, b_start + b_leg) + self.dwell_s
+            est = self._estimate(self.vehicles[g_id], a, t.beam)
+            if est.swap:
+                continue
+            new = max(t.est.ugv_s, est.uav_s) + self.dwell_s
+            gain = (b_leg + self.dwell_s) - max(0.0, new - old)
+            if gain > best_gain:
+                best, best_gain = (t, b, est, new), gain
+        if best is None:
+            return None
+        t, b, est, new = best
+        tid = t.task.task_id
+        b.queue.remove(tid)
+        t.task = replace(t.task, uav_id=a.id)
+        t.est = replace(est, done_s=new)
+        self._claims[_point(t.task.uav_goal_m, 1)] = (a.id, 1)
+        a.active = tid
+        a.plan_free_s, a.plan_pos_m = new, np.asarray(t.task.uav_goal_m, float)
+        a.plan_battery_s, a.plan_airborne = est.uav_battery_s, True
+        return Dispatch(a.id, t.task)
 
     def _left_s(self, v: _Vehicle) -> float:
         """A drone's estimated flight time left now, s (it hovers while it waits)."""
@@ -436,10 +489,11 @@ class Mission:
 
         Always when it probably cannot afford its next task (the mission's average airborne
         time per task from here, then the way home). In a free swarm also when no drone is
-        swapping, it is the one that must swap soonest, and another must swap before this
-        one's swap would be over: swaps then come one at a time and the other drones cover
-        for the one swapping. Drones that all start full would otherwise all swap at once,
-        and every rover would wait.
+        swapping, it is the one that must swap soonest, another must swap before this
+        one's swap would be over, and drones have time to spare (in the estimates so far
+        they waited longer for rovers than rovers for them): swaps then come one at a time
+        and the other drones cover for the one swapping. Drones that all start full would
+        otherwise all swap at once, and every rover would wait.
         """
         b = self.battery
         if b is None or not v.plan_airborne or not self._air_n:
@@ -449,6 +503,8 @@ class Mission:
             return True
         if self.mode != "free":
             return False  # a fixed pair's rover waits for its drone's swap whenever it comes
+        if self._drone_waits_s <= self._rover_waits_s:
+            return False  # drones are the bottleneck: an early swap costs more than it saves
         drones = [self.vehicles[a] for a in self.uav_ids if a not in self.lost and a != v.id]
         if any(o.swap is not None for o in drones):
             return False
@@ -565,7 +621,7 @@ class Mission:
         task = BeamTask(self._next_task, self._next_batch, g_id, a_id,
                         tuple(map(float, beam.ugv_m)), tuple(map(float, beam.uav_m)), beam.pattern)
         self._next_task += 1
-        self._tasks[task.task_id] = _Task(task, beam, best_est.uav_battery_s, best_est.swap)
+        self._tasks[task.task_id] = _Task(task, beam, best_est.uav_battery_s, best_est.swap, best_est)
         self._pending[beam.cols] += 1.0
         for point, vid in ((_point(beam.ugv_m, 0), g_id), (_point(beam.uav_m, 1), a_id)):
             owner, n = self._claims.get(point, (vid, 0))
@@ -578,5 +634,7 @@ class Mission:
         drone = self.vehicles[a_id]
         self._air_s += best_est.air_s
         self._air_n += 1
+        self._drone_waits_s += max(0.0, best_est.ugv_s - best_est.uav_s)
+        self._rover_waits_s += max(0.0, best_est.uav_s - best_est.ugv_s)
         drone.plan_battery_s, drone.plan_airborne = best_est.uav_battery_s, True
         return True

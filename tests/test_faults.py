@@ -163,3 +163,19 @@ async def test_a_free_swarm_sends_an_idle_drone_low_on_battery_for_a_swap(tmp_pa
     assert ordered >= 1 and done == ordered
     # the runtime and the fast simulator drive the same core: same mission time within 15 %
     assert summary["mission_time_s"] == pytest.approx(fast["mission_time_s"], rel=0.15)
+
+
+async def test_a_drone_takes_over_a_task_in_the_runtime_and_its_sensor_measures_it(tmp_path):
+    from agents.launch import run_local
+    from sim.fastsim import FastSim
+
+    # best beams: the drones are the bottleneck, so idle drones take over waiting rovers' tasks
+    args = ("name=takeover", "beams=60", "swarm.mode=free", "swarm.ugvs=2", "swarm.uavs=2",
+            "strategy.kind=best_beam", "cost.c=30")
+    fast = FastSim(setup_of("pair", *args)).run()
+    out = tmp_path / "run"
+    # beams of 2-3 s: at a high speedup the allocator's planning time shows on the mission clock
+    summary = await run_local(setup_of("pair", *args), out, speedup=20)
+    assert summary["beams"] == 60 and not summary["interrupted"]
+    assert (out / "agents" / "allocator.log").read_text().count("taken over by") >= 1
+    assert summary["mission_time_s"] == pytest.approx(fast["mission_time_s"], rel=0.2)

@@ -303,3 +303,33 @@ def test_losing_every_drone_stalls_the_mission_instead_of_spinning():
     void, new = mission.vehicle_lost("uav0", 0.0)
     assert new == [] and mission.stalled and not mission.done
     assert mission.vehicle_back("uav0", setup.uavs["uav0"], 1.0) and not mission.stalled
+
+
+def test_an_idle_drone_takes_over_a_waiting_rovers_task_when_drones_are_the_bottleneck():
+    # best beams near the vehicles: short rover moves, the drones fly: drones are the bottleneck
+    setup = build(load_sim_config(None, ["beams=300", "swarm.ugvs=2", "swarm.uavs=2", "swarm.mode=free",
+                                         "strategy.kind=best_beam", "cost.c=30"]))
+    sim = FastSim(setup)
+    taken = []
+    take_over = sim.mission._take_over
+
+    def spy(a):
+        d = take_over(a)
+        if d is not None:
+            taken.append((a.id, d.task))
+        return d
+    sim.mission._take_over = spy
+    summary = sim.run()
+    assert summary["beams"] == 300 and taken
+    assert sim.mission._rover_waits_s > 2 * sim.mission._drone_waits_s
+    for drone, task in taken:  # the task names its new drone, and it was measured
+        assert task.uav_id == drone and task.task_id not in sim.mission._tasks
+
+
+def test_no_take_over_when_rovers_are_the_bottleneck():
+    setup = build(load_sim_config(None, ["beams=150", "swarm.ugvs=2", "swarm.uavs=2", "swarm.mode=free",
+                                         "strategy.kind=random"]))
+    sim = FastSim(setup)
+    sim.mission._take_over = lambda a, f=sim.mission._take_over: pytest.fail("took over") if f(a) else None
+    sim.run()
+    assert sim.mission._drone_waits_s * 2 > sim.mission._rover_waits_s
