@@ -278,7 +278,7 @@ class Mission:
         ugv.pos_m, uav.pos_m = np.asarray(m.ugv_m, float), np.asarray(m.uav_m, float)
         self._finish(m.task_id)
         if m.uav_battery_s is not None and self.battery is not None:
-            self._sync_battery(uav, t, float(m.uav_battery_s))
+            self._sync_battery(uav, float(m.uav_battery_s))
         rec = self._record(m)
         if not rec.valid:
             self._count_failure()
@@ -404,13 +404,14 @@ class Mission:
                 v.plan_pos_m = v.pos_m.copy()
         return t
 
-    def _sync_battery(self, uav: _Vehicle, done: _Task, battery_s: float) -> None:
-        """Correct the drone's battery estimate by what its reading reported; a swap
-        estimated in its queue makes the rest independent of the battery now."""
-        uav.plan_airborne = True
-        later = ([uav.active] if uav.active is not None else []) + list(uav.queue)
-        if not any(self._tasks[i].swap for i in later):
-            uav.plan_battery_s += battery_s - done.uav_battery_s
+    def _sync_battery(self, uav: _Vehicle, battery_s: float) -> None:
+        """Re-estimate the drone's battery after its queue from what its reading reported,
+        less the estimated airborne time of the tasks still queued; a swap estimated in its
+        queue makes the rest independent of the battery now."""
+        later = [self._tasks[i] for i in ([uav.active] if uav.active is not None else []) + list(uav.queue)]
+        if uav.swap is None and not any(t.swap for t in later):
+            uav.plan_battery_s = battery_s - sum(t.est.air_s for t in later)
+            uav.plan_airborne = True
 
     def _remaining(self) -> int:
         return self.target - self.measured - len(self._tasks)

@@ -333,3 +333,12 @@ def test_no_take_over_when_rovers_are_the_bottleneck():
     sim.mission._take_over = lambda a, f=sim.mission._take_over: pytest.fail("took over") if f(a) else None
     sim.run()
     assert sim.mission._drone_waits_s * 2 > sim.mission._rover_waits_s
+
+
+def test_the_drones_battery_estimate_follows_its_readings_through_long_queues():
+    # hourglass batches queue 9 tasks at a time; each reading corrects the estimate once
+    sim = FastSim(build(load_sim_config(None, ["beams=60", "strategy.patterns=[hourglass_9_4_4]"])))
+    summary = sim.run()
+    assert summary["battery_swaps"] == 0  # about 350 s of a 1080 s battery: no swap needed
+    drone, battery = sim.mission.vehicles["uav0"], sim.uavs["uav0"].battery
+    assert abs(drone.plan_battery_s - battery.remaining_s) < 30.0
