@@ -278,7 +278,7 @@ class Mission:
         ugv.pos_m, uav.pos_m = np.asarray(m.ugv_m, float), np.asarray(m.uav_m, float)
         self._finish(m.task_id)
         if m.uav_battery_s is not None and self.battery is not None:
-            self._sync_battery(uav, float(m.uav_battery_s))
+            self._sync_battery(uav, t, float(m.uav_battery_s))
         rec = self._record(m)
         if not rec.valid:
             self._count_failure()
@@ -404,11 +404,17 @@ class Mission:
                 v.plan_pos_m = v.pos_m.copy()
         return t
 
-    def _sync_battery(self, uav: _Vehicle, battery_s: float) -> None:
+    def _sync_battery(self, uav: _Vehicle, done: _Task, battery_s: float) -> None:
         """Re-estimate the drone's battery after its queue from what its reading reported,
         less the estimated airborne time of the tasks still queued; a swap estimated in its
-        queue makes the rest independent of the battery now."""
+        queue makes the rest independent of the battery now, unless the drone has swapped
+        on its own meanwhile (more than half a battery above the estimate): then the swaps
+        planned in its queue are dropped."""
         later = [self._tasks[i] for i in ([uav.active] if uav.active is not None else []) + list(uav.queue)]
+        b = self.battery
+        if battery_s - done.uav_battery_s > (b.flight_time_s - b.reserve_s) / 2:
+            for t in later:
+                t.swap = False
         if uav.swap is None and not any(t.swap for t in later):
             uav.plan_battery_s = battery_s - sum(t.est.air_s for t in later)
             uav.plan_airborne = True
