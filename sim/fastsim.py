@@ -134,16 +134,7 @@ class FastSim:
             leg = self.uav_motion.leg(pos, goal, heading, face_m=face)
             back = self.uav_motion.leg(goal, v.home_m, leg.heading_rad)
             if not v.battery.affords(leg.duration_s + self.dwell_s + back.duration_s + lift):
-                home = self.uav_motion.leg(pos, v.home_m, heading)
-                v.follow(home, now)
-                v.battery.drain(home.duration_s + lift)
-                v.battery.swap()
-                t_down = now + home.duration_s + lift
-                if self.log:
-                    self.log.info("%s: battery swap at t=%.1f s (%d so far)", v.id, t_down, v.battery.swaps)
-                v.distance_m += lift_m
-                v.airborne = False
-                now = t_down + v.battery.swap_s
+                now = self._swap(v, now)
         if not v.airborne:
             leg = self.uav_motion.leg(v.home_m, goal, v.heading_rad if v.traj is None else
                                       v.traj.heading_rad, face_m=face)
