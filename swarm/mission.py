@@ -161,12 +161,10 @@ class _Vehicle:
 class _Task:
     task: BeamTask
     beam: PlannedBeam
-    uav_battery_s: float = np.inf
-    """The drone's estimated flight time left after this task, s."""
+    est: "_Estimate"
+    """The estimate it was allocated with (or taken over with)."""
     swap: bool = False
-    """The drone is estimated to swap its battery before this task."""
-    est: "_Estimate" = None
-    """The estimate it was allocated with."""
+    """A swap is still to come before it: planned (``est.swap``) and not yet ordered."""
 
 
 @dataclass(frozen=True)
@@ -412,7 +410,7 @@ class Mission:
         planned in its queue are dropped."""
         later = [self._tasks[i] for i in ([uav.active] if uav.active is not None else []) + list(uav.queue)]
         b = self.battery
-        if battery_s - done.uav_battery_s > (b.flight_time_s - b.reserve_s) / 2:
+        if battery_s - done.est.uav_battery_s > (b.flight_time_s - b.reserve_s) / 2:
             for t in later:
                 t.swap = False
         if uav.swap is None and not any(t.swap for t in later):
@@ -621,14 +619,11 @@ class Mission:
                 best, best_key, best_est = (g_id, a_id), key, est
         if best is None:
             return False
-        return self._commit(beam, best, best_est)
-
-    def _commit(self, beam: PlannedBeam, combo: tuple[str, str], best_est: _Estimate) -> bool:
-        g_id, a_id = combo
+        g_id, a_id = best
         task = BeamTask(self._next_task, self._next_batch, g_id, a_id,
                         tuple(map(float, beam.ugv_m)), tuple(map(float, beam.uav_m)), beam.pattern)
         self._next_task += 1
-        self._tasks[task.task_id] = _Task(task, beam, best_est.uav_battery_s, best_est.swap, best_est)
+        self._tasks[task.task_id] = _Task(task, beam, best_est, best_est.swap)
         self._pending[beam.cols] += 1.0
         for point, vid in ((_point(beam.ugv_m, 0), g_id), (_point(beam.uav_m, 1), a_id)):
             owner, n = self._claims.get(point, (vid, 0))

@@ -215,7 +215,7 @@ def test_a_task_the_battery_cannot_afford_is_planned_after_a_swap_that_is_ordere
     assert swap.is_swap and swap.goal_m == tuple(mission.vehicles["uav0"].home_m)
     drone = mission.vehicles["uav0"]
     planned = mission._tasks[drone.queue[0]]
-    assert planned.uav_battery_s > 400  # from a fresh battery, less that task
+    assert planned.est.uav_battery_s > 400  # from a fresh battery, less that task
     assert drone.plan_free_s > 10.0 + mission.battery.swap_s  # the swap is on the estimated clock
     after = mission.on_swapped(swap.task.task_id, 150.0)
     assert [d.task.task_id for d in after if d.vehicle_id == "uav0"] == [planned.task.task_id]
