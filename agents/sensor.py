@@ -153,7 +153,7 @@ class SensorAgent(Agent):
 
     async def _measure(self, t: protocol.Task) -> None:
         await self.clock.sleep(self.dwell_s)
-        ugv_m, uav_m = await self._pose_now("ugv", t.ugv_id), await self._pose_now("uav", t.uav_id)
+        ugv_m, uav_m = await asyncio.gather(self._pose_now("ugv", t.ugv_id), self._pose_now("uav", t.uav_id))
         value = self.tdlas.measure(np.array(ugv_m), np.array(uav_m))
         self.seq += 1
         msg = protocol.Measurement(self.id, self.seq, t.task_id, t.ugv_id, t.uav_id, ugv_m, uav_m,

@@ -156,7 +156,7 @@ async def test_a_free_swarm_sends_an_idle_drone_low_on_battery_for_a_swap(tmp_pa
             "uav.flight_time_s=300", "uav.reserve_s=60", "uav.swap_s=30")
     fast = FastSim(setup_of("pair", *args)).run()
     out = tmp_path / "run"
-    summary = await run_local(setup_of("pair", *args), out, speedup=50)
+    summary = await run_local(setup_of("pair", *args), out, speedup=20)
     assert summary["beams"] == 60 and not summary["interrupted"]
     ordered = (out / "agents" / "allocator.log").read_text().count("home for a battery swap")
     done = sum((out / "agents" / f"uav{j}.log").read_text().count("home for a swap (swap") for j in (0, 1))
@@ -174,8 +174,17 @@ async def test_a_drone_takes_over_a_task_in_the_runtime_and_its_sensor_measures_
             "strategy.kind=best_beam", "cost.c=30")
     fast = FastSim(setup_of("pair", *args)).run()
     out = tmp_path / "run"
-    # beams of 2-3 s: at a high speedup the allocator's planning time shows on the mission clock
-    summary = await run_local(setup_of("pair", *args), out, speedup=20)
+    # beams of 2-3 s, and a drone's every wall millisecond of messaging and planning counts
+    # times the speedup on its clock: hence a low one
+    summary = await run_local(setup_of("pair", *args), out, speedup=5)
     assert summary["beams"] == 60 and not summary["interrupted"]
-    assert (out / "agents" / "allocator.log").read_text().count("taken over by") >= 1
-    assert summary["mission_time_s"] == pytest.approx(fast["mission_time_s"], rel=0.2)
+    taker = dict(re.findall(r"task (\d+) taken over by (\w+)", (out / "agents" / "allocator.log").read_text()))
+    assert taker
+    measured_by = {}
+    for path in (out / "measurements").glob("*.mlog"):
+        j = Journal(path)
+        for m in (protocol.decode(protocol.Measurement, r) for r in j.records):
+            measured_by[str(m.task_id)] = m.uav_id
+        j.close()
+    assert {t: measured_by.get(t) for t in taker} == taker  # each with the drone that took it over
+    assert summary["mission_time_s"] == pytest.approx(fast["mission_time_s"], rel=0.15)

@@ -65,11 +65,14 @@ def test_multi_process_mode_completes(tmp_path):
 
 
 async def test_runtime_and_fast_sim_agree(tmp_path):
-    """configs/missions/pair.yaml: same seed, 200 beams: mission time within 15 %, error within 0.05."""
+    """configs/missions/pair.yaml: same seed, 200 beams: mission time within 15 %, error within 0.05.
+
+    At `swarm run`'s default speedup (20): the runtime's few milliseconds of messaging and
+    computation per beam count on the mission clock times the speedup (docs/benchmarks.md)."""
     setup = setup_of("pair")
     sim = FastSim(setup).run()
     out = tmp_path / "run"
-    run = await run_local(setup_of("pair"), out, speedup=50)
+    run = await run_local(setup_of("pair"), out, speedup=20)
     assert run["beams"] == sim["beams"] == 200
     assert abs(run["mission_time_s"] - sim["mission_time_s"]) <= 0.15 * sim["mission_time_s"]
     assert abs(run["plume_error"] - sim["plume_error"]) <= 0.05
