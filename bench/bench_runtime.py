@@ -1,6 +1,6 @@
 """Runtime benchmarks (issue 3). Prints Markdown tables for docs/benchmarks.md.
 
-    python bench/bench_runtime.py [--repeats 3] [--only latency|decision|cpu]
+    python bench/bench_runtime.py [--repeats 3] [--only latency|decision|cpu|overhead]
 
 * latency: one-way message latency from ``put`` to the consuming asyncio task, through
   ``swarm.bus`` (Zenoh callback -> Inbox -> event loop): in one process on one session, and
@@ -9,6 +9,11 @@
   re-solve, plan, allocate), timed inside fast-simulator runs of the mission configs.
 * cpu: CPU use of ``swarm run`` (one process) with 1, 4, 16 and 32 pairs at speedup 20,
   over a fixed wall-clock window.
+* overhead: how much longer a ``swarm run`` mission takes on the mission clock than the
+  fast simulator's, for ``configs/missions/pair.yaml`` (60 beams) at several speedups, on
+  an idle machine and with every core kept busy by a spinning process. The fast simulator
+  spends no time on messages and computation; the runtime does, in wall time, which the
+  speedup multiplies on the mission clock.
 """
 
 from __future__ import annotations
@@ -16,7 +21,9 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import logging
 import multiprocessing
+import os
 import resource
 import signal
 import statistics
@@ -153,6 +160,36 @@ def cpu(pairs: int, window_s: float) -> dict:
     return {"cpu_pct": 100 * used / wall, "beams": summary["beams"], "wall_s": wall}
 
 
+def _spin() -> None:
+    while True:
+        pass
+
+
+def overhead(speedup: float, beams: int, busy: bool) -> dict:
+    """One ``run_local`` of pair.yaml against the fast simulator: mission-time excess."""
+    from agents.launch import run_local
+    from sim.fastsim import FastSim
+    from swarm.build import build
+    from swarm.config import load_sim_config
+
+    def setup():
+        return build(load_sim_config(REPO / "configs/missions/pair.yaml", [f"beams={beams}"]))
+
+    fast = FastSim(setup()).run()["mission_time_s"]
+    spinners = [multiprocessing.Process(target=_spin, daemon=True) for _ in range(os.cpu_count() if busy else 0)]
+    for p in spinners:
+        p.start()
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            run = asyncio.run(run_local(setup(), Path(tmp) / "run", speedup=speedup))["mission_time_s"]
+    finally:
+        for p in spinners:
+            p.kill()
+            p.join()
+    return {"fast_s": fast, "run_s": run, "excess": run / fast - 1,
+            "wall_ms_per_beam": 1e3 * (run - fast) / beams / speedup}
+
+
 def pct(xs, q):
     return float(np.percentile(xs, q))
 
@@ -160,10 +197,10 @@ def pct(xs, q):
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--only", action="append", choices=["latency", "decision", "cpu"])
+    ap.add_argument("--only", action="append", choices=["latency", "decision", "cpu", "overhead"])
     ap.add_argument("--window", type=float, default=15.0, help="seconds per CPU measurement")
     args = ap.parse_args()
-    only = args.only or ["latency", "decision", "cpu"]
+    only = args.only or ["latency", "decision", "cpu", "overhead"]
     print(f"machine: {machine()}\nrepeats: {args.repeats}\n")
     if "latency" in only:
         print(f"| message latency ({N_MSG} msgs at {RATE_HZ:.0f} Hz, put -> asyncio task) | p50 | p99 | runs (p50) |")
@@ -194,6 +231,20 @@ def main() -> int:
             print(f"| {pairs} pairs | {1 + 3 * pairs} | {statistics.median(c):.0f} % of one core | "
                   f"{', '.join(f'{x:.0f}' for x in c)} % | {statistics.median(r['beams'] for r in runs):.0f} |",
                   flush=True)
+        print()
+    if "overhead" in only:
+        logging.disable(logging.INFO)  # the agents' progress lines
+        print("| `swarm run` against `swarm sim`, pair.yaml, 60 beams | speedup | fast sim | swarm run (median) | "
+              "excess (runs) | wall per beam |")
+        print("|---|---|---|---|---|---|")
+        for busy in (False, True):
+            for speedup in (5.0, 20.0, 50.0):
+                runs = sorted((overhead(speedup, 60, busy) for _ in range(args.repeats)), key=lambda r: r["run_s"])
+                mid = runs[len(runs) // 2]
+                excess = ", ".join(f"{100 * r['excess']:+.1f}" for r in runs)
+                print(f"| {'every core busy' if busy else 'idle machine'} | {speedup:.0f} | {mid['fast_s']:.1f} s | "
+                      f"{mid['run_s']:.1f} s | {excess} % | "
+                      f"{mid['wall_ms_per_beam']:.1f} ms |", flush=True)
     return 0
 
 
