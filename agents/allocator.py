@@ -70,6 +70,7 @@ class AllocatorAgent(Agent):
         self.time_limited = False
         self._stopped = False
         self.readings = 0
+        self.battery_swaps = 0
         """Distinct valid readings heard of (live or replayed): all of them are in the estimate."""
 
     async def wait_for_agents(self, stop: asyncio.Event) -> None:
@@ -271,6 +272,8 @@ class AllocatorAgent(Agent):
 
     def _on_status(self, key, payload) -> None:
         msg = self.decode(protocol.Status, key, payload)
+        if msg and msg.id in self.views and msg.event == "swapped":
+            self.battery_swaps += 1  # ordered or by the drone's own rule (task_id None)
         if msg and msg.id in self.views and msg.event in ("unavailable", "available"):
             self.views[msg.id].pos_m = np.array(msg.pos_m)
             if msg.event == "unavailable":
@@ -393,7 +396,7 @@ class AllocatorAgent(Agent):
             "mode": cfg.swarm.mode, "ugvs": len(ugvs), "uavs": len(uavs), "seed": cfg.seed,
             "beams": self.mission.measured, "beams_target": cfg.beams,
             "failed_beams": self.mission.failures, "plume_error": self.plume_error,
-            "mission_time_s": self.mission_time_s,
+            "mission_time_s": self.mission_time_s, "battery_swaps": self.battery_swaps,
             "ugv_distance_m": sum(v.distance_m for v in ugvs),
             "uav_distance_m": sum(v.distance_m for v in uavs),
             "time_to_error_s": {str(k): v for k, v in self.time_to_error.items()},

@@ -244,6 +244,7 @@ class VehicleAgent(Agent):
         if d.battery_s() - need >= self.cfg.uav.reserve_s:
             return
         await self._swap_battery(f"before task {goal.task_id}")
+        self._status(None, "swapped", f"own battery rule, before task {goal.task_id}")
 
     async def _swap_battery(self, why: str) -> None:
         """Home, land, swap; the drone stays on its pad until its next goal."""

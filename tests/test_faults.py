@@ -146,6 +146,7 @@ async def test_a_drone_at_its_battery_reserve_goes_home_swaps_and_comes_back(tmp
     log = (out / "agents" / "uav0.log").read_text()
     swaps = log.count("battery swapped")
     assert swaps >= 2 and log.count("home for a swap") == swaps  # and it came back: all 40 beams
+    assert summary["battery_swaps"] == swaps  # the drone's own swaps, reported to the allocator
 
 
 async def test_a_free_swarm_sends_an_idle_drone_low_on_battery_for_a_swap(tmp_path):
@@ -161,6 +162,8 @@ async def test_a_free_swarm_sends_an_idle_drone_low_on_battery_for_a_swap(tmp_pa
     ordered = (out / "agents" / "allocator.log").read_text().count("home for a battery swap")
     done = sum((out / "agents" / f"uav{j}.log").read_text().count("home for a swap (swap") for j in (0, 1))
     assert ordered >= 1 and done == ordered
+    logs = [(out / "agents" / f"uav{j}.log").read_text() for j in (0, 1)]
+    assert summary["battery_swaps"] == sum(log.count("battery swapped") for log in logs)  # ordered and own
     # the runtime and the fast simulator drive the same core: same mission time within 15 %
     assert summary["mission_time_s"] == pytest.approx(fast["mission_time_s"], rel=0.15)
 
