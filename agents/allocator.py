@@ -112,6 +112,7 @@ class AllocatorAgent(Agent):
             else:
                 await self._replay()
                 await self._lose_the_missing()
+                await self._place_vehicles()
                 self.log.warning("resumed the mission in progress at t=%.1f s: %d readings replayed from "
                                  "the sensors' logs, %d beams in the estimate", self.clock.now_s(),
                                  self.replayed, self.mission.measured)
@@ -348,6 +349,26 @@ class AllocatorAgent(Agent):
                 vid = self._vehicle_of(role, aid)
                 if vid in self.views:
                     self._lose(vid, f"{role} agent {aid} not on the bus at the takeover")
+
+    async def _place_vehicles(self) -> None:
+        """At a takeover: plan from where the vehicles are and what batteries they have
+        (their states, queried), not from their start."""
+        for vid, view in self.views.items():
+            if vid in self.mission.lost:
+                continue
+            kind = "ugv" if vid in self.setup.ugvs else "uav"
+            key = self.keys.state(kind, vid)
+            states = [m for m in (self.decode(protocol.VehicleState, key, p)
+                                  for p in await self.bus.get(key, timeout_s=1.0)) if m]
+            if not states:
+                self.log.warning("%s did not answer for its state at the takeover: planned from its start", vid)
+                continue
+            s = states[-1]
+            view.pos_m, view.battery_s = np.array(s.pos_m), s.battery_s
+            view.distance_m = max(view.distance_m, s.distance_m)
+            self.mission.place(vid, s.pos_m, s.battery_s)
+            battery = "" if s.battery_s is None else f", {s.battery_s:.0f} s of battery"
+            self.log.info("%s at (%.1f, %.1f, %.1f) m%s", vid, *s.pos_m, battery)
 
     async def _logged(self) -> list[protocol.Measurement]:
         """Every reading in the sensors' durable logs, in time order."""

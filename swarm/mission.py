@@ -347,6 +347,20 @@ class Mission:
         """Beams remain but no rover-drone combination is available to measure them."""
         return not self.done and not self._tasks and not self._combos()
 
+    def place(self, vehicle_id: str, pos_m, battery_s: float | None = None) -> None:
+        """Where a vehicle is before :meth:`start` (a restarted allocator: as its state
+        reports it), m; for a drone also its flight time left, s (None: unknown, taken as
+        full). A drone below half its hover height is taken to be on its pad."""
+        v = self.vehicles[vehicle_id]
+        if v.active is not None or v.queue or v.swap is not None:
+            raise ValueError(f"place {vehicle_id}: only before start, while it has no task")
+        v.pos_m = np.asarray(pos_m, float)
+        v.plan_pos_m = v.pos_m.copy()
+        if not v.ground:
+            v.plan_airborne = bool(v.pos_m[2] > v.home_m[2] / 2)
+            if battery_s is not None and self.battery is not None:
+                v.plan_battery_s = float(battery_s)
+
     def skip_task_ids(self, below: int) -> None:
         """Number new tasks from the next multiple of 10**6 at or above ``below`` (a restarted
         allocator, above its predecessor's tasks)."""

@@ -75,7 +75,9 @@ def test_a_killed_allocator_restarts_rebuilds_from_the_sensor_logs_and_loses_not
     rows = rows_of(out)
     assert len(rows) == summary["beams"]
     assert len({(r["ugv_id"], r["uav_id"], r["time_s"]) for r in rows}) == len(rows)
-    assert "resumed the mission in progress" in (out / "agents" / "allocator.log").read_text()
+    log = (out / "agents" / "allocator.log").read_text()
+    assert "resumed the mission in progress" in log
+    assert re.search(r"uav1 at \(.*\) m, \d+ s of battery", log)  # planned from the drones' states
 
 
 def test_a_killed_drone_agent_loses_its_tasks_restarts_and_rejoins(tmp_path):

@@ -221,6 +221,25 @@ def test_a_task_the_battery_cannot_afford_is_planned_after_a_swap_that_is_ordere
     assert [d.task.task_id for d in after if d.vehicle_id == "uav0"] == [planned.task.task_id]
 
 
+def test_a_restarted_core_plans_from_where_the_vehicles_are_and_their_batteries():
+    fresh = _battery_mission("pairs", 1, 1)
+    assert not [d for d in fresh.start() if d.is_swap]  # from its start: a full battery
+    mission = _battery_mission("pairs", 1, 1)
+    drone, rover = mission.vehicles["uav0"], mission.vehicles["ugv0"]
+    placed = rover.home_m + [2.0, 0.0, 0.0]
+    mission.place("ugv0", placed)
+    mission.place("uav0", drone.home_m, battery_s=65.0)  # in the air, just above its reserve
+    first = mission.start()
+    assert [d.vehicle_id for d in first if d.is_swap] == ["uav0"]  # home first
+    task = mission._tasks[next(d.task.task_id for d in first if d.vehicle_id == "ugv0")]
+    assert task.est.ugv_s == pytest.approx(mission.travel.ugv_s(placed, task.beam.ugv_m))  # from there
+    with pytest.raises(ValueError, match="only before start"):
+        mission.place("ugv0", rover.home_m)
+    landed = _battery_mission("pairs", 1, 1)
+    landed.place("uav0", np.r_[landed.vehicles["uav0"].home_m[:2], 0.0], battery_s=65.0)
+    assert not landed.vehicles["uav0"].plan_airborne  # on its pad
+
+
 def test_an_idle_drone_low_on_battery_is_sent_for_a_swap_and_works_again_after_it():
     mission = _battery_mission("free", 1, 2)
     # every reading reports uav1 just above its reserve, uav0 with plenty left
