@@ -5,7 +5,8 @@
 For every N: N fixed pairs, and a free swarm of N rovers and N drones, in M0-0/centred, on
 the fast simulator (the mission core the runtime drives). Prints the median over seeds of
 the mission time to reach plume error 0.5, 0.37 and 0.3, and the scaling efficiency
-T(1) / (N T(N)) at 0.37 (T(1) from 1 pair for both modes). ``swarm scale`` is the same
+T(1) / (N T(N)) at 0.37 (T(1) from 1 pair for both modes; if the first N is not 1,
+relative to that N's pairs: N0 T(N0) / (N T(N))). ``swarm scale`` is the same
 experiment for one mode, with a plot.
 """
 
@@ -38,11 +39,11 @@ def main() -> int:
     print("| mode | N | to 0.5 | to 0.37 | to 0.3 | efficiency at 0.37 | final error |")
     print("|---|---|---|---|---|---|---|")
     fmt = lambda x: "-" if x is None else f"{x / 3600:.2f} h"  # noqa: E731
-    t1 = None
+    t1 = None  # N T(N) of the first N's pairs, T(1) when the first N is 1
     for mode in ("pairs", "free"):
         table = scale(REPO / args.config, ns, mode, seeds, sets)
-        if t1 is None:
-            t1 = table[0]["to_0.37_s"]
+        if t1 is None and table[0]["to_0.37_s"] is not None:
+            t1 = table[0]["to_0.37_s"] * ns[0]
         for r in table:
             t = r["to_0.37_s"]
             eff = "-" if t is None or t1 is None else f"{t1 / (r['N'] * t):.2f}"
