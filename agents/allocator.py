@@ -70,8 +70,9 @@ class AllocatorAgent(Agent):
         self.time_limited = False
         self._stopped = False
         self.readings = 0
-        self.battery_swaps = 0
         """Distinct valid readings heard of (live or replayed): all of them are in the estimate."""
+        self.battery_swaps = 0
+        """Swaps reported done since this allocator started: ordered, or by a drone's own rule."""
 
     async def wait_for_agents(self, stop: asyncio.Event) -> None:
         want = {self.keys.alive(role, aid) for role, aid in self.expected}
@@ -352,14 +353,13 @@ class AllocatorAgent(Agent):
 
     async def _place_vehicles(self) -> None:
         """At a takeover: plan from where the vehicles are and what batteries they have
-        (their states, queried), not from their start."""
-        for vid, view in self.views.items():
-            if vid in self.mission.lost:
-                continue
-            kind = "ugv" if vid in self.setup.ugvs else "uav"
-            key = self.keys.state(kind, vid)
-            states = [m for m in (self.decode(protocol.VehicleState, key, p)
-                                  for p in await self.bus.get(key, timeout_s=1.0)) if m]
+        (their states, queried at once), not from their start."""
+        vids = [v for v in self.views if v not in self.mission.lost]
+        keys = [self.keys.state("ugv" if v in self.setup.ugvs else "uav", v) for v in vids]
+        replies = await asyncio.gather(*(self.bus.get(key, timeout_s=1.0) for key in keys))
+        for vid, key, payloads in zip(vids, keys, replies):
+            view = self.views[vid]
+            states = [m for m in (self.decode(protocol.VehicleState, key, p) for p in payloads) if m]
             if not states:
                 self.log.warning("%s did not answer for its state at the takeover: planned from its start", vid)
                 continue
