@@ -31,6 +31,10 @@ class _View:
         self.id, self.pos_m, self.distance_m = vid, np.asarray(pos_m, float), 0.0
         self.battery_s: float | None = None
 
+    def heard(self, state: protocol.VehicleState) -> None:
+        self.distance_m = max(self.distance_m, state.distance_m)
+        self.pos_m, self.battery_s = np.array(state.pos_m), state.battery_s
+
 
 class AllocatorAgent(Agent):
     """Parameters
@@ -268,9 +272,7 @@ class AllocatorAgent(Agent):
     def _on_state(self, key, payload) -> None:
         msg = self.decode(protocol.VehicleState, key, payload)
         if msg and msg.id in self.views:
-            v = self.views[msg.id]
-            v.distance_m = max(v.distance_m, msg.distance_m)
-            v.pos_m, v.battery_s = np.array(msg.pos_m), msg.battery_s
+            self.views[msg.id].heard(msg)
 
     def _on_status(self, key, payload) -> None:
         msg = self.decode(protocol.Status, key, payload)
@@ -358,14 +360,12 @@ class AllocatorAgent(Agent):
         keys = [self.keys.state("ugv" if v in self.setup.ugvs else "uav", v) for v in vids]
         replies = await asyncio.gather(*(self.bus.get(key, timeout_s=1.0) for key in keys))
         for vid, key, payloads in zip(vids, keys, replies):
-            view = self.views[vid]
             states = [m for m in (self.decode(protocol.VehicleState, key, p) for p in payloads) if m]
             if not states:
                 self.log.warning("%s did not answer for its state at the takeover: planned from its start", vid)
                 continue
             s = states[-1]
-            view.pos_m, view.battery_s = np.array(s.pos_m), s.battery_s
-            view.distance_m = max(view.distance_m, s.distance_m)
+            self.views[vid].heard(s)
             self.mission.place(vid, s.pos_m, s.battery_s)
             battery = "" if s.battery_s is None else f", {s.battery_s:.0f} s of battery"
             self.log.info("%s at (%.1f, %.1f, %.1f) m%s", vid, *s.pos_m, battery)
