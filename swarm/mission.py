@@ -304,8 +304,7 @@ class Mission:
         v.swap = None
         v.pos_m = v.home_m.copy()
         if v.active is None and not v.queue:
-            v.plan_pos_m, v.plan_free_s, v.plan_airborne = v.home_m.copy(), self.now_s, False
-            v.plan_battery_s = self.battery.flight_time_s if battery_s is None else float(battery_s)
+            self._plan_on_pad(v, self.now_s, battery_s)
         self._refill()
         return self._dispatch_idle()
 
@@ -549,11 +548,15 @@ class Mission:
         task = SwapTask(self._next_task, v.id, tuple(map(float, v.home_m)))
         self._next_task += 1
         v.swap = task.task_id
-        if planned:
-            return Dispatch(v.id, task)
-        v.plan_free_s = self.now_s + self.travel.uav_s(v.home_m, v.pos_m) + b.lift_s + b.swap_s
-        v.plan_pos_m, v.plan_battery_s, v.plan_airborne = v.home_m.copy(), b.flight_time_s, False
+        if not planned:
+            self._plan_on_pad(v, self.now_s + self.travel.uav_s(v.home_m, v.pos_m) + b.lift_s + b.swap_s)
         return Dispatch(v.id, task)
+
+    def _plan_on_pad(self, v: _Vehicle, free_s: float, battery_s: float | None = None) -> None:
+        """Plan drone ``v`` as standing on its pad from ``free_s`` (mission clock) with
+        ``battery_s`` of flight time (s; None: a full battery)."""
+        v.plan_pos_m, v.plan_free_s, v.plan_airborne = v.home_m.copy(), free_s, False
+        v.plan_battery_s = self.battery.flight_time_s if battery_s is None else float(battery_s)
 
     def _refill(self) -> None:
         """Plan for every rover with nothing left to do.
