@@ -251,13 +251,13 @@ def test_an_idle_drone_low_on_battery_is_sent_for_a_swap_and_works_again_after_i
     assert any(not d.is_swap and d.task.uav_id == "uav1" for d in seen[first_swap:])  # back at work
 
 
-def test_free_swarm_drones_swap_one_at_a_time_once_they_used_their_share():
+def test_free_swarm_drones_swap_one_at_a_time():
     mission = _battery_mission("free", 1, 3)
     mission.start()
     drones = [v for v in mission.vehicles.values() if not v.ground]
     idle = [v for v in drones if v.active is None and not v.queue]
     assert len(idle) == 2
-    # the idle drones have used more than a third of their usable battery, none is at its
+    # the idle drones are low enough that their swaps would overlap, none is at its
     # reserve; the busy one has more left
     for v in drones:
         v.plan_airborne = True
