@@ -129,3 +129,320 @@ def plume_error(x_hat: np.ndarray, x_true: np.ndarray) -> float:
     x_hat = np.asarray(x_hat, dtype=np.float64)
     x_true = np.asarray(x_true, dtype=np.float64)
     return float(np.sqrt(np.mean((x_hat - x_true) ** 2)) / np.sqrt(np.mean(x_true ** 2)))
+
+
+def gradient_operator(world, length_m: float) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+    """First differences between face-neighbouring free voxels, and the prior precision.
+
+    Only pairs of voxels that are both in the state vector get a difference, so the prior
+    never smooths across an obstacle.
+
+    Parameters
+    ----------
+    world : swarm.world.World
+    length_m : float
+        Correlation length of the prior, metres: the nugget ``eps = (voxel_m / length_m)^2``
+        makes ``A = G^T G + eps I`` invertible, a Matern-like GMRF whose correlations decay
+        over about ``length_m`` (Lindgren, Rue & Lindstrom, JRSS-B 73, 2011).
+
+    Returns
+    -------
+    G : (E, n_state) csr
+        +1 / -1 per neighbouring pair, dimensionless (per voxel edge).
+    A : (n_state, n_state) csc
+        ``G^T G + eps I``.
+    """
+    nz, ny, nx = world.shape
+    sov = world.state_of_voxel.reshape(nz, ny, nx)
+    heads, tails = [], []
+    for axis in range(3):
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[axis], hi[axis] = slice(0, -1), slice(1, None)
+        a, b = sov[tuple(lo)].ravel(), sov[tuple(hi)].ravel()
+        keep = (a >= 0) & (b >= 0)
+        tails.append(a[keep])
+        heads.append(b[keep])
+    tails, heads = np.concatenate(tails), np.concatenate(heads)
+    e = tails.size
+    g = sp.csr_matrix((np.r_[np.ones(e), -np.ones(e)], (np.r_[np.arange(e), np.arange(e)],
+                                                          np.r_[heads, tails])),
+                      shape=(e, world.n_state))
+    eps = (world.voxel_m / float(length_m)) ** 2
+    a = (g.T @ g + eps * sp.identity(world.n_state)).tocsc()
+    return g, a
+
+
+def nonneg_quadratic(matvec, b: np.ndarray, x0: np.ndarray, diag: np.ndarray,
+                     rtol: float = 1e-10, max_iter: int = 500) -> tuple[np.ndarray, int]:
+    """Minimise ``1/2 x^T H x - b^T x`` subject to ``x >= 0`` (H symmetric positive definite).
+
+    Projected Newton-CG: on the face of the variables that are free (positive, or at zero
+    with a gradient that pushes them up), preconditioned conjugate gradients give a
+    Newton step; a projected backtracking search along it keeps ``x >= 0`` and lets
+    variables join or leave the bound (Bertsekas, SIAM J. Control Optim. 20, 1982; More &
+    Toraldo, SIAM J. Optim. 1, 1991). Warm starts from the last estimate cost a few steps.
+
+    Parameters
+    ----------
+    matvec : callable (n,) -> (n,)
+        ``x -> H x``.
+    b : (n,) float
+    x0 : (n,) float
+        Start (projected onto ``x >= 0``).
+    diag : (n,) float
+        Diagonal of H, the Jacobi preconditioner.
+    rtol : float
+        Stop when the projected gradient is below ``rtol * ||b||``.
+
+    Returns
+    -------
+    x : (n,) float
+    iterations : int
+        Matrix-vector products used.
+    """
+    x = np.maximum(x0, 0.0)
+    hx = matvec(x)
+    g = hx - b
+    f = 0.5 * x @ hx - b @ x
+    tol = rtol * max(np.linalg.norm(b), 1e-300)
+    inv_d = 1.0 / diag
+    products = 1
+    for _ in range(max_iter):
+        free = (x > 0) | (g < 0)
+        pg = np.where(free, g, 0.0)
+        pg_norm = np.linalg.norm(pg)
+        if pg_norm <= tol:
+            break
+        # CG on the free face for H_FF p = -g_F, to a loose relative accuracy
+        p = np.zeros_like(x)
+        r = -pg
+        z = inv_d * r
+        d = z.copy()
+        rz = r @ z
+        cg_tol = min(0.1, np.sqrt(pg_norm / max(np.linalg.norm(b), 1e-300))) * pg_norm
+        for _ in range(200):
+            hd = np.where(free, matvec(d), 0.0)
+            products += 1
+            dhd = d @ hd
+            if dhd <= 0:
+                break
+            alpha = rz / dhd
+            p += alpha * d
+            r -= alpha * hd
+            if np.linalg.norm(r) <= cg_tol:
+                break
+            z = inv_d * r
+            rz_new = r @ z
+            d = z + (rz_new / rz) * d
+            rz = rz_new
+        if not p.any():
+            p = -pg
+        step = 1.0
+        while True:
+            xn = np.maximum(x + step * p, 0.0)
+            hxn = matvec(xn)
+            products += 1
+            fn = 0.5 * xn @ hxn - b @ xn
+            if fn <= f + 1e-4 * (g @ (xn - x)) or step < 1e-12:
+                break
+            step *= 0.5
+        x, hx, f = xn, hxn, fn
+        g = hx - b
+    return x, products
+
+
+class SmoothReconstruction:
+    """Non-negative estimate under a smoothness (Gaussian Markov random field) prior.
+
+    Minimises ``||M x - y||^2 / sigma^2 + lambda (||G D^-1 x||^2 + eps ||D^-1 x||^2)``
+    subject to ``x >= 0``, with ``G`` the differences between neighbouring free voxels
+    (:func:`gradient_operator`). This is the smoothness prior of open-path optical remote
+    sensing tomography (Drescher, Gadgil, Price & Nazaroff, Atmos. Environ. 30, 1996;
+    Price, Fischer, Gadgil & Sextro, Atmos. Environ. 35, 2001) with non-negativity
+    (Casaballe et al., Earth and Space Science 4, 2017).
+
+    ``D`` is the identity for ``weighted=False``. With ``weighted=True`` the estimate is
+    computed twice: first with ``D = I``, then with the prior scaled by that first estimate,
+    ``D = diag(x1_+ + 0.05 max x1)``, so that the prior expects gas where the data put it
+    and little elsewhere (a two-pass amplitude-weighted prior; see docs/results.md).
+
+    ``lambda`` and, when the sensor noise is not given, ``sigma`` are chosen from the data
+    by maximum marginal likelihood (type-II maximum likelihood, empirical Bayes) of the
+    linear-Gaussian model ``y = M x + e``, ``x ~ N(0, D A^-1 D / lambda)``,
+    ``e ~ N(0, sigma^2 I)``, evaluated in beam space from one eigendecomposition. They
+    are re-chosen each time the number of beams has grown by a quarter (on at most
+    ``ml_beams`` beams, a random subset beyond that).
+
+    Parameters
+    ----------
+    world : swarm.world.World
+    noise_std : float
+        Sensor noise, concentration x m; 0 means unknown (estimated, floored at
+        ``1e-6`` of the RMS reading).
+    length_m : float
+        Prior correlation length, metres (:func:`gradient_operator`).
+    weighted : bool
+    rtol : float
+        Solver tolerance on the projected gradient.
+    """
+
+    FLOOR = 0.05
+    """Amplitude weights' floor, as a fraction of the first estimate's maximum."""
+
+    def __init__(self, world, noise_std: float = 0.0, length_m: float = 4.0,
+                 weighted: bool = True, rtol: float = 1e-10, ml_beams: int = 600,
+                 seed: int = 0):
+        self.world = world
+        self.n_state = world.n_state
+        self.noise_std = float(noise_std)
+        self.weighted = bool(weighted)
+        self.rtol, self.ml_beams = rtol, ml_beams
+        self.g, self.a = gradient_operator(world, length_m)
+        self._a_lu = None
+        self._a_inv_diag = None
+        self._data = np.empty(1024)
+        self._cols = np.empty(1024, dtype=np.int32)
+        self._indptr = [0]
+        self._y: list[float] = []
+        self._nnz = 0
+        self.x = np.zeros(self.n_state)
+        self.crossings = np.zeros(self.n_state)
+        self.iterations = 0
+        self._dirty = False
+        self._rng = np.random.default_rng(seed)
+        # per pass (0: unweighted, 1: weighted): warm start, hyper-parameters, beams when chosen
+        self._u = [np.zeros(self.n_state), np.zeros(self.n_state)]
+        self._hyper: list[tuple[float, float] | None] = [None, None]
+        self._hyper_beams = [0, 0]
+        self.weights = np.ones(self.n_state)
+        """``D`` of the last weighted pass (n_state,)."""
+
+    # the growing system: the same row buffers as Reconstruction
+    n_beams = Reconstruction.n_beams
+    add = Reconstruction.add
+    matrix = Reconstruction.matrix
+    values = Reconstruction.values
+
+    @property
+    def lam(self) -> float:
+        """The prior weight lambda of the pass that gave the estimate."""
+        h = self._hyper[1 if self.weighted else 0]
+        return h[0] if h else float("nan")
+
+    @property
+    def sigma(self) -> float:
+        """The noise level sigma of the pass that gave the estimate, concentration x m."""
+        h = self._hyper[1 if self.weighted else 0]
+        return h[1] if h else float("nan")
+
+    def solve(self) -> np.ndarray:
+        """Update and return the estimate (n_state,), warm-started from the last one."""
+        if not self._dirty:
+            return self.x
+        m, y = self.matrix(), self.values()
+        x = self._pass(0, m, y, np.ones(self.n_state))
+        if self.weighted:
+            d = np.maximum(x, 0.0) + self.FLOOR * max(float(x.max()), 1e-12)
+            self.weights = d
+            x = self._pass(1, m, y, d)
+        self.x = x
+        self._dirty = False
+        return self.x
+
+    def _pass(self, k: int, m: sp.csr_matrix, y: np.ndarray, d: np.ndarray) -> np.ndarray:
+        md = m @ sp.diags(d)
+        if self._hyper[k] is None or self.n_beams >= 1.25 * self._hyper_beams[k]:
+            self._hyper[k] = self._marginal_ml(md, y)
+            self._hyper_beams[k] = self.n_beams
+        lam, sigma = self._hyper[k]
+        tau = lam * sigma ** 2
+        a = self.a
+        mdt = md.T.tocsr()
+
+        def matvec(u):
+            return mdt @ (md @ u) + tau * (a @ u)
+
+        diag = np.asarray(md.multiply(md).sum(axis=0)).ravel() + tau * a.diagonal()
+        u, products = nonneg_quadratic(matvec, mdt @ y, self._u[k], diag, self.rtol)
+        self._u[k] = u
+        self.iterations += products
+        return d * u
+
+    def _a_solve(self, rhs: np.ndarray) -> np.ndarray:
+        from scipy.sparse.linalg import splu
+
+        if self._a_lu is None:
+            self._a_lu = splu(self.a)
+        return self._a_lu.solve(rhs)
+
+    def _marginal_ml(self, md: sp.csr_matrix, y: np.ndarray) -> tuple[float, float]:
+        """(lambda, sigma) maximising the marginal likelihood of ``y`` (beam space).
+
+        With ``S = M D A^-1 D M^T = U diag(s) U^T`` and ``z = U^T y``, the negative log
+        evidence is ``sum log(sigma^2 + s_i / lambda) + sum z_i^2 / (sigma^2 + s_i/lambda)``.
+        With sigma unknown, the overall scale is profiled out and one ratio searched.
+        """
+        n = md.shape[0]
+        if n > self.ml_beams:
+            pick = np.sort(self._rng.choice(n, self.ml_beams, replace=False))
+            md, y = md[pick], y[pick]
+        ya = self._a_solve(md.T.toarray())
+        s, u = np.linalg.eigh(md @ ya)
+        s = np.maximum(s, 0.0)
+        z2 = (u.T @ y) ** 2
+        rms = float(np.sqrt(np.mean(y ** 2))) or 1.0
+        top = max(float(s.max()), 1e-300)
+        if self.noise_std > 0:
+            var = self.noise_std ** 2
+            grid = np.logspace(-12, 6, 361) * top / var   # 1 / lambda candidates
+
+            def nll(p):
+                k = var + s[None, :] * p[:, None]
+                return np.sum(np.log(k), axis=1) + np.sum(z2[None, :] / k, axis=1)
+
+            p = grid[int(np.argmin(nll(grid)))]
+            return 1.0 / p, self.noise_std
+        floor = (1e-6 * rms) ** 2
+        taus = np.logspace(-12, 4, 321) * top               # tau = lambda sigma^2
+
+        def profile(t):
+            k = s[None, :] + t[:, None]
+            c = np.sum(z2[None, :] / k, axis=1) / len(s)     # ML of 1 / lambda given tau
+            return len(s) * np.log(c) + np.sum(np.log(k), axis=1), c
+
+        nll, c = profile(taus)
+        i = int(np.argmin(nll))
+        lam = 1.0 / c[i]
+        var = max(taus[i] / lam, floor)
+        return lam, float(np.sqrt(var))
+
+    def std(self) -> np.ndarray:
+        """Posterior standard deviation of every voxel (n_state,), concentration.
+
+        The linear-Gaussian posterior at the chosen (lambda, sigma), with precision
+        ``D^-1 (lambda A + D M^T M D / sigma^2) D^-1``: its diagonal computed in beam space,
+        ``diag(P) - rowsum((P M^T) K^-1 ⊙ (P M^T))`` with ``P = D A^-1 D / lambda`` and
+        ``K = sigma^2 I + M P M^T``. Non-negativity is left out of it.
+        """
+        self.solve()
+        k = 1 if self.weighted else 0
+        d = self.weights if self.weighted else np.ones(self.n_state)
+        if self._hyper[k] is None:
+            return np.full(self.n_state, np.nan)
+        lam, sigma = self._hyper[k]
+        if self._a_inv_diag is None:
+            n, out = self.n_state, []
+            for i in range(0, n, 512):
+                j = min(i + 512, n)
+                cols = self._a_solve(np.eye(n, j - i, -i))       # A^-1[:, i:j]
+                out.append(cols[np.arange(i, j), np.arange(j - i)])
+            self._a_inv_diag = np.concatenate(out)
+        md = self.matrix() @ sp.diags(d)
+        ya = self._a_solve(md.T.toarray()) / lam               # (n, m): A^-1 D M^T / lambda
+        kmat = sigma ** 2 * np.eye(md.shape[0]) + md @ ya
+        from scipy.linalg import cho_factor, cho_solve
+
+        sol = cho_solve(cho_factor(kmat, lower=True, check_finite=False), ya.T, check_finite=False)
+        var = self._a_inv_diag / lam - np.einsum("ij,ji->i", ya, sol)
+        return d * np.sqrt(np.maximum(var, 0.0))
