@@ -1,4 +1,5 @@
-"""The thesis' 5 environments and 5 plumes (THESIS.md §2), generated deterministically.
+"""The thesis' 5 environments and 5 plumes (THESIS.md §2) and 3 leak plumes, generated
+deterministically.
 
 Maps (20 m x 20 m, 200 x 200 px at 0.1 m/px, gray / 10 = height in m):
 
@@ -19,6 +20,9 @@ Plumes (unitless concentration, 0 = no gas), stored [z, y, x] at 1 m cells:
 * layered_double: two layered spheres in opposite corners.
 
 A voxel belongs to a sphere when its centre lies within the radius.
+
+Leak plumes (not the thesis'; sim/leaks.py has the model, sources and winds): leak_unstable,
+leak_neutral and leak_stable, Gaussian plumes of a point leak near the ground, peak 1.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.leaks import LEAKS, leak_plume
 from swarm.config import MAPS, PLUMES
 from swarm.world import MAP_PIXEL_M, image_from_heights
 
@@ -64,6 +69,8 @@ def _ball(centre, shape, cell_m, radius):
 def plume(name: str, cell_m: float = 1.0) -> np.ndarray:
     """Ground-truth concentration [z, y, x] on cubic cells of ``cell_m`` over the thesis area."""
     shape = tuple(int(round(a / cell_m)) for a in AREA_M[::-1])
+    if name in LEAKS:
+        return leak_plume(name, shape, cell_m)
     centres = {"centred": [CENTRE], "side": [FAR], "double": [NEAR, FAR],
                "layered": [CENTRE], "layered_double": [NEAR, FAR]}[name]
     out = np.zeros(shape)
