@@ -585,8 +585,9 @@ def parser() -> argparse.ArgumentParser:
     acl.set_defaults(func=_cmd_acl)
 
     sc = sub.add_parser("scenarios", help="generate or list the thesis scenarios",
-                        description="The 5 thesis maps x 5 plumes. 'generate' writes the maps "
-                                    "(PNG) and plumes (.npy); 'list' shows the 25 combinations.")
+                        description="The 5 thesis maps x 8 plumes (the thesis' 5 and 3 leaks). "
+                                    "'generate' writes the maps (PNG) and plumes (.npy); 'list' "
+                                    "shows the 40 combinations.")
     sc.add_argument("action", choices=("generate", "list"))
     sc.add_argument("--dir", help="scenario folder (default configs/scenarios)")
     sc.set_defaults(func=_cmd_scenarios)

@@ -17,7 +17,8 @@ from swarm.errors import InputError
 from swarm.plan.patterns import PatternSpec
 
 MAPS = ("M0-0", "M1-1", "M0-2", "M2-0", "M2-2")
-PLUMES = ("centred", "side", "double", "layered", "layered_double")
+PLUMES = ("centred", "side", "double", "layered", "layered_double",
+          "leak_unstable", "leak_neutral", "leak_stable")
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SCENARIO_DIR = REPO_ROOT / "configs" / "scenarios"
 
@@ -34,7 +35,7 @@ class ScenarioConfig(_Strict):
     map: str = "M0-0"
     """A thesis map name (M0-0 ... M2-2) or a path to a .png map."""
     plume: str = "centred"
-    """A thesis plume name or a path to a .npy plume."""
+    """A plume name (the thesis' five or a leak, see PLUMES) or a path to a .npy plume."""
     dir: str | None = None
     """Folder holding maps/ and plumes/; default: the repository's configs/scenarios."""
 

@@ -79,11 +79,12 @@ def test_set_overrides_reach_the_run(tmp_path):
     assert json.loads((out / "summary.json").read_text())["scenario"] == "M1-1/layered"
 
 
-def test_scenarios_list_shows_the_25_combinations():
+def test_scenarios_list_shows_the_40_combinations():
     p = swarm("scenarios", "list")
     assert p.returncode == 0
     lines = [line for line in p.stdout.splitlines()[1:] if line.strip()]
-    assert len(lines) == 25
+    assert len(lines) == 40 == len(MAPS) * len(PLUMES)
+    assert {line.split()[0] for line in lines} >= {"M2-2/leak_stable", "M0-0/centred"}
     assert all(line.rstrip().endswith("ok") for line in lines)
 
 
@@ -94,9 +95,21 @@ def test_scenarios_generate_reproduces_the_committed_files(tmp_path):
         new = Image.open(tmp_path / "maps" / f"{m}.png")
         assert new.mode == "L" and new.size == (200, 200)
         assert np.array_equal(np.asarray(new), np.asarray(Image.open(SCENARIO_DIR / "maps" / f"{m}.png")))
+    assert {"leak_unstable", "leak_neutral", "leak_stable"} <= set(PLUMES)
     for pl in PLUMES:
-        np.testing.assert_array_equal(np.load(tmp_path / "plumes" / f"{pl}.npy"),
-                                      np.load(SCENARIO_DIR / "plumes" / f"{pl}.npy"))
+        assert (tmp_path / "plumes" / f"{pl}.npy").read_bytes() == (SCENARIO_DIR / "plumes" / f"{pl}.npy").read_bytes(), pl
+
+
+@pytest.mark.parametrize("plume", ["leak_unstable", "leak_neutral", "leak_stable"])
+def test_leak_plumes_run_with_every_map(plume, tmp_path):
+    for m in MAPS:
+        out = tmp_path / m
+        assert main(["sim", "configs/sim/random.yaml", "--set", "beams=5", "-q", "--out", str(out),
+                     "--set", f"scenario.map={m}", "--set", f"scenario.plume={plume}"]) == 0
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["scenario"] == f"{m}/{plume}" and 0 < summary["plume_error"] <= 1.0
+        truth = np.load(out / "truth.npy")
+        assert np.nanmax(truth) == 1.0  # the leak's peak voxel is free in every map
 
 
 def test_help_explains_the_commands():
