@@ -12,7 +12,7 @@ import numpy as np
 
 from swarm.config import SimConfig
 from swarm.errors import InputError
-from swarm.estimate import Reconstruction
+from swarm.estimate import Reconstruction, SmoothReconstruction
 from swarm.mission import BatteryBudget, Mission
 from swarm.plan.cost import CostWeights
 from swarm.plan.paths import GridGraph
@@ -149,6 +149,19 @@ def make_planner(cfg: SimConfig, world: World, travel: Travel, where: str = ""):
     weights = CostWeights(cfg.cost.c, cfg.cost.d, cfg.cost.m, cfg.cost.v)
     orderer = Orderer(travel, s.ordering)
     try:
+        if s.kind == "info":
+            from swarm.plan.info import InfoPlanner
+
+            u, a = cfg.ugv, cfg.uav
+            speeds = dict(ugv_speed_mps=u.speed_mps, ugv_accel_mps2=u.accel_mps2,
+                          ugv_turn_dps=u.turn_rate_dps, uav_speed_mps=a.speed_mps,
+                          uav_accel_mps2=a.accel_mps2, uav_yaw_dps=a.yaw_rate_dps,
+                          dwell_s=cfg.time.dwell_s)
+            if rc.method != "smooth":
+                raise InputError("strategy.kind: info plans with the smooth reconstruction's "
+                                 "posterior, expected reconstruction.method: smooth")
+            return InfoPlanner(world, travel, rc.traversal, cfg.sensor.max_range_m, speeds,
+                               batch=s.n, seed=cfg.seed)
         if s.kind == "random":
             return RandomPlanner(world, rc.traversal, cfg.sensor.max_range_m)
         if s.kind == "pattern":
@@ -175,8 +188,12 @@ def make_planner(cfg: SimConfig, world: World, travel: Travel, where: str = ""):
 
 def make_mission(setup: Setup, rng: np.random.Generator) -> Mission:
     cfg = setup.cfg
-    recon = Reconstruction(setup.world.n_state, cfg.reconstruction.r, cfg.reconstruction.atol,
-                           cfg.reconstruction.btol, cfg.reconstruction.iter_lim)
+    rc = cfg.reconstruction
+    if rc.method == "smooth":
+        recon = SmoothReconstruction(setup.world, cfg.sensor.noise_std, rc.length_m, rc.weighted,
+                                     seed=cfg.seed)
+    else:
+        recon = Reconstruction(setup.world.n_state, rc.r, rc.atol, rc.btol, rc.iter_lim)
     u = cfg.uav
     battery = None
     if u.flight_time_s is not None:

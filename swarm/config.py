@@ -71,6 +71,13 @@ class WorldConfig(_Strict):
 
 
 class ReconstructionConfig(_Strict):
+    method: Literal["tikhonov", "smooth"] = "smooth"
+    """tikhonov: the thesis' r I regularised least squares (LSQR); smooth: non-negative,
+    smoothness prior, lambda by marginal likelihood (swarm.estimate.SmoothReconstruction)."""
+    weighted: bool = True
+    """smooth: scale the prior by a first estimate (two-pass amplitude-weighted prior)."""
+    length_m: PosFloat = 4.0
+    """smooth: prior correlation length, metres."""
     r: PosFloat = 1.0
     traversal: Literal["bresenham", "exact"] = "bresenham"
     atol: PosFloat = 1e-6
@@ -97,10 +104,10 @@ class CostConfig(_Strict):
 
 
 class StrategyConfig(_Strict):
-    kind: Literal["random", "pattern", "best_beam", "n_best"] = "pattern"
+    kind: Literal["random", "pattern", "best_beam", "n_best", "info"] = "info"
     patterns: list[str] = ["hourglass_9_4_4"]
     n: PosInt = 10
-    """Beams per decision for n_best."""
+    """Beams per decision for n_best and info."""
     layer: int | None = None
     """Drone layer for best_beam / n_best; default the top layer."""
     ordering: Literal["pair", "ugv", "uav"] = "pair"

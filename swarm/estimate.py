@@ -173,6 +173,35 @@ def gradient_operator(world, length_m: float) -> tuple[sp.csr_matrix, sp.csr_mat
     return g, a
 
 
+class SmoothPrior:
+    """The smoothness prior's precision ``A = G^T G + eps I`` and, computed once when first
+    asked for, its dense inverse (n_state^2 floats: 128 MB at 4000 voxels), shared by the
+    reconstruction (hyper-parameters, uncertainty) and the information planner.
+
+    Parameters
+    ----------
+    world : swarm.world.World
+    length_m : float
+        Correlation length, metres (:func:`gradient_operator`).
+    """
+
+    def __init__(self, world, length_m: float):
+        self.g, self.a = gradient_operator(world, length_m)
+        self._inv = None
+
+    @property
+    def a_inv(self) -> np.ndarray:
+        """``A^-1`` (n_state, n_state), symmetric, C order."""
+        if self._inv is None:
+            from scipy.linalg import cho_factor, cho_solve
+
+            n = self.a.shape[0]
+            c = cho_factor(np.asfortranarray(self.a.toarray()), lower=True, check_finite=False)
+            inv = cho_solve(c, np.eye(n), check_finite=False)
+            self._inv = np.ascontiguousarray(0.5 * (inv + inv.T))
+        return self._inv
+
+
 def nonneg_quadratic(matvec, b: np.ndarray, x0: np.ndarray, diag: np.ndarray,
                      rtol: float = 1e-10, max_iter: int = 500) -> tuple[np.ndarray, int]:
     """Minimise ``1/2 x^T H x - b^T x`` subject to ``x >= 0`` (H symmetric positive definite).
@@ -267,8 +296,7 @@ class SmoothReconstruction:
     ``D = diag(x1_+ + 0.05 max x1)``, so that the prior expects gas where the data put it
     and little elsewhere (a two-pass amplitude-weighted prior; see docs/results.md).
 
-    ``lambda`` and, when the sensor noise is not given, ``sigma`` are chosen from the data
-    by maximum marginal likelihood (type-II maximum likelihood, empirical Bayes) of the
+    ``lambda`` is chosen from the data by maximum marginal likelihood (type-II maximum likelihood, empirical Bayes) of the
     linear-Gaussian model ``y = M x + e``, ``x ~ N(0, D A^-1 D / lambda)``,
     ``e ~ N(0, sigma^2 I)``, evaluated in beam space from one eigendecomposition. They
     are re-chosen each time the number of beams has grown by a quarter (on at most
@@ -278,8 +306,7 @@ class SmoothReconstruction:
     ----------
     world : swarm.world.World
     noise_std : float
-        Sensor noise, concentration x m; 0 means unknown (estimated, floored at
-        ``1e-6`` of the RMS reading).
+        Sensor noise, concentration x m; 0 means not given (:attr:`NOISE_FLOOR`).
     length_m : float
         Prior correlation length, metres (:func:`gradient_operator`).
     weighted : bool
@@ -289,18 +316,21 @@ class SmoothReconstruction:
 
     FLOOR = 0.05
     """Amplitude weights' floor, as a fraction of the first estimate's maximum."""
+    NOISE_FLOOR = 0.01
+    """sigma when the sensor noise is not given, as a fraction of the RMS reading: even a
+    noise-free simulated reading differs from the reconstruction's voxel model, and a real
+    TDLAS is specified to a few per cent (THESIS.md §1, ±10 %)."""
 
     def __init__(self, world, noise_std: float = 0.0, length_m: float = 4.0,
-                 weighted: bool = True, rtol: float = 1e-10, ml_beams: int = 600,
+                 weighted: bool = True, rtol: float = 1e-7, ml_beams: int = 600,
                  seed: int = 0):
         self.world = world
         self.n_state = world.n_state
         self.noise_std = float(noise_std)
         self.weighted = bool(weighted)
         self.rtol, self.ml_beams = rtol, ml_beams
-        self.g, self.a = gradient_operator(world, length_m)
-        self._a_lu = None
-        self._a_inv_diag = None
+        self.prior = SmoothPrior(world, length_m)
+        self.a = self.prior.a
         self._data = np.empty(1024)
         self._cols = np.empty(1024, dtype=np.int32)
         self._indptr = [0]
@@ -342,8 +372,8 @@ class SmoothReconstruction:
             return self.x
         m, y = self.matrix(), self.values()
         x = self._pass(0, m, y, np.ones(self.n_state))
-        if self.weighted:
-            d = np.maximum(x, 0.0) + self.FLOOR * max(float(x.max()), 1e-12)
+        if self.weighted and x.max() > 0:
+            d = np.maximum(x, 0.0) + self.FLOOR * float(x.max())
             self.weights = d
             x = self._pass(1, m, y, d)
         self.x = x
@@ -352,6 +382,8 @@ class SmoothReconstruction:
 
     def _pass(self, k: int, m: sp.csr_matrix, y: np.ndarray, d: np.ndarray) -> np.ndarray:
         md = m @ sp.diags(d)
+        if not np.any(y):
+            return np.zeros(self.n_state)   # no gas seen yet: nothing to choose lambda from
         if self._hyper[k] is None or self.n_beams >= 1.25 * self._hyper_beams[k]:
             self._hyper[k] = self._marginal_ml(md, y)
             self._hyper_beams[k] = self.n_beams
@@ -369,53 +401,35 @@ class SmoothReconstruction:
         self.iterations += products
         return d * u
 
-    def _a_solve(self, rhs: np.ndarray) -> np.ndarray:
-        from scipy.sparse.linalg import splu
-
-        if self._a_lu is None:
-            self._a_lu = splu(self.a)
-        return self._a_lu.solve(rhs)
-
     def _marginal_ml(self, md: sp.csr_matrix, y: np.ndarray) -> tuple[float, float]:
         """(lambda, sigma) maximising the marginal likelihood of ``y`` (beam space).
 
         With ``S = M D A^-1 D M^T = U diag(s) U^T`` and ``z = U^T y``, the negative log
         evidence is ``sum log(sigma^2 + s_i / lambda) + sum z_i^2 / (sigma^2 + s_i/lambda)``.
-        With sigma unknown, the overall scale is profiled out and one ratio searched.
+        sigma is the sensor noise, or :attr:`NOISE_FLOOR` of the RMS reading.
         """
         n = md.shape[0]
         if n > self.ml_beams:
             pick = np.sort(self._rng.choice(n, self.ml_beams, replace=False))
             md, y = md[pick], y[pick]
-        ya = self._a_solve(md.T.toarray())
-        s, u = np.linalg.eigh(md @ ya)
+        s, u = np.linalg.eigh((md @ self.prior.a_inv) @ md.T)
         s = np.maximum(s, 0.0)
         z2 = (u.T @ y) ** 2
         rms = float(np.sqrt(np.mean(y ** 2))) or 1.0
         top = max(float(s.max()), 1e-300)
-        if self.noise_std > 0:
-            var = self.noise_std ** 2
-            grid = np.logspace(-12, 6, 361) * top / var   # 1 / lambda candidates
+        var = self.noise_std ** 2 if self.noise_std > 0 else (self.NOISE_FLOOR * rms) ** 2
+        from scipy.optimize import minimize_scalar
 
-            def nll(p):
-                k = var + s[None, :] * p[:, None]
-                return np.sum(np.log(k), axis=1) + np.sum(z2[None, :] / k, axis=1)
+        def nll(log_p):
+            k = var + s[None, :] * np.exp(np.atleast_1d(log_p))[:, None]   # p = 1 / lambda
+            return np.sum(np.log(k), axis=1) + np.sum(z2[None, :] / k, axis=1)
 
-            p = grid[int(np.argmin(nll(grid)))]
-            return 1.0 / p, self.noise_std
-        floor = (1e-6 * rms) ** 2
-        taus = np.logspace(-12, 4, 321) * top               # tau = lambda sigma^2
-
-        def profile(t):
-            k = s[None, :] + t[:, None]
-            c = np.sum(z2[None, :] / k, axis=1) / len(s)     # ML of 1 / lambda given tau
-            return len(s) * np.log(c) + np.sum(np.log(k), axis=1), c
-
-        nll, c = profile(taus)
-        i = int(np.argmin(nll))
-        lam = 1.0 / c[i]
-        var = max(taus[i] / lam, floor)
-        return lam, float(np.sqrt(var))
+        grid = np.log(rms ** 2 / top) + np.linspace(-9, 9, 181) * np.log(10.0)  # s p ~ y^2
+        i = int(np.argmin(nll(grid)))
+        lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+        best = minimize_scalar(lambda t: float(nll(t)[0]), bounds=(lo, hi), method="bounded",
+                               options={"xatol": 1e-8})
+        return float(np.exp(-best.x)), float(np.sqrt(var))
 
     def std(self) -> np.ndarray:
         """Posterior standard deviation of every voxel (n_state,), concentration.
@@ -431,18 +445,11 @@ class SmoothReconstruction:
         if self._hyper[k] is None:
             return np.full(self.n_state, np.nan)
         lam, sigma = self._hyper[k]
-        if self._a_inv_diag is None:
-            n, out = self.n_state, []
-            for i in range(0, n, 512):
-                j = min(i + 512, n)
-                cols = self._a_solve(np.eye(n, j - i, -i))       # A^-1[:, i:j]
-                out.append(cols[np.arange(i, j), np.arange(j - i)])
-            self._a_inv_diag = np.concatenate(out)
         md = self.matrix() @ sp.diags(d)
-        ya = self._a_solve(md.T.toarray()) / lam               # (n, m): A^-1 D M^T / lambda
+        ya = (md @ self.prior.a_inv).T / lam                   # (n, m): A^-1 D M^T / lambda
         kmat = sigma ** 2 * np.eye(md.shape[0]) + md @ ya
         from scipy.linalg import cho_factor, cho_solve
 
         sol = cho_solve(cho_factor(kmat, lower=True, check_finite=False), ya.T, check_finite=False)
-        var = self._a_inv_diag / lam - np.einsum("ij,ji->i", ya, sol)
+        var = np.diag(self.prior.a_inv) / lam - np.einsum("ij,ji->i", ya, sol)
         return d * np.sqrt(np.maximum(var, 0.0))

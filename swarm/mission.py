@@ -580,7 +580,9 @@ class Mission:
     def _plan(self, planner, ugv_m, uav_m) -> list[PlannedBeam]:
         self.recon.solve()
         variance = self.recon.variance() if self.use_variance else None
-        state = PlanState(self.recon.x, self.recon.crossings + self._pending, ugv_m, uav_m, variance)
+        pending = tuple(t.beam for t in self._tasks.values())
+        state = PlanState(self.recon.x, self.recon.crossings + self._pending, ugv_m, uav_m, variance,
+                          self.recon, pending)
         return planner.plan(state, self.rng, self._remaining())
 
     def _combos(self) -> list[tuple[str, str]]:

@@ -30,6 +30,8 @@ class PlannedBeam:
     pattern: str
     cols: np.ndarray
     """State voxels the beam crosses (for counting planned crossings)."""
+    row: sp.csr_matrix | None = None
+    """Its (1, n_state) measurement row, when the planner built one."""
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,10 @@ class PlanState:
         Positions the batch starts from, metres.
     variance : (n_state,) float or None
         Estimate variance V, only when the weight v is non-zero.
+    recon : Reconstruction or SmoothReconstruction or None
+        The shared reconstruction (its measured rows and its prior), read only.
+    pending : list of PlannedBeam
+        Beams planned or in flight and not yet measured, for every vehicle.
     """
 
     estimate: np.ndarray
@@ -53,6 +59,8 @@ class PlanState:
     ugv_m: np.ndarray
     uav_m: np.ndarray
     variance: np.ndarray | None = None
+    recon: object = None
+    pending: tuple = ()
 
 
 class Travel:

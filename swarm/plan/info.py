@@ -1,0 +1,283 @@
+"""The information planner: beams that most reduce the expected error per second.
+
+Greedy sequential design under the posterior of the reconstruction's own linear-Gaussian
+model. The expected reduction of the squared error from a beam with row ``a`` is the
+A-optimal gain
+
+    gain(a) = ||Sigma a||^2 / (a^T Sigma a + sigma^2),
+
+and the planner picks, one beam after another, the rover cell and drone voxel with the
+largest ``gain / seconds``, where the seconds are the rover's and the drone's travel from
+where the previous pick left them (acceleration, turn and yaw included) plus the dwell.
+After each pick ``Sigma`` is conditioned on it (Sherman-Morrison), so one batch, and the
+batches of the other pairs planned with the same planner, never buy the same
+information twice.
+
+A fixed Gaussian prior would make this plan open-loop: ``Sigma`` would not depend on the
+readings (Atanasov et al., ICRA 2014) and greedy A-optimal beams do no better than random
+ones. The prior here is the reconstruction's amplitude-weighted one, ``D A^-1 D / lambda``
+with ``D`` from the current estimate (:class:`swarm.estimate.SmoothReconstruction`), so
+the posterior and the plan follow the gas as it is found (sequentially optimised
+projections: Burger, Hauptmann, Helin, Hyvonen & Puska, Inverse Problems 37, 2021).
+
+``Sigma`` is kept dense (n_state^2 floats: 128 MB at 4000 voxels). It is rebuilt from all
+measured and pending beams in beam space (Woodbury) whenever the beams have grown by a
+quarter since the last rebuild; in between, it is only conditioned on each planned beam.
+Candidates are scored in two stages: an estimate of ``||Sigma a||^2`` from random probes
+(``E ||Z^T Sigma a||^2 / k``, Hutchinson 1989) with the exact ``a^T Sigma a`` screens every
+candidate, and the best ``shortlist`` are scored exactly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from swarm.beams import beam_rows
+from swarm.plan.strategies import PlannedBeam, PlanState, Travel
+from swarm.world import World
+
+
+_FOLD = 16
+
+
+def move_s(distance_m: np.ndarray, speed_mps: float, accel_mps2: float) -> np.ndarray:
+    """Rest-to-rest travel time over ``distance_m`` with a trapezoidal speed profile, s."""
+    d = np.asarray(distance_m, float)
+    ramp = speed_mps ** 2 / accel_mps2
+    return np.where(d >= ramp, d / speed_mps + speed_mps / accel_mps2, 2.0 * np.sqrt(d / accel_mps2))
+
+
+class InfoPlanner:
+    """Greedy information-per-second beams for one rover-drone combination at a time.
+
+    One instance serves every pair (all but ``sections`` mode), so each pair's plan is
+    conditioned on the beams already planned for the others.
+
+    Parameters
+    ----------
+    world : World
+        The state space; the rover and drone free spaces limit the candidates.
+    travel : Travel
+        Geodesic distances on the vehicles' grids.
+    traversal : str
+        Beam model of the reconstruction.
+    max_range_m : float
+    speeds : dict
+        ``ugv_speed_mps``, ``ugv_accel_mps2``, ``ugv_turn_dps``, ``uav_speed_mps``,
+        ``uav_accel_mps2``, ``uav_yaw_dps``, ``dwell_s``.
+    batch : int
+        Beams per decision.
+    rover_radius_m : float
+        Rover cells considered around the rover's position; ``rover_far`` more are drawn
+        anywhere, so that far placements with new angles stay in reach.
+    probes, shortlist : int
+    """
+
+    def __init__(self, world: World, travel: Travel, traversal: str, max_range_m: float,
+                 speeds: dict, batch: int = 4, rover_radius_m: float = 3.0,
+                 rover_far: int = 4, drone_radius_m: float = 4.0, drone_sample: int = 300,
+                 probes: int = 32, screen: int = 1024, shortlist: int = 32, seed: int = 0):
+        self.world, self.travel = world, travel
+        self.traversal, self.max_range_m = traversal, max_range_m
+        self.sp = speeds
+        self.batch, self.rover_radius_m, self.rover_far = batch, rover_radius_m, rover_far
+        self.shortlist, self.screen = shortlist, screen
+        self.drone_radius_m, self.drone_sample = drone_radius_m, drone_sample
+        gy, gx = np.nonzero(world.ugv_free)
+        self.ground = world.centre_m(np.stack([gx, gy, np.zeros_like(gx)], axis=1))
+        az, ay, ax = np.nonzero(world.uav_free)
+        self.air = world.centre_m(np.stack([ax, ay, az], axis=1))
+        self.air_ijk = np.stack([ax, ay, az], axis=1)
+        if not len(self.ground) or not len(self.air):
+            raise ValueError("no free ground cell or no free drone voxel")
+        n = world.n_state
+        self._rng = np.random.default_rng(seed)
+        self._z = self._rng.standard_normal((probes, n))
+        self.sigma_cov: np.ndarray | None = None
+        self._zs: np.ndarray | None = None
+        self._noise_var = 1.0
+        self._built_beams = -1
+        self._rows_cache: dict[int, tuple] = {}
+        self.rebuilds = 0
+        self._low = np.empty((0, n))
+
+    # -- the posterior ----------------------------------------------------------------
+    def _rebuild(self, state: PlanState) -> None:
+        """Sigma from every measured and pending beam under the current weighted prior.
+
+        ``Sigma = D (A^-1 - W^T W) D / lambda`` with ``W = L^-1 M D A^-1`` and
+        ``L L^T = lambda sigma^2 I + M D A^-1 D M^T`` (Woodbury, in beam space)."""
+        recon = state.recon
+        a_inv = recon.prior.a_inv
+        d = np.asarray(recon.weights, float)
+        lam, sigma = recon.lam, recon.sigma
+        if not (np.isfinite(lam) and np.isfinite(sigma)):
+            # no gas seen yet: a unit prior and a noise of 1 % of a prior beam's spread
+            lam, sigma = 1.0, 0.1 * float(np.sqrt(np.median(np.diag(a_inv))))
+        rows = [recon.matrix()] if recon.n_beams else []
+        rows += [b.row for b in state.pending if b.row is not None]
+        cov = a_inv.copy()
+        if rows:
+            from scipy.linalg import cho_factor, solve_triangular
+
+            md = (sp.vstack(rows, format="csr") @ sp.diags(d)).tocsr()
+            y = np.asarray(md @ a_inv)                            # (m, n) = M D A^-1
+            k = lam * sigma ** 2 * np.eye(md.shape[0]) + np.asarray(y @ md.T.toarray())
+            c, _ = cho_factor(k, lower=True, check_finite=False)
+            w = solve_triangular(c, y, lower=True, check_finite=False)
+            cov -= w.T @ w
+        cov *= d[:, None] / lam
+        cov *= d[None, :]
+        self.sigma_cov = cov
+        self._low = np.empty((0, self.world.n_state))
+        self._zs = self._z @ self.sigma_cov
+        self._noise_var = sigma ** 2
+        self._built_beams = recon.n_beams + len(state.pending)
+        self.rebuilds += 1
+
+    def condition(self, row: sp.csr_matrix) -> None:
+        """Condition Sigma on one more (planned) beam (Sherman-Morrison).
+
+        The updates are kept as rows ``V`` of a low-rank correction, ``Sigma - V^T V``,
+        and folded into the dense matrix every ``_FOLD`` beams (one BLAS-3 pass over
+        Sigma instead of one per beam)."""
+        cols, vals = row.indices, row.data
+        u = self._sigma_a(cols, vals)
+        delta = float(vals @ u[cols]) + self._noise_var
+        v = u / np.sqrt(delta)
+        self._low = np.vstack([self._low, v[None]])
+        self._zs -= np.outer(self._z @ v, v)
+        if len(self._low) >= _FOLD:
+            self._fold()
+
+    def _fold(self) -> None:
+        if len(self._low):
+            from scipy.linalg.blas import dgemm
+
+            # Sigma is symmetric: its C-order buffer is also the Fortran-order Sigma
+            dgemm(-1.0, self._low, self._low, beta=1.0, c=self.sigma_cov.T, trans_a=1,
+                  overwrite_c=True)
+            self._low = np.empty((0, self.world.n_state))
+
+    def _sigma_a(self, cols: np.ndarray, vals: np.ndarray) -> np.ndarray:
+        """``Sigma a`` (n,) for one sparse row, low-rank correction included."""
+        u = self.sigma_cov[:, cols] @ vals
+        if len(self._low):
+            u -= self._low.T @ (self._low[:, cols] @ vals)
+        return u
+
+    # -- candidates -------------------------------------------------------------------
+    def _rover_options(self, ugv_m: np.ndarray) -> np.ndarray:
+        dist = self.travel.distance_m(True, ugv_m[None], self.ground)[0]
+        near = np.flatnonzero(dist <= self.rover_radius_m + 1e-9)
+        reach = np.flatnonzero(np.isfinite(dist))
+        far = self._rng.choice(reach, size=min(self.rover_far, len(reach)), replace=False)
+        return np.unique(np.r_[near, far])
+
+    def _rows_from(self, gi: int):
+        """Beams from ground cell ``gi`` to every drone voxel with line of sight (cached)."""
+        hit = self._rows_cache.get(gi)
+        if hit is None:
+            g = np.repeat(self.ground[gi][None], len(self.air), axis=0)
+            rows = beam_rows(self.world, g, self.air, self.traversal, self.max_range_m)
+            keep = np.flatnonzero(rows.valid)
+            hit = (keep, rows.rows[keep].tocsr())
+            if len(self._rows_cache) > 256:
+                self._rows_cache.pop(next(iter(self._rows_cache)))
+            self._rows_cache[gi] = hit
+        return hit
+
+    def _seconds(self, ugv_m, uav_m, g_pos, a_pos) -> np.ndarray:
+        """Estimated time to measure, from the rover at ``ugv_m`` and the drone at
+        ``uav_m``, the beams from rover cells ``g_pos`` (K, 3) to drone voxels ``a_pos``
+        (K, 3), s."""
+        s = self.sp
+        dg = self.travel.distance_m(True, ugv_m[None], g_pos)[0]
+        t_g = move_s(dg, s["ugv_speed_mps"], s["ugv_accel_mps2"])
+        t_g = t_g + np.where(dg > 0, 90.0 / s["ugv_turn_dps"], 0.0)  # turn there, roughly
+        da = self.travel.distance_m(False, uav_m[None], a_pos)[0]
+        t_a = move_s(da, s["uav_speed_mps"], s["uav_accel_mps2"])
+        # yaw to face the rover: bearing change from the old to the new line of sight
+        b0 = np.arctan2(ugv_m[1] - uav_m[1], ugv_m[0] - uav_m[0])
+        b1 = np.arctan2(g_pos[:, 1] - a_pos[:, 1], g_pos[:, 0] - a_pos[:, 0])
+        dyaw = np.degrees(np.abs(np.angle(np.exp(1j * (b1 - b0)))))
+        t_a = t_a + dyaw / s["uav_yaw_dps"]
+        return np.maximum(t_g, t_a) + s["dwell_s"]
+
+    def _candidates(self, ugv_m: np.ndarray, uav_m: np.ndarray):
+        """Candidate beams (rover cell, drone voxel, row): the rover cells of
+        :meth:`_rover_options`, each with the drone voxels near the drone and a random
+        sample of the others."""
+        near = np.flatnonzero(np.linalg.norm(self.air - uav_m[None], axis=1) <= self.drone_radius_m)
+        g_idx, a_idx, rows = [], [], []
+        for gi in self._rover_options(ugv_m):
+            keep, r = self._rows_from(int(gi))
+            if not len(keep):
+                continue
+            take = np.flatnonzero(np.isin(keep, near))
+            take = np.union1d(take, self._rng.choice(len(keep), min(self.drone_sample, len(keep)),
+                                                     replace=False))
+            g_idx.append(np.full(len(take), gi))
+            a_idx.append(keep[take])
+            rows.append(r[take])
+        if not rows:
+            return None
+        return np.concatenate(g_idx), np.concatenate(a_idx), sp.vstack(rows, format="csr")
+
+    def _quadratic(self, rows: sp.csr_matrix) -> np.ndarray:
+        """Exact ``a^T Sigma a`` of every row (K,), from Sigma's entries among its voxels."""
+        indptr, cols, vals = rows.indptr, rows.indices, rows.data
+        counts = np.diff(indptr)
+        per_nnz = np.repeat(counts, counts)                # each entry pairs with its row's
+        first = np.repeat(np.arange(len(cols)), per_nnz)
+        block = np.repeat(np.cumsum(per_nnz) - per_nnz, per_nnz)
+        row_start = np.repeat(np.repeat(indptr[:-1], counts), per_nnz)
+        second = row_start + (np.arange(len(first)) - block)
+        owner = np.repeat(np.repeat(np.arange(len(counts)), counts), per_nnz)
+        w = vals[first] * vals[second] * self.sigma_cov[cols[first], cols[second]]
+        quad = np.bincount(owner, weights=w, minlength=len(counts))
+        if len(self._low):
+            quad -= np.sum(np.asarray(rows @ self._low.T) ** 2, axis=1)
+        return quad
+
+    def _pick(self, ugv_m: np.ndarray, uav_m: np.ndarray):
+        """The best candidate by gain per second: probes screen every candidate, the exact
+        ``a^T Sigma a`` scores the best ``screen``, the exact gain the best ``shortlist``."""
+        cand = self._candidates(ugv_m, uav_m)
+        if cand is None:
+            return None
+        g_idx, a_idx, rows = cand
+        numer = np.mean((rows @ self._zs.T) ** 2, axis=1)        # ~ ||Sigma a||^2
+        secs = self._seconds(ugv_m, uav_m, self.ground[g_idx], self.air[a_idx])
+        screen = np.argsort(numer / secs)[-self.screen:]
+        delta = self._quadratic(rows[screen]) + self._noise_var
+        top = screen[np.argsort(numer[screen] / delta / secs[screen])[-self.shortlist:]]
+        delta = self._quadratic(rows[top]) + self._noise_var
+        sub = rows[top]
+        u = np.stack([self._sigma_a(sub.indices[sub.indptr[i]:sub.indptr[i + 1]],
+                                    sub.data[sub.indptr[i]:sub.indptr[i + 1]])
+                      for i in range(len(top))], axis=1)           # Sigma a, exact
+        exact = np.sum(u * u, axis=0) / delta / secs[top]
+        t = top[int(np.argmax(exact))]
+        return float(exact.max()), int(g_idx[t]), int(a_idx[t]), rows[t]
+
+    def plan(self, state: PlanState, rng: np.random.Generator, limit: int) -> list[PlannedBeam]:
+        recon = state.recon
+        beams = recon.n_beams + len(state.pending)
+        if self.sigma_cov is None or beams >= 1.25 * max(self._built_beams, 8) or \
+                (self._built_beams == 0 and beams > 0):
+            self._rebuild(state)
+        ugv_m, uav_m = np.asarray(state.ugv_m, float), np.asarray(state.uav_m, float)
+        out = []
+        for _ in range(min(self.batch, limit)):
+            best = self._pick(ugv_m, uav_m)
+            if best is None:
+                break
+            _, gi, ai, row = best
+            self.condition(row)
+            ugv_m, uav_m = self.ground[gi], self.air[ai]
+            out.append(PlannedBeam(ugv_m.copy(), uav_m.copy(), "info", row.indices.copy(), row))
+        if not out:
+            raise RuntimeError("no beam with line of sight from any rover cell near the rover")
+        return out

@@ -1,0 +1,146 @@
+"""The smooth non-negative reconstruction: against a reference solver, its prior operator,
+its hyper-parameters and its uncertainty."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy.optimize import lsq_linear
+
+from sim.scenarios import map_heights, plume
+from swarm.beams import beam_rows
+from swarm.estimate import SmoothReconstruction, gradient_operator, plume_error
+from swarm.world import build_world
+
+
+@pytest.fixture(scope="module")
+def small_world():
+    """8 m x 8 m x 4 m with a 2 m x 2 m tower standing in the middle (n_state = 240)."""
+    h = np.zeros((80, 80))
+    h[30:50, 30:50] = 4.0
+    return build_world(h, (8.0, 8.0, 4.0), 1.0)
+
+
+def _random_beams(world, rng, n):
+    gy, gx = np.nonzero(world.ugv_free)
+    az, ay, ax = np.nonzero(world.uav_free)
+    i, j = rng.integers(len(gx), size=4 * n), rng.integers(len(ax), size=4 * n)
+    ugv = world.centre_m(np.c_[gx[i], gy[i], np.zeros_like(i)])
+    uav = world.centre_m(np.c_[ax[j], ay[j], az[j]])
+    rows = beam_rows(world, ugv, uav, "exact")
+    return rows.rows[np.flatnonzero(rows.valid)[:n]]
+
+
+def _blob(world, centre, radius):
+    nz, ny, nx = world.shape
+    z, y, x = np.meshgrid(*[np.arange(k) + 0.5 for k in (nz, ny, nx)], indexing="ij")
+    r = np.sqrt((x - centre[0]) ** 2 + (y - centre[1]) ** 2 + (z - centre[2]) ** 2)
+    return world.truth_state(np.clip(1.0 - r / radius, 0.0, None))
+
+
+def test_gradient_joins_exactly_the_face_neighbouring_free_voxels(small_world):
+    g, a = gradient_operator(small_world, 4.0)
+    coords = np.stack(np.unravel_index(small_world.voxel_of_state, small_world.shape), axis=1)
+    ends = [np.sort(g.indices[g.indptr[k]:g.indptr[k + 1]]) for k in range(g.shape[0])]
+    assert all(len(e) == 2 for e in ends)
+    assert np.allclose(g @ np.ones(small_world.n_state), 0.0)   # a constant is not penalised
+    edges = {tuple(e) for e in ends}
+    # brute force: every pair of state voxels one index step apart, and no other
+    index = {tuple(c): k for k, c in enumerate(coords)}
+    expected = set()
+    for c, k in index.items():
+        for axis in range(3):
+            n = list(c)
+            n[axis] += 1
+            if tuple(n) in index:
+                expected.add(tuple(sorted((k, index[tuple(n)]))))
+    assert edges == expected
+    # the tower's voxels are not in the state, so nothing links its two sides
+    assert small_world.occupied[:, 3:5, 3:5].all()
+
+
+@pytest.mark.parametrize("weighted", [False, True])
+def test_estimate_matches_a_reference_bounded_least_squares_solver(small_world, weighted):
+    rng = np.random.default_rng(4)
+    truth = _blob(small_world, (2.0, 2.0, 1.5), 3.0) + 0.5 * _blob(small_world, (6.5, 6.0, 2.5), 2.0)
+    m = _random_beams(small_world, rng, 60)
+    y = m @ truth + rng.normal(0.0, 0.02, m.shape[0])
+    rec = SmoothReconstruction(small_world, noise_std=0.02, length_m=4.0, weighted=weighted)
+    for k in range(m.shape[0]):
+        rec.add(m[k], y[k])
+    x = rec.solve()
+    lam, sigma = rec.lam, rec.sigma
+    d = rec.weights if weighted else np.ones(small_world.n_state)
+    eps = (1.0 / 4.0) ** 2
+    # the stated objective, stacked: ||M x - y||^2 / s^2 + lam (||G D^-1 x||^2 + eps ||D^-1 x||^2)
+    dinv = sp.diags(1.0 / d)
+    stacked = sp.vstack([m / sigma, np.sqrt(lam) * rec.prior.g @ dinv,
+                         np.sqrt(lam * eps) * dinv]).toarray()
+    rhs = np.r_[y / sigma, np.zeros(stacked.shape[0] - m.shape[0])]
+    ref = lsq_linear(stacked, rhs, bounds=(0.0, np.inf), tol=1e-14, lsmr_tol="auto",
+                     max_iter=10_000).x
+    assert np.linalg.norm(x - ref) <= 1e-4 * np.linalg.norm(ref)
+    assert x.min() >= 0.0
+    assert np.isclose(x, 0.0).any()           # the bound is active somewhere: it matters
+
+
+def test_estimate_is_non_negative_where_tikhonov_goes_negative(open_world):
+    from swarm.estimate import Reconstruction
+
+    rng = np.random.default_rng(7)
+    truth = open_world.truth_state(plume("side"))
+    m = _random_beams(open_world, rng, 150)
+    y = m @ truth
+    smooth, tik = SmoothReconstruction(open_world), Reconstruction(open_world.n_state, 1.0)
+    for k in range(m.shape[0]):
+        smooth.add(m[k], y[k])
+        tik.add(m[k], y[k])
+    assert tik.solve().min() < -0.01
+    assert smooth.solve().min() >= 0.0
+    assert plume_error(smooth.x, truth) < plume_error(tik.x, truth)
+
+
+def test_lambda_follows_the_data_not_the_scale(open_world):
+    """Marginal likelihood: readings scaled by k leave the estimate scaled by k."""
+    rng = np.random.default_rng(2)
+    truth = open_world.truth_state(plume("centred"))
+    m = _random_beams(open_world, rng, 120)
+    out = []
+    for k in (1.0, 1000.0):
+        rec = SmoothReconstruction(open_world, weighted=False)
+        for i in range(m.shape[0]):
+            rec.add(m[i], k * float((m[i] @ truth)[0]))
+        out.append(rec.solve() / k)
+    assert np.linalg.norm(out[0] - out[1]) <= 1e-3 * np.linalg.norm(out[0])
+
+
+def test_std_shrinks_where_beams_cross(small_world):
+    rng = np.random.default_rng(3)
+    truth = _blob(small_world, (2.0, 2.0, 1.5), 3.0)
+    rec = SmoothReconstruction(small_world, noise_std=0.01, weighted=False)
+    m = _random_beams(small_world, rng, 40)
+    for k in range(m.shape[0]):
+        rec.add(m[k], float((m[k] @ truth)[0]))
+    s1 = rec.std()
+    for k, row in enumerate(_random_beams(small_world, rng, 40)):
+        rec.add(row, float((row @ truth)[0]))
+    rec._dirty = True
+    s2 = rec.std()
+    assert np.all(s1 > 0) and np.all(np.isfinite(s2))
+    assert s2.mean() < s1.mean()
+
+
+def test_map_prior_estimate_beats_tikhonov_on_random_beams():
+    """On the thesis' centred sphere at 400 random beams, both the unweighted and the
+    weighted prior map far better than the thesis' Tikhonov (r = 1)."""
+    from swarm.estimate import Reconstruction
+
+    world = build_world(map_heights("M0-0"), (20.0, 20.0, 10.0), 1.0)
+    truth = world.truth_state(plume("centred"))
+    m = _random_beams(world, np.random.default_rng(11), 400)
+    recs = [Reconstruction(world.n_state, 1.0), SmoothReconstruction(world, weighted=False),
+            SmoothReconstruction(world)]
+    for r in recs:
+        for k in range(m.shape[0]):
+            r.add(m[k], float((m[k] @ truth)[0]))
+    tik, plain, weighted = (plume_error(r.solve(), truth) for r in recs)
+    assert plain < 0.75 * tik and weighted < 0.75 * tik
