@@ -106,8 +106,9 @@ class CostConfig(_Strict):
 class StrategyConfig(_Strict):
     kind: Literal["random", "pattern", "best_beam", "n_best", "info"] = "info"
     patterns: list[str] = ["hourglass_9_4_4"]
-    n: PosInt = 10
-    """Beams per decision for n_best and info."""
+    n: PosInt = 4
+    """Beams per decision for info and n_best (the thesis' n-best: 10, pinned in
+    configs/sim/n_best.yaml)."""
     layer: int | None = None
     """Drone layer for best_beam / n_best; default the top layer."""
     ordering: Literal["pair", "ugv", "uav"] = "pair"

@@ -5,3 +5,6 @@ seed: 1
 beams: 6000
 scenario: {map: M0-0, plume: centred}
 strategy: {kind: best_beam}
+# the thesis' reconstruction and heuristic weights, pinned (the defaults are smooth + info)
+reconstruction: {method: tikhonov, r: 1.0}
+cost: {c: 3000, d: 0.2, m: 2}

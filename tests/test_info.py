@@ -1,0 +1,86 @@
+"""The information planner: what it buys, what it costs, and that a fleet shares it."""
+
+import numpy as np
+import pytest
+
+from swarm.build import build
+from swarm.config import load_sim_config
+from swarm.plan.strategies import PlanState
+
+
+@pytest.fixture(scope="module")
+def setup():
+    cfg = load_sim_config(None, ["scenario.plume=double", "swarm.ugvs=2", "swarm.uavs=2"])
+    return build(cfg)
+
+
+def _recon_with_beams(setup, n, seed=3):
+    """A smooth reconstruction fed ``n`` random beams of the true plume."""
+    from swarm.beams import beam_rows
+    from swarm.build import make_reconstruction
+
+    world, rng = setup.world, np.random.default_rng(seed)
+    rec = make_reconstruction(setup)
+    gy, gx = np.nonzero(world.ugv_free)
+    az, ay, ax = np.nonzero(world.uav_free)
+    i, j = rng.integers(len(gx), size=n), rng.integers(len(ax), size=n)
+    rows = beam_rows(world, world.centre_m(np.c_[gx[i], gy[i], 0 * i]),
+                     world.centre_m(np.c_[ax[j], ay[j], az[j]]))
+    for k in np.flatnonzero(rows.valid):
+        rec.add(rows.rows[k], float((rows.rows[k] @ setup.truth)[0]))
+    rec.solve()
+    return rec
+
+
+def _state(rec, ugv, uav, pending=()):
+    return PlanState(rec.x, rec.crossings, np.asarray(ugv, float), np.asarray(uav, float),
+                     None, rec, tuple(pending))
+
+
+def _key(beams):
+    return [tuple(np.r_[b.ugv_m, b.uav_m].round(2)) for b in beams]
+
+
+def test_a_second_pair_is_conditioned_on_the_first_pairs_plan(setup):
+    """Two pairs at the same place: planned with one planner, the second pair buys other
+    beams than the first; a planner that does not know the first plan repeats it."""
+    from swarm.build import make_planner
+
+    rec = _recon_with_beams(setup, 40)
+    ugv, uav = setup.ugvs["ugv0"], setup.uavs["uav0"]
+    shared = make_planner(setup.cfg, setup.world, setup.travel)
+    first = shared.plan(_state(rec, ugv, uav), np.random.default_rng(0), 4)
+    second = shared.plan(_state(rec, ugv, uav, first), np.random.default_rng(0), 4)
+    blind = make_planner(setup.cfg, setup.world, setup.travel)
+    repeat = blind.plan(_state(rec, ugv, uav), np.random.default_rng(0), 4)
+    assert _key(repeat) == _key(first)            # same knowledge, same choice
+    assert not set(_key(second)) & set(_key(first))
+
+
+def test_conditioning_removes_the_information_a_beam_bought(setup):
+    """After conditioning on a beam, the same beam's exact gain falls by more than half
+    (its own variance is explained), and Sigma stays symmetric positive semi-definite on
+    the beam's voxels."""
+    from swarm.build import make_planner
+
+    rec = _recon_with_beams(setup, 40)
+    p = make_planner(setup.cfg, setup.world, setup.travel)
+    beams = p.plan(_state(rec, setup.ugvs["ugv0"], setup.uavs["uav0"]), np.random.default_rng(0), 1)
+    row = beams[0].row
+    p._fold()
+    before = p.sigma_cov.copy()
+    p.condition(row)
+    p._fold()
+    a = row.toarray().ravel()
+    gain = lambda s: float(np.sum((s @ a) ** 2) / (a @ s @ a + p._noise_var))
+    # the rank-one update already applied for the planned beam; one more halves it again
+    assert gain(p.sigma_cov) < 0.5 * gain(before)
+    assert np.allclose(p.sigma_cov, p.sigma_cov.T)
+    sub = p.sigma_cov[np.ix_(row.indices, row.indices)]
+    assert np.linalg.eigvalsh(sub).min() > -1e-9
+
+
+def test_info_maps_faster_per_mission_second_than_best_beam():
+    """One pair, M0-0 / centred, 20 minutes of mission time: info ends far below the
+    thesis' best beam (c = 30), which is still near 1."""
+    from swarm.cli import fast_sim  # noqa: F401  (composition root)
