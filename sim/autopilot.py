@@ -18,8 +18,16 @@ default battery failsafes act on it: RTL at 7 % (BAT_CRIT_THR), land at 5 %
 (BAT_EMERGEN_THR). Optionally a ground crew swaps the battery of a landed, disarmed drone
 after ``swap_s``.
 
+Every landing or disarm ends a sortie: the next arm starts from a clean state (no
+trajectory, no RTL stage, hold where the vehicle stands), so a drone flies again after a
+battery swap. A crash of the emulator's tasks or message handling is logged with its
+traceback and ends :meth:`Px4Emulator.until` with :class:`~swarm.background.TaskCrashed`
+(the ``swarm autopilot`` process exits non-zero): a half-dead emulator that still sends
+telemetry and ACKs but no longer moves is worse than none.
+
 Fault injection, for tests and drills: ``reject_offboard`` refuses that many OFFBOARD
-switches (TEMPORARILY_REJECTED, as PX4 answers while a pre-flight check fails).
+switches (TEMPORARILY_REJECTED, as PX4 answers while a pre-flight check fails);
+``fail_after_s`` makes the physics task raise after that many vehicle seconds.
 
 Facts from PX4's source as DESIGN.md §6 records them: custom_mode = main << 16 | sub << 24;
 OFFBOARD main mode 6; AUTO main mode 4 with sub modes TAKEOFF 2, LOITER 3, RTL 5, LAND 6.
@@ -28,11 +36,13 @@ OFFBOARD main mode 6; AUTO main mode 4 with sub modes TAKEOFF 2, LOITER 3, RTL 5
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import os
 import time
 
 from sim.kinematics import Battery, Trajectory
+from swarm.background import Background
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
@@ -85,6 +95,10 @@ class Px4Emulator(asyncio.DatagramProtocol):
     speedup : float
         Vehicle motion runs this many times faster than real time (as PX4 SITL's speed
         factor); the safety timers (auto-disarm, offboard loss) stay in real time.
+    reject_offboard : int
+        Fault injection: refuse this many OFFBOARD switches.
+    fail_after_s : float or None
+        Fault injection: the physics task raises after this many vehicle seconds.
     """
 
     def __init__(self, instance: int = 0, vehicle: str = "quad", failsafe: str = "hold",
@@ -92,7 +106,7 @@ class Px4Emulator(asyncio.DatagramProtocol):
                  host: str = "127.0.0.1", auto_disarm_s: float = 10.0, offboard_loss_s: float = 1.0,
                  takeoff_alt_m: float = 2.5, rtl_alt_m: float = 5.0, speedup: float = 1.0,
                  home_enu_m=(0.0, 0.0), flight_time_s: float | None = 1080.0,
-                 swap_s: float | None = None, reject_offboard: int = 0):
+                 swap_s: float | None = None, reject_offboard: int = 0, fail_after_s: float | None = None):
         if vehicle not in ("quad", "rover"):
             raise ValueError(f"vehicle {vehicle!r}, expected quad or rover")
         if not 0 <= instance <= 254:
@@ -109,6 +123,7 @@ class Px4Emulator(asyncio.DatagramProtocol):
         self.battery = Battery(flight_time_s if vehicle == "quad" else None, 0.0, swap_s or 0.0)
         self.swap_s = swap_s
         self.reject_offboard = reject_offboard
+        self.fail_after_s = fail_after_s
         self.mav = mavlink.MAVLink(_Writer(self), srcSystem=1 + instance, srcComponent=1)
         self.transport = None
         self.t0 = time.monotonic()
@@ -125,11 +140,11 @@ class Px4Emulator(asyncio.DatagramProtocol):
         self.setpoint = None
         self.setpoint_at = -math.inf
         self.rtl_stage = 0
-        self._traj: Trajectory | None = None
-        self._traj_goal = None
-        self._traj_t0 = 0.0
+        self._leg: tuple | None = None
+        """(goal, Trajectory, vehicle time of its start) of the current move: one value, so
+        that a trajectory and the goal it leads to are only ever dropped together."""
         self._landed_at = None
-        self._tasks: list[asyncio.Task] = []
+        self.background = Background(logging.getLogger(f"{__name__}.{instance}"))
         self.commands: list[tuple[int, int]] = []
         """(command, result) of every COMMAND_LONG answered, for inspection."""
 
@@ -137,13 +152,16 @@ class Px4Emulator(asyncio.DatagramProtocol):
     async def start(self) -> "Px4Emulator":
         loop = asyncio.get_running_loop()
         await loop.create_datagram_endpoint(lambda: self, local_addr=self.local)
-        self._tasks = [asyncio.create_task(self._physics()), asyncio.create_task(self._telemetry())]
+        self.background.start(self._physics(), f"PX4 emulator {self.instance} physics")
+        self.background.start(self._telemetry(), f"PX4 emulator {self.instance} telemetry")
         return self
 
+    async def until(self, *events) -> None:
+        """Until one of ``events`` is set; raises TaskCrashed as soon as the emulator crashes."""
+        await self.background.until(*events)
+
     async def stop(self) -> None:
-        for t in self._tasks:
-            t.cancel()
-        await asyncio.gather(*self._tasks, return_exceptions=True)
+        await self.background.cancel()
         if self.transport is not None:
             self.transport.close()
             self.transport = None
@@ -157,7 +175,10 @@ class Px4Emulator(asyncio.DatagramProtocol):
         except mavlink.MAVError:
             return
         for msg in msgs:
-            self._handle(msg)
+            try:
+                self._handle(msg)
+            except Exception as exc:  # a bug here must not leave a vehicle that answers nothing
+                self.background.fail(f"PX4 emulator {self.instance} handling {msg.get_type()}", exc)
 
     # -- state ------------------------------------------------------------------------
     def now(self) -> float:
@@ -173,6 +194,14 @@ class Px4Emulator(asyncio.DatagramProtocol):
             self.hold = list(self.pos)
         if self.mode == (MAIN_AUTO, SUB_RTL):
             self.rtl_stage = 0
+
+    def _disarm(self) -> None:
+        """End the sortie: nothing of it may steer the next one (arming starts afresh)."""
+        self.armed, self.took_off = False, False
+        self._leg = None
+        self.rtl_stage = 0
+        self.hold = list(self.pos)  # a re-armed vehicle holds where it stands
+        self.vel = [0.0, 0.0, 0.0]
 
     def _stream_alive(self) -> bool:
         return self.now() - self.setpoint_at <= self.offboard_loss_s
@@ -199,7 +228,7 @@ class Px4Emulator(asyncio.DatagramProtocol):
                 return m.MAV_RESULT_ACCEPTED
             if not self.landed and int(c.param2) != 21196:  # PX4 refuses in-air disarm unless forced
                 return m.MAV_RESULT_DENIED
-            self.armed = False
+            self._disarm()
             return m.MAV_RESULT_ACCEPTED
         if c.command == m.MAV_CMD_DO_SET_MODE:
             if not int(c.param1) & m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -277,11 +306,13 @@ class Px4Emulator(asyncio.DatagramProtocol):
 
     def tick(self, dt_s: float) -> None:
         """Advance the vehicle by ``dt_s`` vehicle seconds (motion, battery, failsafes)."""
+        if self.fail_after_s is not None and self.sim_s >= self.fail_after_s:
+            raise RuntimeError(f"fault injected after {self.fail_after_s:g} s of vehicle time")
         self.sim_s += dt_s
         target = self._target()
         before = list(self.pos)
         if target is None:
-            self._traj = None
+            self._leg = None
         else:
             self._follow(target)
             if not self.landed:
@@ -296,9 +327,9 @@ class Px4Emulator(asyncio.DatagramProtocol):
                 self._set_mode(MAIN_AUTO, SUB_RTL)
         if self.armed and self.landed and self.vehicle == "quad":
             if self.took_off and self.mode[1] in (SUB_LAND, SUB_RTL):
-                self.armed = False  # PX4 disarms after landing
+                self._disarm()  # PX4 disarms after landing
             elif not self.took_off and self.now() - self.armed_at > self.auto_disarm_s:
-                self.armed = False  # COM_DISARM_PRFLT: no take-off within 10 s
+                self._disarm()  # COM_DISARM_PRFLT: no take-off within 10 s
         self._ground_crew()
 
     def _ground_crew(self) -> None:
@@ -317,7 +348,7 @@ class Px4Emulator(asyncio.DatagramProtocol):
         """Move along a rest-to-rest trajectory to ``target``; a new target starts a new one."""
         yaw_sp = self.setpoint[3] if self.mode[0] == MAIN_OFFBOARD and self.setpoint else None
         goal = (tuple(round(c, 3) for c in target), None if yaw_sp is None else round(yaw_sp, 3))
-        if goal != self._traj_goal:
+        if self._leg is None or goal != self._leg[0]:
             traj = Trajectory(self.pos, self.yaw, self.speed, self.accel)
             dn, de = target[0] - self.pos[0], target[1] - self.pos[1]
             if self.vehicle == "rover" and math.hypot(dn, de) > 0.05:
@@ -325,8 +356,9 @@ class Px4Emulator(asyncio.DatagramProtocol):
             traj.move(target)
             if self.vehicle == "quad" and yaw_sp is not None:
                 traj.yaw_to(yaw_sp, self.turn_rate)
-            self._traj, self._traj_goal, self._traj_t0 = traj, goal, self.sim_s
-        pos, yaw = self._traj.at(self.sim_s - self._traj_t0)
+            self._leg = (goal, traj, self.sim_s)
+        _, traj, t0 = self._leg
+        pos, yaw = traj.at(self.sim_s - t0)
         self.pos, self.yaw = [float(c) for c in pos], float(yaw)
         if self.pos[2] > 0:
             self.pos[2] = 0.0
