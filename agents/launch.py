@@ -75,19 +75,24 @@ async def start_emulators(setup: Setup, speedup: float) -> list:
 
 
 def _emulator_process(spec: dict) -> None:
-    """Entry point of one spawned emulator process (stops on SIGINT or SIGTERM)."""
+    """Entry point of one spawned emulator process (stops on SIGINT or SIGTERM; exits 1 if
+    the emulator crashes, its traceback logged to stderr)."""
     from sim.autopilot import Px4Emulator
+    from swarm.background import TaskCrashed
 
     async def main():
         stop = asyncio.Event()
         _install_sigint(stop)
         emu = await Px4Emulator(**spec).start()
         try:
-            await stop.wait()
+            await emu.until(stop)
         finally:
             await emu.stop()
 
-    asyncio.run(main())
+    try:
+        asyncio.run(main())
+    except TaskCrashed:
+        raise SystemExit(1) from None
 
 
 def agent_list(setup: Setup) -> list[tuple[str, str]]:
@@ -145,9 +150,11 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
     raise InputError(f"agent role {role!r}, expected one of {', '.join(ROLES)}")
 
 
-async def _supervise(agents: list, stop: asyncio.Event, allocator=None):
-    """Run agents until the allocator is done (or ``stop``); any agent's error stops all."""
+async def _supervise(agents: list, stop: asyncio.Event, allocator=None, emulators=()):
+    """Run agents until the allocator is done (or ``stop``); any agent's error, or a crash of
+    one of the in-process ``emulators``, stops all."""
     tasks = {asyncio.create_task(a.run(stop)): a for a in agents}
+    tasks.update({asyncio.create_task(emu.until(stop)): emu for emu in emulators})
     summary = None
     try:
         pending = set(tasks)
@@ -202,7 +209,7 @@ async def run_local(setup: Setup, out_dir: Path, speedup: float | None = None, o
                   for role, aid in agent_list(setup)]
         allocator = agents[0]
         run.log.info("swarm run: %d agents in one process, speedup %.1f", len(agents), allocator.speedup)
-        summary = await _supervise(agents, stop, allocator)
+        summary = await _supervise(agents, stop, allocator, emulators)
         return summary
     finally:
         for emu in emulators:
@@ -338,6 +345,10 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_
                 alloc.join(0.2)
                 if not alloc.is_alive() and alloc.exitcode == 0:
                     break
+                for p in emulators:  # a vehicle, not an agent: nothing would bring it back
+                    if not p.is_alive() and p.exitcode != 0:
+                        raise RuntimeError(f"{p.name} exited with code {p.exitcode}; its traceback "
+                                           f"is on stderr")
                 for key, p in list(procs.items()):
                     if p.is_alive() or p.exitcode == 0:
                         continue

@@ -389,7 +389,7 @@ def _cmd_autopilot(args) -> int:
         raise InputError(f"--instance {args.instance}: expected 0 .. 254 (system id 1+i, ports 14580+i / 14540+i)")
     home = _floats(args.home, 2, "--home", "X,Y in metres, e.g. 1.5,1.5")
     for flag, value in (("--speedup", args.speedup), ("--flight-time-s", args.flight_time_s),
-                        ("--swap-s", args.swap_s)):
+                        ("--swap-s", args.swap_s), ("--fail-after-s", args.fail_after_s)):
         if value is not None and not value > 0:
             raise InputError(f"{flag} {value}: expected a positive number")
 
@@ -397,14 +397,14 @@ def _cmd_autopilot(args) -> int:
         try:
             emu = await Px4Emulator(args.instance, args.vehicle, args.failsafe, speedup=args.speedup,
                                     home_enu_m=home, flight_time_s=args.flight_time_s,
-                                    swap_s=args.swap_s).start()
+                                    swap_s=args.swap_s, fail_after_s=args.fail_after_s).start()
         except OSError as exc:
             raise InputError(f"autopilot: cannot bind UDP 127.0.0.1:{14580 + args.instance} ({exc.strerror})") from None
         print(f"emulated PX4 {args.vehicle} {args.instance}: bound udp 127.0.0.1:{emu.local[1]}, "
               f"sending to {emu.remote[1]} (connect with udpin:0.0.0.0:{emu.remote[1]}); Ctrl-C stops",
               file=sys.stderr)
         try:
-            await asyncio.Event().wait()
+            await emu.until()  # a crash (already logged with its traceback) ends it non-zero
         finally:
             await emu.stop()
 
@@ -558,6 +558,9 @@ def parser() -> argparse.ArgumentParser:
                      help="battery flight time of a quad, s (PX4's failsafes: RTL at 7 %%, land at 5 %%)")
     apl.add_argument("--swap-s", type=float, default=None,
                      help="a ground crew swaps a landed, disarmed quad's battery after this many s")
+    apl.add_argument("--fail-after-s", type=float, default=None, metavar="S",
+                     help="fault drill: the physics task crashes after S s of vehicle time "
+                          "(the emulator then exits with status 1)")
     apl.set_defaults(func=_cmd_autopilot)
 
     ce = sub.add_parser("certs", help="a mission CA and agent certificates (mutual TLS)",
