@@ -61,3 +61,51 @@ async def test_mavsdk_connects_arms_flies_offboard_and_lands():
             assert await tel.flight_mode() == LAND
     finally:
         await emu.stop()
+
+
+async def _until(probe, ok, tries=150, period_s=0.1):
+    """Poll ``await probe()`` until ``ok(value)``; returns the last value."""
+    for _ in range(tries):
+        value = await probe()
+        if ok(value):
+            break
+        await asyncio.sleep(period_s)
+    return value
+
+
+async def test_mavsdk_flies_two_sorties_in_a_row_with_a_disarm_on_the_pad_between():
+    instance = random.randint(100, 200)
+    emu = await Px4Emulator(instance, speedup=4).start()
+    try:
+        cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        async with Mavsdk(cfg) as sdk:
+            await sdk.add_any_connection(f"udpin://0.0.0.0:{14540 + instance}")
+            system = await sdk.first_autopilot(timeout_s=10.0)
+            assert system is not None
+            tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+            health = await _until(tel.health, lambda h: h.is_armable and h.is_home_position_ok)
+            assert health.is_armable
+            for sortie, (north, east) in enumerate(((1.0, 2.0), (-2.0, 1.0))):
+                await act.arm()
+                assert await _until(tel.armed, bool)
+                await act.takeoff()  # AUTO.TAKEOFF to 2.5 m, then Hold
+                pos = await _until(tel.position, lambda p: abs(p.relative_altitude_m - 2.5) < 0.15)
+                assert abs(pos.relative_altitude_m - 2.5) < 0.15, sortie
+                assert await _until(tel.flight_mode, lambda m: m == HOLD) == HOLD
+                await off.set_position_ned(PositionNedYaw(north, east, -3.0, 0.0))
+                await off.start()
+                pv = await _until(tel.position_velocity_ned,
+                                  lambda v: abs(v.position.north_m - north) < 0.1 and abs(v.position.east_m - east) < 0.1
+                                  and abs(v.position.down_m + 3.0) < 0.1)
+                assert abs(pv.position.north_m - north) < 0.1 and abs(pv.position.east_m - east) < 0.1, sortie
+                await act.land()
+                assert not await _until(tel.armed, lambda a: not a)
+                assert await tel.flight_mode() == LAND
+                if sortie == 0:  # armed on the pad and disarmed again before the next sortie
+                    await act.arm()
+                    assert await _until(tel.armed, bool)
+                    await act.disarm()
+                    assert not await _until(tel.armed, lambda a: not a)
+        assert emu.background.crashed is None
+    finally:
+        await emu.stop()

@@ -1,6 +1,7 @@
 """The MAVLink driver against the PX4 emulator, over real UDP on loopback."""
 
 import asyncio
+import math
 import os
 import random
 import time
@@ -29,6 +30,26 @@ async def test_drone_connects_takes_off_goes_to_enu_goals_and_lands():
         assert d.battery_s() is not None and d.distance_m() > 3.0
         await d.land()
         assert px4_mode_of(d.heartbeat.custom_mode) == (MAIN_AUTO, SUB_LAND)
+    finally:
+        await d.close()
+        await emu.stop()
+
+
+async def test_two_sorties_in_a_row_as_a_drone_that_lands_to_swap_its_battery_flies_them():
+    i = random.randint(201, 220)
+    emu = await Px4Emulator(i, speedup=4).start()
+    home = (1.5, 1.5, 0.0)
+    d = MavlinkDriver(14540 + i, home, hover_m=1.5)
+    try:
+        await d.connect()
+        for goal in ((4.5, 2.5, 3.5), (2.5, 4.5, 2.5)):
+            await d.arm_takeoff()
+            assert d.airborne and abs(d.pose().z_m - 1.5) < 0.3
+            await d.go_to(goal, tolerance_m=0.2)
+            assert math.dist(d.pose().pos_m, goal) < 0.25
+            await d.land()
+            assert not d.airborne and not d._armed() and abs(d.pose().z_m) < 0.1
+        assert emu.background.crashed is None
     finally:
         await d.close()
         await emu.stop()
