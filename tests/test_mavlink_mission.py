@@ -32,6 +32,29 @@ async def test_a_20_beam_mission_completes_over_udp_mavlink(tmp_path):
     assert abs(summary["mission_time_s"] / kinematic["mission_time_s"] - 1) <= 0.3
 
 
+async def test_a_mission_longer_than_a_battery_completes_with_the_drone_flying_again_after_each_swap(tmp_path):
+    import asyncio
+    import json
+
+    # a 60 s battery for a mission of some 200 s of flight: PX4 emulator's ground crew swaps
+    # a landed drone's battery in 10 s; the drone takes off again from its pad each time
+    flight_s, speed_mps = 60.0, 2.0
+    setup = build(load_sim_config(REPO / "configs/missions/mavlink_pair.yaml", [
+        "name=mavlink_swaps", f"uav.flight_time_s={flight_s}", "uav.reserve_s=15", "uav.swap_s=10",
+        f"uav.speed_mps={speed_mps}"]))
+    out = tmp_path / "run"
+    await asyncio.wait_for(run_local(setup, out, speedup=10), 120)  # a stall fails, not hangs
+    saved = json.loads((out / "summary.json").read_text())
+    assert saved["beams"] == 20 and not saved["interrupted"] and saved["failed_beams"] == 0
+    assert saved["battery_swaps"] >= len(setup.uavs) == 1  # every drone swapped
+    rows = list(csv.DictReader(open(out / "beams.csv")))
+    assert len(rows) == 20
+    assert all(abs(float(r["uav_z"]) - 9.5) <= 1.0 for r in rows)
+    # the battery drains only in the air, and the drone moves at most speed_mps: the distance
+    # it flew is more than one battery could carry, so it flew on after a swap
+    assert float(rows[-1]["uav_distance_m"]) / speed_mps > 1.2 * flight_s
+
+
 async def test_a_drone_whose_heartbeat_stops_is_unavailable_and_its_tasks_are_reassigned(tmp_path):
     import asyncio
 
