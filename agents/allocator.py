@@ -122,24 +122,24 @@ class AllocatorAgent(Agent):
                                  "the sensors' logs, %d beams in the estimate", self.clock.now_s(),
                                  self.replayed, self.mission.measured)
             self._dispatch(self.mission.start())
-            loops = [asyncio.create_task(self._pump(meas, self._on_measurement, done))]
-            loops += [asyncio.create_task(self._pump(s, self._on_status, done)) for s in status]
-            loops += [asyncio.create_task(self._pump(s, self._on_state, done)) for s in states]
-            loops.append(asyncio.create_task(self._pump(alive, self._on_alive, done)))
-            loops.append(asyncio.create_task(self._watchdog(done)))
-            stopper = asyncio.create_task(stop.wait())
-            finished = asyncio.create_task(done.wait())
-            await asyncio.wait([stopper, finished], return_when=asyncio.FIRST_COMPLETED)
+            bg = self.background
+            bg.start(self._pump(meas, self._on_measurement, done), "measurement pump")
+            for kind, inbox in zip(("ugv", "uav"), status):
+                bg.start(self._pump(inbox, self._on_status, done), f"{kind} status pump")
+            for kind, inbox in zip(("ugv", "uav"), states):
+                bg.start(self._pump(inbox, self._on_state, done), f"{kind} state pump")
+            bg.start(self._pump(alive, self._on_alive, done), "liveliness pump")
+            bg.start(self._watchdog(done), "task watchdog")
+            await bg.until(stop, done)
             self.interrupted = not done.is_set()
-            for t in loops + [stopper, finished]:
-                t.cancel()
-            await asyncio.gather(*loops, return_exceptions=True)
+            await bg.cancel()
             if not self.interrupted:  # readings published while the last ones were handled
                 await self._sweep_logs()
             self._stop_mission()
             if not self.interrupted:  # and those taken before the sensors heard the stop
                 await self._drain(meas, DRAIN_S)
         finally:
+            await self.background.cancel()
             self.wall_s = time.perf_counter() - t_wall
             self._stop_mission()
             self.close()

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from swarm import protocol
+from swarm.background import Background
 from swarm.bus import Bus
 from swarm.errors import InputError
 
@@ -78,6 +79,8 @@ class Agent:
         self._entities: list = []
         self.started: protocol.Control | None = None
         """The start of the mission this agent is in (what it answers on its clock key)."""
+        self.background = Background(self.log)
+        """The agent's loops and jobs: a crash is logged here and ends :meth:`run`."""
 
     async def claim(self) -> None:
         """Declare this agent's liveliness token; refuse if the id is taken."""

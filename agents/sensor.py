@@ -38,7 +38,6 @@ class SensorAgent(Agent):
         self._arrived: set[tuple[str, int]] = set()
         self._poses: dict[str, tuple[float, float, float]] = {}
         self._measuring: set[int] = set()
-        self._jobs: set[asyncio.Task] = set()
         self.journal: Journal | None = None
 
     def _begin(self, start: protocol.Control) -> None:
@@ -89,13 +88,12 @@ class SensorAgent(Agent):
         self._entities.append(self.bus.queryable(self.keys.log(self.id), self._answer_log, many=True))
         self.serve_clock()
         self._stop = stop
-        loops = [asyncio.create_task(self._pump(inbox, handler)) for inbox, handler in inboxes]
+        for inbox, handler in inboxes:
+            self.background.start(self._pump(inbox, handler), f"{handler.__name__} pump")
         try:
-            await stop.wait()
+            await self.background.until(stop)
         finally:
-            for t in loops + list(self._jobs):
-                t.cancel()
-            await asyncio.gather(*loops, *self._jobs, return_exceptions=True)
+            await self.background.cancel()  # the pumps, and the readings not yet taken
             self.close()
             if self.journal is not None:
                 self.journal.close()
@@ -135,9 +133,7 @@ class SensorAgent(Agent):
             return
         if (t.ugv_id, task_id) in self._arrived and (t.uav_id, task_id) in self._arrived:
             self._measuring.add(task_id)
-            job = asyncio.create_task(self._measure(t))
-            self._jobs.add(job)
-            job.add_done_callback(self._jobs.discard)
+            self.background.start(self._measure(t), f"reading of task {task_id}")
 
     async def _pose_now(self, kind: str, vid: str):
         """The vehicle's pose now (queried), else the one it reported on arrival.

@@ -68,9 +68,10 @@ class VehicleAgent(Agent):
         self._entities.append(self.bus.queryable(self.keys.state(self.kind, self.id),
                                                  lambda: protocol.encode(self.state())))
         try:
-            await self.driver.connect()
+            await self.driver.connect(self.background)  # a crash of its stream ends this agent too
         except DriverError as exc:
             self.log.error("cannot reach the vehicle: %s", exc)
+            await self.driver.close()  # its heartbeats already run
             self.close()
             raise DriverError(f"{self.kind} {self.id}: {exc}") from None
         try:
@@ -80,27 +81,23 @@ class VehicleAgent(Agent):
                 self.started = running
                 self.log.info("joined the mission in progress at t=%.1f s", self.clock.now_s())
             else:
-                starter = asyncio.create_task(self._wait_start(control, stop))
-                stopper = asyncio.create_task(stop.wait())
-                await asyncio.wait({starter, stopper}, return_when=asyncio.FIRST_COMPLETED)
+                starter = self.background.start(self._wait_start(control, stop), "wait for the start")
+                await self.background.until(stop, starter)
                 starter.cancel()
-                stopper.cancel()
                 if stop.is_set():
                     return
             self.serve_clock()
             self.log.info("mission started; clock x%.1f", self.clock.speedup)
             allocator = self.bus.liveliness(self.keys.alive("allocator", "allocator"))
             self._entities.append(allocator.subscriber)
-            loops = [asyncio.create_task(self._publish_state(stop)),
-                     asyncio.create_task(self._goals(goals)),
-                     asyncio.create_task(self._watch_link()),
-                     asyncio.create_task(self._watch_allocator(allocator)),
-                     asyncio.create_task(self._until_stop(control, stop))]
-            await stop.wait()
-            for t in loops + ([self._move] if self._move else []):
-                t.cancel()
-            await asyncio.gather(*loops, return_exceptions=True)
+            self.background.start(self._publish_state(stop), "state publisher")
+            self.background.start(self._goals(goals), "goal handler")
+            self.background.start(self._watch_link(), "link watch")
+            self.background.start(self._watch_allocator(allocator), "allocator watch")
+            self.background.start(self._until_stop(control, stop), "stop watch")
+            await self.background.until(stop)
         finally:
+            await self.background.cancel()
             await self.driver.close()
             self.close()
 
@@ -158,7 +155,7 @@ class VehicleAgent(Agent):
                 continue
             if self._move is not None:
                 self._move.cancel()
-            self._move = asyncio.create_task(self._go(latest))
+            self._move = self.background.start(self._go(latest), f"move for task {latest.task_id}")
 
     def _halt(self) -> None:
         """Give up the current move and hold where the vehicle is."""

@@ -39,3 +39,41 @@ async def test_a_set_event_or_a_finished_task_ends_the_wait_and_cancelled_tasks_
     await asyncio.wait_for(bg.until(asyncio.Event(), job), 5)
     await bg.cancel()
     assert loop_task.cancelled() and bg.crashed is None and not caplog.records
+
+
+class _FaultyInstrument:
+    """A TDLAS whose read fails (a driver error on the serial line, say)."""
+
+    def measure(self, ugv_m, uav_m):
+        raise OSError("TDLAS not responding")
+
+
+async def test_an_agent_whose_job_crashes_goes_down_with_the_traceback_in_its_log(tmp_path):
+    import time
+
+    from agents.base import MissionClock
+    from agents.sensor import SensorAgent
+    from swarm import protocol
+    from swarm.bus import Bus, open_session, zenoh_config
+
+    session = open_session(zenoh_config("peer"))
+    bus = Bus(session, asyncio.get_running_loop())
+    keys = protocol.Keys("faulty_sensor")
+    agent = SensorAgent("tdlas_ugv0", "ugv0", bus, keys, _FaultyInstrument(), 0.0, MissionClock(), tmp_path)
+    run = asyncio.create_task(agent.run(asyncio.Event()))
+    try:
+        await asyncio.sleep(0.5)  # subscribed and alive
+        put = lambda key, msg: bus.put(key, protocol.encode(msg))  # noqa: E731
+        put(keys.control(), protocol.Control("start", time.time(), 10.0, 0.0))
+        put(keys.task("ugv0"), protocol.Task(1, 0, "ugv0", "uav0", (2.5, 2.5, 0.5), (2.5, 8.5, 5.5), "p", 0.0))
+        await asyncio.sleep(0.2)
+        for kind, vid, pos in (("ugv", "ugv0", (2.5, 2.5, 0.5)), ("uav", "uav0", (2.5, 8.5, 5.5))):
+            put(keys.status(kind, vid), protocol.Status(vid, 1, "arrived", pos, 1.0, ""))
+        with pytest.raises(TaskCrashed, match="reading of task 1 crashed: OSError: TDLAS not responding"):
+            await asyncio.wait_for(run, 10)
+    finally:
+        run.cancel()
+        bus.close()
+        session.close()
+    log = (tmp_path / "tdlas_ugv0.log").read_text()
+    assert "Traceback (most recent call last)" in log and "TDLAS not responding" in log

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import AsyncIterator, Protocol
 
+from swarm.background import Background
 from swarm.world import PoseEnu
 
 
@@ -17,8 +18,9 @@ class DriverError(RuntimeError):
 
 
 class Driver(Protocol):
-    async def connect(self) -> None:
-        """Reach the vehicle (or its simulation)."""
+    async def connect(self, background: Background | None = None) -> None:
+        """Reach the vehicle (or its simulation); the driver's own loops, if any, run in
+        ``background`` (the agent's: their crash ends the agent)."""
 
     async def arm_takeoff(self) -> None:
         """Arm; a drone also climbs to its lowest mission layer above its launch pad."""

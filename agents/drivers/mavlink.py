@@ -20,6 +20,7 @@ with :class:`MavlinkError` naming the command and the result.
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import os
 import time
@@ -29,6 +30,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from agents.drivers.base import DriverError  # noqa: E402
+from swarm.background import Background  # noqa: E402
 from swarm.errors import InputError, require  # noqa: E402
 from sim.autopilot import MAIN_OFFBOARD, px4_custom_mode  # noqa: E402
 from swarm.world import PoseEnu  # noqa: E402
@@ -182,8 +184,11 @@ class MavlinkDriver(asyncio.DatagramProtocol):
         return (ned[1] + x0, ned[0] + y0, -ned[2] + z0)
 
     # -- interface --------------------------------------------------------------------
-    async def connect(self) -> None:
+    async def connect(self, background: Background | None = None) -> None:
+        """Open the link and wait for the autopilot. The heartbeats and the setpoint stream
+        run in ``background`` (default the driver's own): a crash is logged, not silent."""
         loop = asyncio.get_running_loop()
+        background = background or Background(logging.getLogger(__name__))
         if self.kind == "serial":
             serial = require("serial", "onboard")
             try:
@@ -196,7 +201,7 @@ class MavlinkDriver(asyncio.DatagramProtocol):
                 await loop.create_datagram_endpoint(lambda: self, local_addr=(self.host, self.port))
             except OSError as exc:
                 raise MavlinkError(f"connect: cannot listen on {self.where} ({exc.strerror})") from None
-        self._tasks.append(asyncio.create_task(self._heartbeats()))
+        self._tasks.append(background.start(self._heartbeats(), f"MAVLink heartbeats on {self.where}"))
         try:
             await asyncio.wait_for(self._heard.wait(), self.timeout_s)
         except asyncio.TimeoutError:
@@ -207,7 +212,7 @@ class MavlinkDriver(asyncio.DatagramProtocol):
                 break
             await asyncio.sleep(0.05)
         self.setpoint = self.ned
-        self._tasks.append(asyncio.create_task(self._stream()))
+        self._tasks.append(background.start(self._stream(), f"MAVLink setpoint stream on {self.where}"))
 
     async def _heartbeats(self) -> None:
         while True:

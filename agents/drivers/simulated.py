@@ -48,7 +48,7 @@ class SimDriver:
     follows_paths = True
     """go_to plans and follows its own A* path."""
 
-    async def connect(self) -> None:
+    async def connect(self, background=None) -> None:
         return None
 
     def linked(self) -> bool:
