@@ -177,7 +177,7 @@ class Px4Emulator(asyncio.DatagramProtocol):
         for msg in msgs:
             try:
                 self._handle(msg)
-            except Exception as exc:  # a bug here must not leave a vehicle that answers nothing
+            except Exception as exc:  # a bug: go down loudly, not on as a vehicle that ignores a command
                 self.background.fail(f"PX4 emulator {self.instance} handling {msg.get_type()}", exc)
 
     # -- state ------------------------------------------------------------------------
