@@ -94,9 +94,8 @@ async def test_mavsdk_flies_two_sorties_in_a_row_with_a_disarm_on_the_pad_betwee
                 assert await _until(tel.flight_mode, lambda m: m == HOLD) == HOLD
                 await off.set_position_ned(PositionNedYaw(north, east, -3.0, 0.0))
                 await off.start()
-                pv = await _until(tel.position_velocity_ned,
-                                  lambda v: abs(v.position.north_m - north) < 0.1 and abs(v.position.east_m - east) < 0.1
-                                  and abs(v.position.down_m + 3.0) < 0.1)
+                pv = await _until(tel.position_velocity_ned, lambda v: abs(v.position.north_m - north) < 0.1
+                                  and abs(v.position.east_m - east) < 0.1 and abs(v.position.down_m + 3.0) < 0.1)
                 assert abs(pv.position.north_m - north) < 0.1 and abs(pv.position.east_m - east) < 0.1, sortie
                 await act.land()
                 assert not await _until(tel.armed, lambda a: not a)
