@@ -29,6 +29,7 @@ from sim.fastsim import seeded_rngs
 from sim.kinematics import Battery, Motion
 from sim.tdlas import SimTDLAS
 from swarm import protocol
+from swarm.protocol import sensor_id
 from swarm.build import Setup, build, make_mission
 from swarm.bus import LEASE_MS, Bus, open_session, zenoh_config
 from swarm.config import SimConfig, dump, validate
@@ -36,10 +37,6 @@ from swarm.errors import InputError
 from swarm.runlog import RunFolder
 
 ROLES = ("allocator", "ugv", "uav", "sensor")
-
-
-def sensor_id(ugv_id: str) -> str:
-    return f"tdlas_{ugv_id}"
 
 
 def autopilot_instance(setup: Setup, role: str, aid: str) -> int:

@@ -1,4 +1,4 @@
-"""Swarm scaling (issue 3): simulated time to reach plume-error thresholds with N vehicles.
+"""Swarm scaling: simulated time to reach plume-error thresholds with N vehicles.
 
     python bench/scaling.py [--config configs/sim/random.yaml] [--n 1,2,4,8] [--seeds 1,2,3]
 
@@ -19,6 +19,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from sim.fastsim import FastSim  # noqa: E402
 from swarm.study import scale  # noqa: E402
 
 
@@ -41,7 +42,7 @@ def main() -> int:
     fmt = lambda x: "-" if x is None else f"{x / 3600:.2f} h"  # noqa: E731
     t1 = None  # N T(N) of the first N's pairs, T(1) when the first N is 1
     for mode in ("pairs", "free"):
-        table = scale(REPO / args.config, ns, mode, seeds, sets)
+        table = scale(REPO / args.config, ns, mode, seeds, lambda setup, n, seed: FastSim(setup).run(), sets)
         if t1 is None and table[0]["to_0.37_s"] is not None:
             t1 = table[0]["to_0.37_s"] * ns[0]
         for r in table:

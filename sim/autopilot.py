@@ -1,6 +1,6 @@
 """A MAVLink autopilot emulator that behaves on the wire as PX4 does (a simulation).
 
-Scope so far (issue 4, first part): PX4's ports (bind 14580+i, send to 14540+i), HEARTBEAT
+What it covers: PX4's ports (bind 14580+i, send to 14540+i), HEARTBEAT
 with PX4 custom modes (boots in AUTO.LOITER, "Hold"), arming and disarming with PX4's rules
 (auto-disarm ``auto_disarm_s`` after arming without take-off), DO_SET_MODE refused with
 TEMPORARILY_REJECTED without an offboard setpoint stream, OFFBOARD position control from
@@ -21,8 +21,8 @@ after ``swap_s``.
 Fault injection, for tests and drills: ``reject_offboard`` refuses that many OFFBOARD
 switches (TEMPORARILY_REJECTED, as PX4 answers while a pre-flight check fails).
 
-Facts from PX4's source as DESIGN.md §6 records them: custom_mode = main << 16 | sub << 24;
-OFFBOARD main mode 6; AUTO main mode 4 with sub modes TAKEOFF 2, LOITER 3, RTL 5, LAND 6.
+PX4's mode numbers and setpoint masks come from ``swarm.autopilot_modes``, the leaf module
+the real driver (``agents.drivers.mavlink``) imports too.
 """
 
 from __future__ import annotations
@@ -33,30 +33,18 @@ import os
 import time
 
 from sim.kinematics import Battery, Trajectory
+from swarm.autopilot_modes import (MAIN_AUTO, MAIN_OFFBOARD, POSITION_MASKS, SUB_LAND, SUB_LOITER, SUB_RTL,
+                                   SUB_TAKEOFF, px4_custom_mode)
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-MAIN_AUTO, MAIN_OFFBOARD = 4, 6
-SUB_TAKEOFF, SUB_LOITER, SUB_RTL, SUB_LAND = 2, 3, 5, 6
-POSITION_MASKS = (3576, 2552)
-"""SET_POSITION_TARGET_LOCAL_NED type masks PX4 takes as position (+ yaw) setpoints."""
 TICK_S = 0.02
 HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M = 48.0833, 11.2833, 590.0
 """Where the emulated home is on the globe (flat-earth around it), for GLOBAL_POSITION_INT."""
 _M_PER_DEG_LAT = 111_320.0
 BAT_CRIT_PCT, BAT_EMERGEN_PCT = 7.0, 5.0
 """PX4's default critical (RTL) and emergency (land) battery thresholds, percent."""
-
-
-def px4_custom_mode(main: int, sub: int = 0) -> int:
-    """PX4's HEARTBEAT custom_mode for a main and sub mode."""
-    return (main << 16) | (sub << 24)
-
-
-def px4_mode_of(custom_mode: int) -> tuple[int, int]:
-    """(main, sub) of a PX4 custom_mode."""
-    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
 
 
 class _Writer:

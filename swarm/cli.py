@@ -1,8 +1,16 @@
-"""``swarm``: the command line (the composition root of the project)."""
+"""``swarm``: the command line, and the composition root of the project.
+
+This is the one module of ``swarm/`` that imports ``agents/`` and ``sim/`` (the rule is in
+docs/architecture.md and tests/test_imports.py): here a built :class:`swarm.build.Setup`
+meets what drives it, the fast simulator (:func:`fast_sim`) or the agents of the runtime.
+Studies and ``swarm scale`` are handed these drivers rather than importing them. Plots and
+tables are written by ``swarm.report``; this module parses, wires and prints.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
 from pathlib import Path
@@ -12,8 +20,28 @@ from swarm.errors import InputError
 EXIT_INPUT = 2
 
 
-def _cmd_sim(args) -> int:
+def fast_sim(setup, run=None, on_progress=None, interruptible: bool = False) -> dict:
+    """One mission of ``setup`` on the fast simulator; returns its summary.
+
+    With ``run`` (a :class:`swarm.runlog.RunFolder`) the beams, the recording, the estimate
+    and the summary go into the run folder. ``interruptible``: the first Ctrl-C ends the
+    mission after the current event (``"interrupted": true``)."""
     from sim.fastsim import FastSim
+
+    if run is not None:
+        run.record(setup.world, setup.truth, setup.cfg.name)
+    sim = FastSim(setup, on_progress=on_progress, log=None if run is None else run.log)
+    if run is not None:
+        sim.on_beam = lambda row: run.beam(row, sim.mission.estimate)
+    with _stop_on_sigint(sim.request_stop) if interruptible else contextlib.nullcontext():
+        summary = sim.run()
+    if run is not None:
+        run.save_estimate(setup.world, sim.mission.estimate, setup.truth)
+        run.finish(summary)
+    return summary
+
+
+def _cmd_sim(args) -> int:
     from swarm.build import build
     from swarm.config import dump, load_sim_config
     from swarm.runlog import RunFolder, default_run_dir
@@ -25,14 +53,8 @@ def _cmd_sim(args) -> int:
     run.log.info("swarm sim %s -> %s", args.config, out)
     run.log.info("world %s voxels, %d state voxels; strategy %s; %d beams", setup.world.shape,
                  setup.world.n_state, cfg.strategy.kind, cfg.beams)
-    run.record(setup.world, setup.truth, cfg.name)
     with _progress(cfg.beams, quiet=args.quiet, log=run.log) as on_progress:
-        sim = FastSim(setup, on_progress=on_progress, log=run.log)
-        sim.on_beam = lambda row: run.beam(row, sim.mission.estimate)
-        with _stop_on_sigint(sim.request_stop):
-            summary = sim.run()
-    run.save_estimate(setup.world, sim.mission.estimate, setup.truth)
-    run.finish(summary)
+        summary = fast_sim(setup, run, on_progress, interruptible=True)
     _print_summary(out, summary)
     if summary["interrupted"]:
         print("interrupted: the run folder holds the beams measured so far", file=sys.stderr)
@@ -269,15 +291,16 @@ def _cmd_study(args) -> int:
 
     out = Path(args.out) if args.out else Path("runs") / f"study-{Path(args.study).stem}"
     t0 = time.perf_counter()
-    rows = run_study(Path(args.study), out, args.jobs, _count_progress("runs", args.quiet))
+    rows = run_study(Path(args.study), out, fast_sim, args.jobs, _count_progress("runs", args.quiet))
     print((out / "results.md").read_text(), end="")
     print(f"{len(rows)} runs in {out} ({time.perf_counter() - t0:.0f} s): results.csv, results.md, plots/")
     return 0
 
 
 def _cmd_scale(args) -> int:
-    import csv as _csv
+    import asyncio
 
+    from swarm.report import plot_scale, write_table
     from swarm.study import scale
 
     try:
@@ -290,46 +313,22 @@ def _cmd_scale(args) -> int:
         raise InputError("--vehicles: expected counts >= 1")
     out = Path(args.out) if args.out else Path("runs") / f"scale-{Path(args.config).stem}-{args.mode}"
     out.mkdir(parents=True, exist_ok=True)
-    table = scale(Path(args.config), vehicles, args.mode, seeds, args.set or [], args.runtime, args.speedup,
-                  out if args.runtime else None, _count_progress("runs", args.quiet))
-    cols = list(table[0])
-    with open(out / "scale.csv", "w", newline="") as f:
-        w = _csv.DictWriter(f, fieldnames=cols)
-        w.writeheader()
-        w.writerows(table)
+
+    def run(setup, n, seed):
+        if not args.runtime:
+            return fast_sim(setup)
+        from agents.launch import run_local
+
+        return asyncio.run(run_local(setup, out / f"N{n}-seed{seed}", args.speedup))
+
+    table = scale(Path(args.config), vehicles, args.mode, seeds, run, args.set or [],
+                  _count_progress("runs", args.quiet))
     fmt = lambda v: "-" if v is None else (f"{v:.2f}" if isinstance(v, float) else str(v))  # noqa: E731
-    md = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    md += ["| " + " | ".join(fmt(r[c]) for c in cols) + " |" for r in table]
-    (out / "scale.md").write_text("\n".join(md) + "\n")
-    _plot_scale(table, out / "scale.png", f"{Path(args.config).stem}, mode {args.mode}")
-    print("\n".join(md))
+    md = write_table(table, list(table[0]), out / "scale", fmt)
+    plot_scale(table, out / "scale.png", f"{Path(args.config).stem}, mode {args.mode}")
+    print(md, end="")
     print(f"written: {out}/scale.csv, scale.md, scale.png")
     return 0
-
-
-def _plot_scale(table, path: Path, title: str) -> None:
-    from swarm.report import pyplot
-
-    plt = pyplot()
-
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
-    ns = [r["N"] for r in table]
-    for k in ("0.5", "0.37", "0.3"):
-        ys = [r[f"to_{k}_s"] for r in table]
-        a.plot([n for n, y in zip(ns, ys) if y is not None], [y for y in ys if y is not None], "o-",
-               label=f"plume error {k}")
-    a.set(title=f"{title}: time to reach the error", xlabel="vehicles N (rovers = drones)",
-          ylabel="mission time (s)")
-    a.legend()
-    a.grid(alpha=0.3)
-    eff = [r["efficiency"] for r in table]
-    b.plot([n for n, e in zip(ns, eff) if e is not None], [e for e in eff if e is not None], "o-")
-    b.set(title="scaling efficiency T(1) / (N T(N)) at 0.37", xlabel="vehicles N", ylabel="efficiency (unitless)",
-          ylim=(0, 1.2))
-    b.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def _cmd_certs(args) -> int:
@@ -349,14 +348,13 @@ def _cmd_certs(args) -> int:
 
 
 def _cmd_acl(args) -> int:
-    from agents.launch import sensor_id
     from swarm import protocol, security
     from swarm.build import build
     from swarm.config import load_sim_config
 
     setup = build(load_sim_config(Path(args.config), args.set or []))
     acl = security.acl_policy(protocol.Keys(setup.cfg.name), list(setup.ugvs), list(setup.uavs),
-                              {sensor_id(u): u for u in setup.ugvs})
+                              {protocol.sensor_id(u): u for u in setup.ugvs})
     router = {"mode": "router", "listen": {"endpoints": [args.listen]},
               "scouting": {"multicast": {"enabled": False}},
               "transport": {"link": security.tls_settings(Path(args.certs), security.ROUTER_ID, router=True)},

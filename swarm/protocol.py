@@ -51,6 +51,11 @@ def check_id(value: str, what: str = "id") -> str:
     return value
 
 
+def sensor_id(ugv_id: str) -> str:
+    """The id of rover ``ugv_id``'s TDLAS sensor agent."""
+    return f"tdlas_{ugv_id}"
+
+
 class Keys:
     """Builds every key expression of one mission."""
 

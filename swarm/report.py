@@ -1,4 +1,8 @@
-"""``swarm report``: plots of one or several run folders (PNG, matplotlib).
+"""What the commands write for people to read: plots (PNG, matplotlib) and result tables.
+
+``swarm report`` plots one or several run folders; ``swarm study`` and ``swarm scale`` write
+their tables with :func:`write_table` (CSV and Markdown) and ``swarm scale`` its plot with
+:func:`plot_scale`.
 
 Per run, into ``RUN_DIR/plots/``:
 
@@ -141,6 +145,42 @@ def plot_comparison(runs: list[dict], out: Path) -> list[Path]:
         ax.legend(fontsize=8)
         written.append(_save(fig, out / f"error_vs_{stem}.png"))
     return written
+
+
+def plot_scale(table: list[dict], path: Path, title: str) -> Path:
+    """``swarm scale``'s plot: time to each plume error, and the scaling efficiency, over N."""
+    plt = pyplot()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    ns = [r["N"] for r in table]
+    for k in ("0.5", "0.37", "0.3"):
+        ys = [r[f"to_{k}_s"] for r in table]
+        a.plot([n for n, y in zip(ns, ys) if y is not None], [y for y in ys if y is not None], "o-",
+               label=f"plume error {k}")
+    a.set(title=f"{title}: time to reach the error", xlabel="vehicles N (rovers = drones)",
+          ylabel="mission time (s)")
+    a.legend()
+    a.grid(alpha=0.3)
+    eff = [r["efficiency"] for r in table]
+    b.plot([n for n, e in zip(ns, eff) if e is not None], [e for e in eff if e is not None], "o-")
+    b.set(title="scaling efficiency T(1) / (N T(N)) at 0.37", xlabel="vehicles N", ylabel="efficiency (unitless)",
+          ylim=(0, 1.2))
+    b.grid(alpha=0.3)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def write_table(rows: list[dict], cols: list[str], stem: Path, cell=str) -> str:
+    """``<stem>.csv`` and ``<stem>.md`` (a Markdown table, each value through ``cell``)
+    from ``rows``; returns the Markdown."""
+    with open(stem.with_suffix(".csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        w.writerows(rows)
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(cell(r.get(c)) for c in cols) + " |" for r in rows]
+    md = "\n".join(lines) + "\n"
+    stem.with_suffix(".md").write_text(md)
+    return md
 
 
 def _save(fig, path: Path) -> Path:

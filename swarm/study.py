@@ -19,7 +19,6 @@ complete is skipped, so a study resumes where it stopped. Results: ``results.csv
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import itertools
 import json
@@ -34,6 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from swarm.config import load_sim_config, load_yaml, validate
 from swarm.errors import InputError
+from swarm.report import write_table
 
 RESULT_COLUMNS = ("run", "plume_error", "time_to_0.5_s", "time_to_0.37_s", "time_to_0.3_s",
                   "mission_time_s", "ugv_distance_m", "uav_distance_m", "beams", "wall_time_s")
@@ -77,9 +77,8 @@ def load_study(path: Path) -> tuple[StudyConfig, Path]:
     return study, base
 
 
-def _run_one(base: str, overrides: dict[str, Any], out: str) -> dict:
-    """One fast-simulator run into ``out`` (child process)."""
-    from sim.fastsim import FastSim
+def _run_one(base: str, overrides: dict[str, Any], out: str, simulate) -> dict:
+    """One run into the run folder ``out`` (child process): ``simulate(setup, run_folder)``."""
     from swarm.build import build
     from swarm.config import dump
     from swarm.runlog import RunFolder
@@ -91,14 +90,7 @@ def _run_one(base: str, overrides: dict[str, Any], out: str) -> dict:
         import shutil
 
         shutil.rmtree(folder)  # an unfinished earlier attempt
-    run = RunFolder(folder, dump(cfg))
-    run.record(setup.world, setup.truth, cfg.name)
-    sim = FastSim(setup, log=run.log)
-    sim.on_beam = lambda row: run.beam(row, sim.mission.estimate)
-    summary = sim.run()
-    run.save_estimate(setup.world, sim.mission.estimate, setup.truth)
-    run.finish(summary)
-    return summary
+    return simulate(setup, RunFolder(folder, dump(cfg)))
 
 
 def _done(folder: Path) -> dict | None:
@@ -109,8 +101,12 @@ def _done(folder: Path) -> dict | None:
     return None if s.get("interrupted") else s
 
 
-def run_study(path: Path, out: Path, jobs: int = 1, on_progress=None) -> list[dict]:
-    """Run (or resume) a study; returns one result row per run."""
+def run_study(path: Path, out: Path, simulate, jobs: int = 1, on_progress=None) -> list[dict]:
+    """Run (or resume) a study; returns one result row per run.
+
+    ``simulate(setup, run_folder) -> summary`` runs one mission into its run folder, in a
+    spawned process (so a module-level function); the composition root (``swarm.cli``)
+    passes the fast simulator."""
     study, base = load_study(path)
     runs = expand(study)
     varying = [k for k in {**study.grid, **{k: 0 for e in study.list for k in e}}]
@@ -132,7 +128,8 @@ def run_study(path: Path, out: Path, jobs: int = 1, on_progress=None) -> list[di
         on_progress(len(results), len(runs), skipped=len(results))
     if todo:
         with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(_run_one, str(base), o, str(out / "runs" / rid)): rid for rid, o in todo}
+            futures = {pool.submit(_run_one, str(base), o, str(out / "runs" / rid), simulate): rid
+                       for rid, o in todo}
             for fut in as_completed(futures):
                 results[futures[fut]] = fut.result()
                 if on_progress:
@@ -158,34 +155,25 @@ def _row(rid, overrides, s, varying) -> dict:
 
 
 def write_results(rows: list[dict], out: Path, varying: list[str]) -> None:
-    cols = ["run", *varying, *RESULT_COLUMNS[1:]]
-    with open(out / "results.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=cols)
-        w.writeheader()
-        w.writerows(rows)
-
     def cell(v):
         if v is None:
             return "-"
         return f"{v:.1f}" if isinstance(v, float) and abs(v) >= 10 else str(v)
 
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(cell(r.get(c)) for c in cols) + " |" for r in rows]
-    (out / "results.md").write_text("\n".join(lines) + "\n")
+    write_table(rows, ["run", *varying, *RESULT_COLUMNS[1:]], out / "results", cell)
 
 
-def scale(config: Path, vehicles: list[int], mode: str, seeds: list[int], overrides: list[str] = (),
-          runtime: bool = False, speedup: float = 50.0, out: Path | None = None, on_progress=None) -> list[dict]:
+def scale(config: Path, vehicles: list[int], mode: str, seeds: list[int], run, overrides: list[str] = (),
+          on_progress=None) -> list[dict]:
     """Time to reach the plume-error thresholds for N = each of ``vehicles``.
 
     N rovers and N drones per run (``mode`` pairs, sections or free); the median over
     ``seeds``. Efficiency at 0.37: T(1) / (N T(N)), with T(1) from the first N given.
+    ``run(setup, n, seed) -> summary`` runs one mission (the fast simulator, or the runtime:
+    the composition root chooses).
     """
-    import asyncio
     import statistics
-    import tempfile
 
-    from sim.fastsim import FastSim
     from swarm.build import build
 
     table = []
@@ -195,15 +183,7 @@ def scale(config: Path, vehicles: list[int], mode: str, seeds: list[int], overri
         for seed in seeds:
             cfg = load_sim_config(config, [*overrides, f"seed={seed}", f"swarm.mode={mode}",
                                            f"swarm.ugvs={n}", f"swarm.uavs={n}"])
-            setup = build(cfg)
-            if runtime:
-                from agents.launch import run_local
-
-                with tempfile.TemporaryDirectory() as tmp:
-                    folder = (out / f"N{n}-seed{seed}") if out else Path(tmp) / "run"
-                    s = asyncio.run(run_local(setup, folder, speedup))
-            else:
-                s = FastSim(setup).run()
+            s = run(build(cfg), n, seed)
             for k in times:
                 times[k].append(s["time_to_error_s"][k])
             errs.append(s["plume_error"])

@@ -9,7 +9,8 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from sim.autopilot import MAIN_AUTO, MAIN_OFFBOARD, SUB_LOITER, Px4Emulator, px4_mode_of  # noqa: E402
+from sim.autopilot import Px4Emulator  # noqa: E402
+from swarm.autopilot_modes import MAIN_AUTO, MAIN_OFFBOARD, SUB_LOITER, px4_mode_of  # noqa: E402
 
 
 class Gcs(asyncio.DatagramProtocol):

@@ -8,7 +8,8 @@ import time
 import pytest
 
 from agents.drivers.mavlink import MavlinkDriver, MavlinkError
-from sim.autopilot import MAIN_AUTO, SUB_LAND, Px4Emulator, px4_mode_of
+from sim.autopilot import Px4Emulator
+from swarm.autopilot_modes import MAIN_AUTO, SUB_LAND, px4_mode_of
 
 
 async def test_drone_connects_takes_off_goes_to_enu_goals_and_lands():

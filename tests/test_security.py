@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from agents.launch import run_processes, sensor_id
+from agents.launch import run_processes
 from swarm import protocol, security
 from swarm.build import build
 from swarm.bus import open_session, zenoh_config
@@ -118,7 +118,7 @@ def test_a_drone_may_publish_only_its_own_keys(pki):
 def test_swarm_acl_names_every_agent_of_the_mission():
     setup = build(load_sim_config(MISSION))
     acl = security.acl_policy(protocol.Keys("pairs2"), list(setup.ugvs), list(setup.uavs),
-                              {sensor_id(u): u for u in setup.ugvs})
+                              {protocol.sensor_id(u): u for u in setup.ugvs})
     assert {s["id"] for s in acl["subjects"]} == {"allocator", "ugv0", "ugv1", "uav0", "uav1",
                                                   "tdlas_ugv0", "tdlas_ugv1"}
     assert acl["default_permission"] == "deny"

@@ -10,7 +10,7 @@ frame is NED about its home. ``home_enu_m`` (the vehicle's launch point in the m
 ground level) converts at this edge only: north = y - y0, east = x - x0, down = -(z - z0).
 
 PX4 (DESIGN.md §6): the companion sends its own HEARTBEAT at 1 Hz; a position setpoint
-stream (SET_POSITION_TARGET_LOCAL_NED, frame LOCAL_NED, type mask 3576) runs at
+stream (SET_POSITION_TARGET_LOCAL_NED, frame LOCAL_NED, type mask 2552: position and yaw) runs at
 ``stream_hz`` (>= 10) from before the switch to OFFBOARD (DO_SET_MODE, param1 = 1,
 param2 = 6) until the driver closes; a mode change counts only once HEARTBEAT shows it, and
 a refused switch is retried with exponential backoff. Every command has a timeout and fails
@@ -29,11 +29,9 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from agents.drivers.base import DriverError  # noqa: E402
+from swarm.autopilot_modes import ARDUPILOT_GUIDED, MAIN_OFFBOARD, POSITION_YAW_MASK, px4_custom_mode  # noqa: E402
 from swarm.errors import InputError, require  # noqa: E402
-from sim.autopilot import MAIN_OFFBOARD, px4_custom_mode  # noqa: E402
 from swarm.world import PoseEnu  # noqa: E402
-
-ARDUPILOT_GUIDED = {"quad": 4, "rover": 15}
 
 
 class MavlinkError(DriverError):
@@ -223,7 +221,7 @@ class MavlinkDriver(asyncio.DatagramProtocol):
             if self.setpoint is not None:
                 x, y, z = self.setpoint
                 self.mav.send(self.mav.set_position_target_local_ned_encode(
-                    0, self.target_system, self.target_component, mavlink.MAV_FRAME_LOCAL_NED, 2552,
+                    0, self.target_system, self.target_component, mavlink.MAV_FRAME_LOCAL_NED, POSITION_YAW_MASK,
                     x, y, z, 0, 0, 0, 0, 0, 0, self.yaw, 0))
                 self.stream_sent += 1
             next_t += period
