@@ -18,19 +18,16 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from agents.allocator import AllocatorAgent
 from agents.base import MissionClock
 from agents.drivers.simulated import SimDriver
 from agents.sensor import SensorAgent
 from agents.vehicle import VehicleAgent
-from sim.fastsim import seeded_rngs
 from sim.kinematics import Battery, Motion
 from sim.tdlas import SimTDLAS
 from swarm import protocol
 from swarm.protocol import sensor_id
-from swarm.build import Setup, build, make_mission
+from swarm.build import Setup, build, make_mission, seeded_rngs, sensor_rngs
 from swarm.bus import LEASE_MS, Bus, open_session, zenoh_config
 from swarm.config import SimConfig, dump, validate
 from swarm.errors import InputError
@@ -129,7 +126,7 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
         if aid not in ugvs:
             raise InputError(f"--id {aid}: no sensor of that id; expected one of {', '.join(ugvs)}")
         index = list(ugvs).index(aid)
-        rng = np.random.default_rng(np.random.SeedSequence(cfg.seed).spawn(2)[1].spawn(len(ugvs))[index])
+        rng = sensor_rngs(cfg.seed, len(ugvs))[index]
         tdlas = SimTDLAS(setup.world, setup.truth, cfg.reconstruction.traversal, cfg.sensor.model,
                          cfg.sensor.max_range_m, cfg.sensor.noise_std, rng)
         return SensorAgent(aid, ugvs[aid], bus, keys, tdlas, cfg.time.dwell_s, clock, log_dir)

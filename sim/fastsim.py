@@ -18,7 +18,7 @@ import numpy as np
 
 from sim.kinematics import Battery, Motion, Trajectory, Unreachable
 from sim.tdlas import SimTDLAS
-from swarm.build import Setup, make_mission
+from swarm.build import Setup, make_mission, seeded_rngs
 from swarm.estimate import plume_error
 from swarm.mission import Dispatch, Measurement
 from swarm.runlog import ERROR_THRESHOLDS, beam_row, note_crossings
@@ -64,11 +64,6 @@ class _Event:
     task_id: int = field(compare=False)
     reached: bool = field(compare=False, default=True)
     swapped: bool = field(compare=False, default=False)
-
-
-def seeded_rngs(seed: int, n: int) -> list[np.random.Generator]:
-    """Independent generators for the planner, the sensor, ... from one config seed."""
-    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]
 
 
 class FastSim:

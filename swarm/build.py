@@ -173,6 +173,19 @@ def make_planner(cfg: SimConfig, world: World, travel: Travel, where: str = ""):
         raise InputError(f"{key}: {exc}{where}") from None
 
 
+def seeded_rngs(seed: int, n: int) -> list[np.random.Generator]:
+    """Independent generators from one config seed: [0] the planner's, [1] the sensor's (the
+    fast simulator's one sensor; the runtime's sensors spawn theirs from it,
+    :func:`sensor_rngs`). A run is a pure function of its config."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]
+
+
+def sensor_rngs(seed: int, n: int) -> list[np.random.Generator]:
+    """One generator for each of the runtime's ``n`` sensors, spawned from the sensor's
+    stream of :func:`seeded_rngs`."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2)[1].spawn(n)]
+
+
 def make_mission(setup: Setup, rng: np.random.Generator) -> Mission:
     cfg = setup.cfg
     recon = Reconstruction(setup.world.n_state, cfg.reconstruction.r, cfg.reconstruction.atol,
