@@ -16,7 +16,7 @@ from agents.base import Agent, MissionClock
 from swarm import protocol
 from swarm.errors import InputError
 from swarm.estimate import plume_error
-from swarm.mission import BeamTask, Dispatch, Measurement
+from swarm.mission import BeamTask, Dispatch, Reading
 from swarm.runlog import ERROR_THRESHOLDS, beam_row, note_crossings
 
 
@@ -308,7 +308,7 @@ class AllocatorAgent(Agent):
             return
         self.readings += 1
         rec, new = self.mission.on_measurement(
-            Measurement(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s,
+            Reading(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s,
                         self.views[msg.uav_id].battery_s))
         if rec.valid:
             self._row(msg, task.pattern, rec)
@@ -325,7 +325,7 @@ class AllocatorAgent(Agent):
         if not msg.valid:
             return
         self.readings += 1
-        rec = self.mission.record(Measurement(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s))
+        rec = self.mission.record(Reading(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s))
         if rec.valid and write_row:
             self._row(msg, "untasked", rec)
 

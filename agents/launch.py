@@ -27,7 +27,7 @@ from sim.kinematics import Battery, Motion
 from sim.tdlas import SimTDLAS
 from swarm import protocol
 from swarm.protocol import sensor_id
-from swarm.build import Setup, build, make_mission, seeded_rngs, sensor_rngs
+from swarm.build import Setup, build, make_mission, sensor_rngs
 from swarm.bus import LEASE_MS, Bus, open_session, zenoh_config
 from swarm.config import SimConfig, dump, validate
 from swarm.errors import InputError
@@ -131,8 +131,7 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
                          cfg.sensor.max_range_m, cfg.sensor.noise_std, rng)
         return SensorAgent(aid, ugvs[aid], bus, keys, tdlas, cfg.time.dwell_s, clock, log_dir)
     if role == "allocator":
-        plan_rng, _ = seeded_rngs(cfg.seed, 2)
-        mission = make_mission(setup, plan_rng)
+        mission = make_mission(setup)
         return AllocatorAgent(bus, keys, setup, mission, run, [a for a in agent_list(setup) if a[0] != "allocator"],
                               clock, speedup or cfg.runtime.speedup, log_dir, on_progress,
                               {sensor_id(u): u for u in setup.ugvs})

@@ -20,13 +20,13 @@ from sim.kinematics import Battery, Motion, Trajectory, Unreachable
 from sim.tdlas import SimTDLAS
 from swarm.build import Setup, make_mission, seeded_rngs
 from swarm.estimate import plume_error
-from swarm.mission import Dispatch, Measurement
+from swarm.mission import Dispatch, Reading
 from swarm.runlog import ERROR_THRESHOLDS, beam_row, note_crossings
 
 
 
 @dataclass
-class _Vehicle:
+class _SimVehicle:
     id: str
     pos_m: np.ndarray
     heading_rad: float = 0.0
@@ -49,7 +49,7 @@ class _Vehicle:
 
 
 @dataclass
-class _Drone(_Vehicle):
+class _SimDrone(_SimVehicle):
     home_m: np.ndarray = None
     battery: Battery = None
     airborne: bool = False
@@ -94,8 +94,8 @@ class FastSim:
                                  cfg.uav.accel_mps2, cfg.uav.yaw_rate_dps, ground=False)
         self.dwell_s = cfg.time.dwell_s
         self.arrival_m = cfg.time.arrival_m
-        self.ugvs = {i: _Vehicle(i, np.array(p)) for i, p in setup.ugvs.items()}
-        self.uavs = {i: _Drone(i, np.array(p), home_m=np.array(p),
+        self.ugvs = {i: _SimVehicle(i, np.array(p)) for i, p in setup.ugvs.items()}
+        self.uavs = {i: _SimDrone(i, np.array(p), home_m=np.array(p),
                                battery=Battery(cfg.uav.flight_time_s, cfg.uav.reserve_s, cfg.uav.swap_s))
                      for i, p in setup.uavs.items()}
         self._arrivals: dict[int, dict[str, float]] = {}
@@ -113,13 +113,13 @@ class FastSim:
         self._stop = True
 
     # -- vehicles ---------------------------------------------------------------------
-    def _move_ugv(self, v: _Vehicle, goal: np.ndarray, now: float) -> float:
+    def _move_ugv(self, v: _SimVehicle, goal: np.ndarray, now: float) -> float:
         pos, heading = v.pose_at(now)
         traj = self.ugv_motion.leg(pos, goal, heading)
         v.follow(traj, now)
         return now + traj.arrival_s(self.arrival_m)
 
-    def _move_uav(self, v: _Drone, goal: np.ndarray, face: np.ndarray, now: float) -> float:
+    def _move_uav(self, v: _SimDrone, goal: np.ndarray, face: np.ndarray, now: float) -> float:
         lift_m = float(v.home_m[2])
         lift = self.uav_motion.vertical_s(lift_m)
         if v.airborne:
@@ -146,7 +146,7 @@ class FastSim:
         v.mark_s = now
         return now + leg.arrival_s(self.arrival_m)
 
-    def _swap(self, v: _Drone, now: float) -> float:
+    def _swap(self, v: _SimDrone, now: float) -> float:
         """Home, land, swap; returns when the drone stands on its pad with a full battery."""
         if v.airborne:
             v.battery.drain(now - v.mark_s)
@@ -223,7 +223,7 @@ class FastSim:
         if value is None:
             new = self.mission.on_failed(ev.task_id, t, "no line of sight" if ev.reached else "unreachable")
         else:
-            m = Measurement(ev.task_id, tuple(ugv.pos_m), tuple(uav.pos_m), value, t, uav.battery.remaining_s)
+            m = Reading(ev.task_id, tuple(ugv.pos_m), tuple(uav.pos_m), value, t, uav.battery.remaining_s)
             rec, new = self.mission.on_measurement(m)
             if rec.valid:
                 self._row(t, task, rec, value, ugv, uav)

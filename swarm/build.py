@@ -42,6 +42,8 @@ class Setup:
     travel: Travel
     sections: dict
     """Rover id -> (ny, nx) bool ground mask of its section (sections mode only)."""
+    battery: BatteryBudget | None
+    """The drones' flight-time budget as the mission core plans with it (None: unlimited)."""
 
 
 def start_cells(world: World, cfg: SimConfig) -> list[np.ndarray]:
@@ -141,7 +143,7 @@ def build(cfg: SimConfig) -> Setup:
     else:
         planners[None] = make_planner(cfg, world, travel)
     return Setup(cfg, world, truth, ugv_graph, uav_graph, ugvs, uavs, pairs, planners, travel,
-                 sections)
+                 sections, battery_budget(cfg, uavs))
 
 
 def make_planner(cfg: SimConfig, world: World, travel: Travel, where: str = ""):
@@ -186,17 +188,26 @@ def sensor_rngs(seed: int, n: int) -> list[np.random.Generator]:
     return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2)[1].spawn(n)]
 
 
-def make_mission(setup: Setup, rng: np.random.Generator) -> Mission:
-    cfg = setup.cfg
-    recon = Reconstruction(setup.world.n_state, cfg.reconstruction.r, cfg.reconstruction.atol,
-                           cfg.reconstruction.btol, cfg.reconstruction.iter_lim)
+def battery_budget(cfg: SimConfig, uavs: dict) -> BatteryBudget | None:
+    """The drones' flight-time budget for the mission core's estimates (None: unlimited)."""
     u = cfg.uav
-    battery = None
-    if u.flight_time_s is not None:
-        home_z_m = max(float(p[2]) for p in setup.uavs.values())
-        # the kinematic legs there and home also accelerate and yaw (up to half a turn)
-        margin_s = 0.0 if cfg.time.model == "thesis" else 2 * (u.speed_mps / u.accel_mps2 + 180 / u.yaw_rate_dps)
-        battery = BatteryBudget(u.flight_time_s, u.reserve_s, u.swap_s, home_z_m / u.speed_mps, margin_s)
-    return Mission(setup.world, setup.planners, recon, cfg.beams, setup.ugvs, setup.uavs,
-                   cfg.swarm.mode, setup.pairs, setup.travel, cfg.time.dwell_s, rng,
-                   cfg.reconstruction.traversal, cfg.sensor.max_range_m, cfg.cost.v > 0, battery)
+    if u.flight_time_s is None:
+        return None
+    home_z_m = max(float(p[2]) for p in uavs.values())
+    # the kinematic legs there and home also accelerate and yaw (up to half a turn)
+    margin_s = 0.0 if cfg.time.model == "thesis" else 2 * (u.speed_mps / u.accel_mps2 + 180 / u.yaw_rate_dps)
+    return BatteryBudget(u.flight_time_s, u.reserve_s, u.swap_s, home_z_m / u.speed_mps, margin_s)
+
+
+def make_reconstruction(setup: Setup) -> Reconstruction:
+    """The shared estimate the mission core adds every valid beam to."""
+    rc = setup.cfg.reconstruction
+    return Reconstruction(setup.world.n_state, rc.r, rc.atol, rc.btol, rc.iter_lim)
+
+
+def make_mission(setup: Setup, rng: np.random.Generator | None = None) -> Mission:
+    """The mission core of ``setup``: its reconstruction, planners and allocation.
+    ``rng``: the planner's generator (default: from the config seed)."""
+    if rng is None:
+        rng = seeded_rngs(setup.cfg.seed, 2)[0]
+    return Mission(setup, make_reconstruction(setup), rng)

@@ -149,16 +149,16 @@ def test_two_drones_are_never_sent_to_the_same_point_at_once():
     sim = FastSim(setup)
     mission = sim.mission
     seen = []
-    orig = mission._assign
+    orig = mission.allocation.assign
 
     def check(beam, planning_ugv):
         orig(beam, planning_ugv)
         goals = {}
-        for t in mission._tasks.values():
+        for t in mission.fleet.tasks.values():
             key = tuple(np.round(t.task.uav_goal_m, 3))
             goals.setdefault(key, set()).add(t.task.uav_id)
         seen.append(max(len(v) for v in goals.values()))
-    mission._assign = check
+    mission.allocation.assign = check
     sim.run()
     assert seen and max(seen) == 1
 
@@ -167,7 +167,7 @@ def _drive(mission, dispatches, lose=None, back=None, battery=None):
     """Measure every task whose two vehicles are both on it; ``lose``/``back``: {beam: vid};
     ``battery(task)``: the drone's flight time left that the reading reports (s). Battery
     swaps ordered are done 10 s later."""
-    from swarm.mission import Measurement
+    from swarm.mission import Reading
 
     seen = list(dispatches)
     swaps = [d for d in seen if d.is_swap]
@@ -177,19 +177,19 @@ def _drive(mission, dispatches, lose=None, back=None, battery=None):
         for d in swaps:
             seen += mission.on_swapped(d.task.task_id, t)
         swaps = []
-        ready = [v.active for v in mission.vehicles.values() if v.active is not None and
-                 mission.vehicles[mission.task(v.active).ugv_id].active == v.active and
-                 mission.vehicles[mission.task(v.active).uav_id].active == v.active]
+        ready = [v.active for v in mission.fleet.vehicles.values() if v.active is not None and
+                 mission.fleet.vehicles[mission.task(v.active).ugv_id].active == v.active and
+                 mission.fleet.vehicles[mission.task(v.active).uav_id].active == v.active]
         assert ready, "deadlock: no task has both its vehicles"
         task = mission.task(ready[0])
         left = battery(task) if battery else None
-        _, new = mission.on_measurement(Measurement(task.task_id, task.ugv_goal_m, task.uav_goal_m, 1.0, t, left))
+        _, new = mission.on_measurement(Reading(task.task_id, task.ugv_goal_m, task.uav_goal_m, 1.0, t, left))
         if lose and mission.measured in lose:
             void, more = mission.vehicle_lost(lose.pop(mission.measured), t)
             new += more
         if back and mission.measured in back:
             vid = back.pop(mission.measured)
-            new += mission.vehicle_back(vid, mission.vehicles[vid].pos_m, t)
+            new += mission.vehicle_back(vid, mission.fleet.vehicles[vid].pos_m, t)
         seen += new
         swaps += [d for d in new if d.is_swap]
     return seen
@@ -205,18 +205,18 @@ def _battery_mission(mode, ugvs, uavs, beams=30):
 
 
 def test_a_task_the_battery_cannot_afford_is_planned_after_a_swap_that_is_ordered_first():
-    from swarm.mission import Measurement
+    from swarm.mission import Reading
 
     mission = _battery_mission("pairs", 1, 1)
     first = mission.start()[0].task
     # the reading reports the drone just above its reserve: its next task needs a swap first
-    _, new = mission.on_measurement(Measurement(first.task_id, first.ugv_goal_m, first.uav_goal_m, 1.0, 10.0, 65.0))
+    _, new = mission.on_measurement(Reading(first.task_id, first.ugv_goal_m, first.uav_goal_m, 1.0, 10.0, 65.0))
     swap = next(d for d in new if d.vehicle_id == "uav0")
-    assert swap.is_swap and swap.goal_m == tuple(mission.vehicles["uav0"].home_m)
-    drone = mission.vehicles["uav0"]
-    planned = mission._tasks[drone.queue[0]]
+    assert swap.is_swap and swap.goal_m == tuple(mission.fleet.vehicles["uav0"].home_m)
+    drone = mission.fleet.vehicles["uav0"]
+    planned = mission.fleet.tasks[drone.queue[0]]
     assert planned.est.uav_battery_s > 400  # from a fresh battery, less that task
-    assert drone.plan_free_s > 10.0 + mission.battery.swap_s  # the swap is on the estimated clock
+    assert drone.plan_free_s > 10.0 + mission.battery.budget.swap_s  # the swap is on the estimated clock
     after = mission.on_swapped(swap.task.task_id, 150.0)
     assert [d.task.task_id for d in after if d.vehicle_id == "uav0"] == [planned.task.task_id]
 
@@ -225,19 +225,19 @@ def test_a_restarted_core_plans_from_where_the_vehicles_are_and_their_batteries(
     fresh = _battery_mission("pairs", 1, 1)
     assert not [d for d in fresh.start() if d.is_swap]  # from its start: a full battery
     mission = _battery_mission("pairs", 1, 1)
-    drone, rover = mission.vehicles["uav0"], mission.vehicles["ugv0"]
+    drone, rover = mission.fleet.vehicles["uav0"], mission.fleet.vehicles["ugv0"]
     placed = rover.home_m + [2.0, 0.0, 0.0]
     mission.place("ugv0", placed)
     mission.place("uav0", drone.home_m, battery_s=65.0)  # in the air, just above its reserve
     first = mission.start()
     assert [d.vehicle_id for d in first if d.is_swap] == ["uav0"]  # home first
-    task = mission._tasks[next(d.task.task_id for d in first if d.vehicle_id == "ugv0")]
-    assert task.est.ugv_s == pytest.approx(mission.travel.ugv_s(placed, task.beam.ugv_m))  # from there
+    task = mission.fleet.tasks[next(d.task.task_id for d in first if d.vehicle_id == "ugv0")]
+    assert task.est.ugv_s == pytest.approx(mission.allocation.travel.ugv_s(placed, task.beam.ugv_m))  # from there
     with pytest.raises(ValueError, match="only before start"):
         mission.place("ugv0", rover.home_m)
     landed = _battery_mission("pairs", 1, 1)
-    landed.place("uav0", np.r_[landed.vehicles["uav0"].home_m[:2], 0.0], battery_s=65.0)
-    assert not landed.vehicles["uav0"].plan_airborne  # on its pad
+    landed.place("uav0", np.r_[landed.fleet.vehicles["uav0"].home_m[:2], 0.0], battery_s=65.0)
+    assert not landed.fleet.vehicles["uav0"].plan_airborne  # on its pad
 
 
 def test_an_idle_drone_low_on_battery_is_sent_for_a_swap_and_works_again_after_it():
@@ -246,7 +246,7 @@ def test_an_idle_drone_low_on_battery_is_sent_for_a_swap_and_works_again_after_i
     seen = _drive(mission, mission.start(), battery=lambda t: 65.0 if t.uav_id == "uav1" else 500.0)
     swaps = [d for d in seen if d.is_swap]
     assert mission.measured == 30 and swaps and swaps[0].vehicle_id == "uav1"
-    assert swaps[0].goal_m == tuple(mission.vehicles["uav1"].home_m)
+    assert swaps[0].goal_m == tuple(mission.fleet.vehicles["uav1"].home_m)
     first_swap = seen.index(swaps[0])
     assert any(not d.is_swap and d.task.uav_id == "uav1" for d in seen[first_swap:])  # back at work
 
@@ -254,7 +254,7 @@ def test_an_idle_drone_low_on_battery_is_sent_for_a_swap_and_works_again_after_i
 def test_free_swarm_drones_swap_one_at_a_time():
     mission = _battery_mission("free", 1, 3)
     mission.start()
-    drones = [v for v in mission.vehicles.values() if not v.ground]
+    drones = [v for v in mission.fleet.vehicles.values() if not v.ground]
     idle = [v for v in drones if v.active is None and not v.queue]
     assert len(idle) == 2
     # the idle drones are low enough that their swaps would overlap, none is at its
@@ -262,22 +262,22 @@ def test_free_swarm_drones_swap_one_at_a_time():
     for v in drones:
         v.plan_airborne = True
         v.plan_battery_s = 500.0 if v not in idle else 300.0 + 10 * idle.index(v)
-    mission._air_s, mission._air_n = 50.0, 1
+    mission.fleet.air_s, mission.fleet.air_n = 50.0, 1
     swaps = [d for d in mission._dispatch_idle() if d.is_swap]
     assert [d.vehicle_id for d in swaps] == [idle[0].id]  # one, the lowest
     assert not [d for d in mission._dispatch_idle() if d.is_swap]  # the other waits for it
     after = mission.on_swapped(swaps[0].task.task_id, 200.0)
-    assert mission.vehicles[idle[0].id].plan_battery_s == mission.battery.flight_time_s
+    assert mission.fleet.vehicles[idle[0].id].plan_battery_s == mission.battery.full_s
     assert [d.vehicle_id for d in after if d.is_swap] == [idle[1].id]  # now its turn
 
 
 def test_fixed_pairs_do_not_swap_early():
     mission = _battery_mission("pairs", 2, 2)
     mission.start()
-    for v in mission.vehicles.values():
+    for v in mission.fleet.vehicles.values():
         if not v.ground:
             v.plan_airborne, v.plan_battery_s = True, 300.0
-    mission._air_s, mission._air_n = 50.0, 1
+    mission.fleet.air_s, mission.fleet.air_n = 50.0, 1
     assert not [d for d in mission._dispatch_idle() if d.is_swap]
 
 
@@ -289,11 +289,11 @@ def test_a_lost_drone_gets_no_more_work_and_its_tasks_go_to_the_others(mode):
                                          "strategy.kind=random"]))
     mission = make_mission(setup, np.random.default_rng(0))
     mission.start()
-    queued = len(mission.vehicles["uav1"].queue) + (mission.vehicles["uav1"].active is not None)
+    queued = len(mission.fleet.vehicles["uav1"].queue) + (mission.fleet.vehicles["uav1"].active is not None)
     void, new = mission.vehicle_lost("uav1", 0.0)
     assert len(void) == queued > 0 and mission.reassigned > 0
     assert mission.vehicle_lost("uav1", 0.0) == ([], [])  # idempotent
-    assert all(t not in mission._tasks for t in void)
+    assert all(t not in mission.fleet.tasks for t in void)
     after = _drive(mission, new)
     assert mission.measured == 60
     assert all(d.task.uav_id == "uav0" for d in after)
@@ -330,28 +330,29 @@ def test_an_idle_drone_takes_over_a_waiting_rovers_task_when_drones_are_the_bott
                                          "strategy.kind=best_beam", "cost.c=30"]))
     sim = FastSim(setup)
     taken = []
-    take_over = sim.mission._take_over
+    take_over = sim.mission.allocation.idle_drone
 
     def spy(a):
         d = take_over(a)
         if d is not None:
             taken.append((a.id, d.task))
         return d
-    sim.mission._take_over = spy
+    sim.mission.allocation.idle_drone = spy
     summary = sim.run()
     assert summary["beams"] == 300 and taken
-    assert sim.mission._rover_waits_s > 2 * sim.mission._drone_waits_s
+    assert sim.mission.fleet.rover_waits_s > 2 * sim.mission.fleet.drone_waits_s
     for drone, task in taken:  # the task names its new drone, and it was measured
-        assert task.uav_id == drone and task.task_id not in sim.mission._tasks
+        assert task.uav_id == drone and task.task_id not in sim.mission.fleet.tasks
 
 
 def test_no_take_over_when_rovers_are_the_bottleneck():
     setup = build(load_sim_config(None, ["beams=150", "swarm.ugvs=2", "swarm.uavs=2", "swarm.mode=free",
                                          "strategy.kind=random"]))
     sim = FastSim(setup)
-    sim.mission._take_over = lambda a, f=sim.mission._take_over: pytest.fail("took over") if f(a) else None
+    sim.mission.allocation.idle_drone = lambda a, f=sim.mission.allocation.idle_drone: \
+        pytest.fail("took over") if f(a) else None
     sim.run()
-    assert sim.mission._drone_waits_s * 2 > sim.mission._rover_waits_s
+    assert sim.mission.fleet.drone_waits_s * 2 > sim.mission.fleet.rover_waits_s
 
 
 def test_the_drones_battery_estimate_follows_its_readings_through_long_queues():
@@ -359,5 +360,5 @@ def test_the_drones_battery_estimate_follows_its_readings_through_long_queues():
     sim = FastSim(build(load_sim_config(None, ["beams=60", "strategy.patterns=[hourglass_9_4_4]"])))
     summary = sim.run()
     assert summary["battery_swaps"] == 0  # about 350 s of a 1080 s battery: no swap needed
-    drone, battery = sim.mission.vehicles["uav0"], sim.uavs["uav0"].battery
+    drone, battery = sim.mission.fleet.vehicles["uav0"], sim.uavs["uav0"].battery
     assert abs(drone.plan_battery_s - battery.remaining_s) < 30.0
