@@ -15,9 +15,8 @@ import numpy as np
 from agents.base import Agent, MissionClock
 from swarm import protocol
 from swarm.errors import InputError
-from swarm.estimate import plume_error
 from swarm.mission import BeamTask, Dispatch, Reading
-from swarm.runlog import ERROR_THRESHOLDS, beam_row, note_crossings
+from swarm.tally import RunTally
 
 
 DRAIN_S = 0.5
@@ -25,14 +24,14 @@ DRAIN_S = 0.5
 
 
 class _View:
-    """What the allocator last heard of a vehicle."""
+    """Where the allocator last heard a vehicle was, and a drone's battery (its odometer is
+    in the tally, as the vehicle reports it at arrival)."""
 
     def __init__(self, vid: str, pos_m):
-        self.id, self.pos_m, self.distance_m = vid, np.asarray(pos_m, float), 0.0
+        self.id, self.pos_m = vid, np.asarray(pos_m, float)
         self.battery_s: float | None = None
 
     def heard(self, state: protocol.VehicleState) -> None:
-        self.distance_m = max(self.distance_m, state.distance_m)
         self.pos_m, self.battery_s = np.array(state.pos_m), state.battery_s
 
 
@@ -43,14 +42,14 @@ class AllocatorAgent(Agent):
     mission : swarm.mission.Mission
     run : swarm.runlog.RunFolder or None
     expected : list of (role, id) that must be alive before the start
-    truth : (n_state,) or None
-        Ground truth, for the plume error column in simulated missions.
     sensor_ugv : dict of sensor id -> rover id
         A sensor that disappears takes its rover out of the mission with it.
+    truth : (n_state,) or None
+        Ground truth, for the plume error in simulated missions (None in the field).
     """
 
     def __init__(self, bus, keys, setup, mission, run, expected, clock: MissionClock, speedup: float,
-                 log_dir=None, on_progress=None, sensor_ugv: dict | None = None):
+                 log_dir=None, on_progress=None, sensor_ugv: dict | None = None, truth=None):
         super().__init__("allocator", "allocator", bus, keys, log_dir)
         self.setup, self.mission, self.run_folder = setup, mission, run
         self.expected, self.clock, self.speedup = expected, clock, speedup
@@ -62,9 +61,7 @@ class AllocatorAgent(Agent):
         self._dispatched: dict[int, float] = {}
         self._swaps: dict[int, float] = {}
         """Battery swaps ordered and not yet reported done: id -> mission time sent."""
-        self.mission_time_s = 0.0
-        self.plume_error = plume_error(mission.estimate, setup.truth)
-        self.time_to_error = {t: None for t in ERROR_THRESHOLDS}
+        self.tally = RunTally(setup, mission, truth, run)
         self.interrupted = False
         self.wall_s = 0.0
         self.sensor_ugv = sensor_ugv or {}
@@ -75,8 +72,6 @@ class AllocatorAgent(Agent):
         self._stopped = False
         self.readings = 0
         """Distinct valid readings heard of (live or replayed): all of them are in the estimate."""
-        self.battery_swaps = 0
-        """Swaps reported done since this allocator started: ordered, or by a drone's own rule."""
 
     async def wait_for_agents(self, stop: asyncio.Event) -> None:
         want = {self.keys.alive(role, aid) for role, aid in self.expected}
@@ -143,9 +138,6 @@ class AllocatorAgent(Agent):
             self.wall_s = time.perf_counter() - t_wall
             self._stop_mission()
             self.close()
-        self.plume_error = plume_error(self.mission.estimate, self.setup.truth)
-        if self.run_folder is not None:
-            self.run_folder.save_estimate(self.setup.world, self.mission.estimate, self.setup.truth)
         return self.summary()
 
     def _stop_mission(self) -> None:
@@ -276,8 +268,10 @@ class AllocatorAgent(Agent):
 
     def _on_status(self, key, payload) -> None:
         msg = self.decode(protocol.Status, key, payload)
-        if msg and msg.id in self.views and msg.event == "swapped":
-            self.battery_swaps += 1  # ordered or by the drone's own rule (task_id None)
+        if msg and msg.id in self.views:
+            self.tally.odometer(msg.id, msg.distance_m)
+            if msg.event == "swapped":
+                self.tally.swapped()  # ordered or by the drone's own rule (task_id None)
         if msg and msg.id in self.views and msg.event in ("unavailable", "available"):
             self.views[msg.id].pos_m = np.array(msg.pos_m)
             if msg.event == "unavailable":
@@ -307,11 +301,10 @@ class AllocatorAgent(Agent):
             self._dispatch(self.mission.on_failed(msg.task_id, msg.time_s, "no line of sight"))
             return
         self.readings += 1
-        rec, new = self.mission.on_measurement(
-            Reading(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s,
-                        self.views[msg.uav_id].battery_s))
+        reading = Reading(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s, self.views[msg.uav_id].battery_s)
+        rec, new = self.mission.on_measurement(reading)
         if rec.valid:
-            self._row(msg, task.pattern, rec)
+            self._row(msg, reading, task.pattern, rec)
         self._dispatch(new)
 
     def _record_untasked(self, msg: protocol.Measurement, write_row: bool) -> None:
@@ -325,18 +318,16 @@ class AllocatorAgent(Agent):
         if not msg.valid:
             return
         self.readings += 1
-        rec = self.mission.record(Reading(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s))
+        reading = Reading(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s)
+        rec = self.mission.record(reading)
         if rec.valid and write_row:
-            self._row(msg, "untasked", rec)
+            self._row(msg, reading, "untasked", rec)
 
     async def _replay(self) -> None:
         """Rebuild the estimate from every sensor's durable log (a restarted allocator)."""
         written = {(r["ugv_id"], r["uav_id"], round(float(r["time_s"]), 3))
                    for r in (self.run_folder.rows_before if self.run_folder is not None else [])}
-        for r in (self.run_folder.rows_before if self.run_folder is not None else []):
-            t = float(r["time_s"])
-            self.mission_time_s = max(self.mission_time_s, t)
-            note_crossings(self.time_to_error, t, float(r["plume_error"]))
+        self.tally.resume(self.run_folder.rows_before if self.run_folder is not None else [])
         logged = await self._logged()
         for m in logged:
             if (m.sensor, m.seq) not in self._seen:
@@ -366,6 +357,7 @@ class AllocatorAgent(Agent):
                 continue
             s = states[-1]
             self.views[vid].heard(s)
+            self.tally.odometer(vid, s.distance_m)
             self.mission.place(vid, s.pos_m, s.battery_s)
             battery = "" if s.battery_s is None else f", {s.battery_s:.0f} s of battery"
             self.log.info("%s at (%.1f, %.1f, %.1f) m%s", vid, *s.pos_m, battery)
@@ -388,45 +380,22 @@ class AllocatorAgent(Agent):
             self.log.info("%d late reading(s) taken from the sensors' logs at the end", len(late))
             self.mission.recon.solve()
 
-    def _row(self, msg, pattern: str, rec) -> None:
+    def _row(self, msg: protocol.Measurement, reading: Reading, pattern: str, rec) -> None:
         t = msg.time_s
-        self.mission_time_s = max(self.mission_time_s, t)
-        err = plume_error(self.mission.estimate, self.setup.truth)
-        self.plume_error = err
-        note_crossings(self.time_to_error, t, err)
-        ugv, uav = self.views[msg.ugv_id], self.views[msg.uav_id]
-        ugv.pos_m, uav.pos_m = np.array(msg.ugv_m), np.array(msg.uav_m)
-        if self.run_folder is not None:
-            self.run_folder.beam(beam_row(rec, t, msg.value, err, pattern, ugv, uav), self.mission.estimate)
+        self.tally.beam(rec, reading, pattern, msg.ugv_id, msg.uav_id)
+        err = self.tally.plume_error
+        self.views[msg.ugv_id].pos_m, self.views[msg.uav_id].pos_m = np.array(msg.ugv_m), np.array(msg.uav_m)
         x = self.mission.estimate.astype("<f4").tobytes()
         self.publish(self.keys.estimate(), protocol.Estimate(rec.beam, t, len(self.mission.estimate), x, err))
         if self.on_progress:
             self.on_progress(rec.beam, self.setup.cfg.beams, err, t)
         if rec.beam % max(1, self.setup.cfg.beams // 10) == 0:
-            self.log.info("beam %d/%d  plume error %.4f  mission time %.0f s", rec.beam,
-                          self.setup.cfg.beams, err, t)
+            self.log.info("beam %d/%d  plume error %s  mission time %.0f s", rec.beam, self.setup.cfg.beams,
+                          "-" if err is None else f"{err:.4f}", t)
 
     def summary(self) -> dict:
-        cfg = self.setup.cfg
-        ugvs = [self.views[v] for v in self.setup.ugvs]
-        uavs = [self.views[v] for v in self.setup.uavs]
-        return {
-            "name": cfg.name,
-            "scenario": f"{cfg.scenario.map}/{cfg.scenario.plume}",
-            "strategy": cfg.strategy.kind if cfg.strategy.kind != "pattern" else ",".join(cfg.strategy.patterns),
-            "mode": cfg.swarm.mode, "ugvs": len(ugvs), "uavs": len(uavs), "seed": cfg.seed,
-            "beams": self.mission.measured, "beams_target": cfg.beams,
-            "failed_beams": self.mission.failures, "plume_error": self.plume_error,
-            "mission_time_s": self.mission_time_s, "battery_swaps": self.battery_swaps,
-            "ugv_distance_m": sum(v.distance_m for v in ugvs),
-            "uav_distance_m": sum(v.distance_m for v in uavs),
-            "time_to_error_s": {str(k): v for k, v in self.time_to_error.items()},
-            "lsqr_iterations": self.mission.recon.iterations,
-            "wall_time_s": self.wall_s, "time_model": cfg.time.model,
-            "runtime": "zenoh", "speedup": self.speedup,
-            "messages_rejected": self.rejected,
-            "vehicles_lost": self.vehicles_lost, "tasks_reassigned": self.mission.reassigned,
-            "readings": self.readings, "readings_replayed": self.replayed,
-            "time_limited": self.time_limited,
-            "interrupted": self.interrupted,
-        }
+        return self.tally.summary(
+            self.wall_s, self.interrupted, runtime="zenoh", speedup=self.speedup,
+            messages_rejected=self.rejected, vehicles_lost=self.vehicles_lost,
+            tasks_reassigned=self.mission.reassigned, readings=self.readings,
+            readings_replayed=self.replayed, time_limited=self.time_limited)

@@ -134,7 +134,7 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
         mission = make_mission(setup)
         return AllocatorAgent(bus, keys, setup, mission, run, [a for a in agent_list(setup) if a[0] != "allocator"],
                               clock, speedup or cfg.runtime.speedup, log_dir, on_progress,
-                              {sensor_id(u): u for u in setup.ugvs})
+                              {sensor_id(u): u for u in setup.ugvs}, truth=setup.truth)
     raise InputError(f"agent role {role!r}, expected one of {', '.join(ROLES)}")
 
 

@@ -202,7 +202,7 @@ class VehicleAgent(Agent):
         self.publish(self.keys.state(self.kind, self.id), self.state())
         self.publish(self.keys.status(self.kind, self.id),
                      protocol.Status(self.id, task_id, event, self.driver.pose().pos_m,
-                                     self.clock.now_s(), reason))
+                                     self.clock.now_s(), reason, self.driver.distance_m()))
 
     async def _go(self, goal: protocol.Goal) -> None:
         self.task_id, self.mode = goal.task_id, "moving"

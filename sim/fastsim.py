@@ -19,9 +19,8 @@ import numpy as np
 from sim.kinematics import Battery, Motion, Trajectory, Unreachable
 from sim.tdlas import SimTDLAS
 from swarm.build import Setup, make_mission, seeded_rngs
-from swarm.estimate import plume_error
 from swarm.mission import Dispatch, Reading
-from swarm.runlog import ERROR_THRESHOLDS, beam_row, note_crossings
+from swarm.tally import RunTally
 
 
 
@@ -76,12 +75,14 @@ class FastSim:
         Called with each valid beam's row (the beams.csv columns).
     on_progress : callable(beams, target, plume_error, time_s) or None
     log : logging.Logger or None
+    run : swarm.runlog.RunFolder or None
+        Where the rows and, at the end, the estimate go.
     """
 
-    def __init__(self, setup: Setup, on_beam=None, on_progress=None, log=None):
+    def __init__(self, setup: Setup, on_beam=None, on_progress=None, log=None, run=None):
         cfg = setup.cfg
         self.setup, self.cfg = setup, cfg
-        self.on_beam, self.on_progress, self.log = on_beam, on_progress, log
+        self.on_progress, self.log = on_progress, log
         plan_rng, sensor_rng = seeded_rngs(cfg.seed, 2)
         self.mission = make_mission(setup, plan_rng)
         self.sensor = SimTDLAS(setup.world, setup.truth, cfg.reconstruction.traversal,
@@ -101,9 +102,7 @@ class FastSim:
         self._arrivals: dict[int, dict[str, float]] = {}
         self._heap: list[_Event] = []
         self._seq = itertools.count()
-        self.mission_time_s = 0.0
-        self.plume_error = plume_error(self.mission.estimate, setup.truth)
-        self.time_to_error: dict[float, float | None] = {t: None for t in ERROR_THRESHOLDS}
+        self.tally = RunTally(setup, self.mission, setup.truth, run, on_beam)
         self.wall_s = 0.0
         self.interrupted = False
         self._stop = False
@@ -159,29 +158,32 @@ class FastSim:
             v.airborne = False
             now += home.duration_s + lift
         v.battery.swap()
+        self.tally.swapped()
         if self.log:
             self.log.info("%s: battery swap at t=%.1f s (%d so far)", v.id, now, v.battery.swaps)
         return now + v.battery.swap_s
 
     def _dispatch(self, d: Dispatch, now: float) -> None:
         task = d.task
+        v = self.ugvs[d.vehicle_id] if d.is_ugv else self.uavs[d.vehicle_id]
         if d.is_swap:
-            ready = self._swap(self.uavs[d.vehicle_id], now)
+            ready = self._swap(v, now)
+            self.tally.odometer(v.id, v.distance_m)
             heapq.heappush(self._heap, _Event(ready, next(self._seq), task.task_id, swapped=True))
             return
         try:
             if d.is_ugv:
-                v = self.ugvs[d.vehicle_id]
                 arrive = self._move_ugv(v, np.array(task.ugv_goal_m), now)
             else:
-                v = self.uavs[d.vehicle_id]
                 arrive = self._move_uav(v, np.array(task.uav_goal_m), np.array(task.ugv_goal_m), now)
         except Unreachable as exc:
+            self.tally.odometer(v.id, v.distance_m)
             if self.log:
                 self.log.warning("task %d: %s unreachable: %s", task.task_id, d.vehicle_id, exc)
             self._arrivals.pop(task.task_id, None)
             heapq.heappush(self._heap, _Event(now, next(self._seq), task.task_id, reached=False))
             return
+        self.tally.odometer(v.id, v.distance_m)  # as it will be on arrival: the leg is under way
         arr = self._arrivals.setdefault(task.task_id, {})
         arr[d.vehicle_id] = arrive
         if len(arr) == 2:
@@ -202,8 +204,7 @@ class FastSim:
             self.interrupted = True
         finally:
             self.wall_s = time.perf_counter() - t_wall
-        self.plume_error = plume_error(self.mission.estimate, self.setup.truth)
-        return self.summary()
+        return self.tally.summary(self.wall_s, self.interrupted)
 
     def _handle(self, ev: _Event) -> None:
         t = ev.time_s
@@ -226,41 +227,8 @@ class FastSim:
             m = Reading(ev.task_id, tuple(ugv.pos_m), tuple(uav.pos_m), value, t, uav.battery.remaining_s)
             rec, new = self.mission.on_measurement(m)
             if rec.valid:
-                self._row(t, task, rec, value, ugv, uav)
+                self.tally.beam(rec, m, task.pattern, task.ugv_id, task.uav_id)
+                if self.on_progress:
+                    self.on_progress(rec.beam, self.cfg.beams, self.tally.plume_error, t)
         for d in new:
             self._dispatch(d, t)
-
-    def _row(self, t_s, task, rec, value, ugv, uav) -> None:
-        self.mission_time_s = t_s
-        err = plume_error(self.mission.estimate, self.setup.truth)
-        self.plume_error = err
-        note_crossings(self.time_to_error, t_s, err)
-        if self.on_beam:
-            self.on_beam(beam_row(rec, t_s, value, err, task.pattern, ugv, uav))
-        if self.on_progress:
-            self.on_progress(rec.beam, self.cfg.beams, err, t_s)
-
-    def summary(self) -> dict:
-        cfg = self.cfg
-        return {
-            "name": cfg.name,
-            "scenario": f"{cfg.scenario.map}/{cfg.scenario.plume}",
-            "strategy": cfg.strategy.kind if cfg.strategy.kind != "pattern" else ",".join(cfg.strategy.patterns),
-            "mode": cfg.swarm.mode,
-            "ugvs": len(self.ugvs),
-            "uavs": len(self.uavs),
-            "seed": cfg.seed,
-            "beams": self.mission.measured,
-            "beams_target": cfg.beams,
-            "failed_beams": self.mission.failures,
-            "plume_error": self.plume_error,
-            "mission_time_s": self.mission_time_s,
-            "ugv_distance_m": sum(v.distance_m for v in self.ugvs.values()),
-            "uav_distance_m": sum(v.distance_m for v in self.uavs.values()),
-            "battery_swaps": sum(v.battery.swaps for v in self.uavs.values()),
-            "time_to_error_s": {str(k): v for k, v in self.time_to_error.items()},
-            "lsqr_iterations": self.mission.recon.iterations,
-            "wall_time_s": self.wall_s,
-            "time_model": cfg.time.model,
-            "interrupted": self.interrupted,
-        }

@@ -30,13 +30,10 @@ def fast_sim(setup, run=None, on_progress=None, interruptible: bool = False) -> 
 
     if run is not None:
         run.record(setup.world, setup.truth, setup.cfg.name)
-    sim = FastSim(setup, on_progress=on_progress, log=None if run is None else run.log)
-    if run is not None:
-        sim.on_beam = lambda row: run.beam(row, sim.mission.estimate)
+    sim = FastSim(setup, on_progress=on_progress, log=None if run is None else run.log, run=run)
     with _stop_on_sigint(sim.request_stop) if interruptible else contextlib.nullcontext():
         summary = sim.run()
     if run is not None:
-        run.save_estimate(setup.world, sim.mission.estimate, setup.truth)
         run.finish(summary)
     return summary
 

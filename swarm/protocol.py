@@ -34,7 +34,7 @@ import msgpack
 
 from swarm.errors import InputError
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 MAX_COORD_M = 1e5
 MAX_STR = 128
@@ -212,9 +212,13 @@ class Status:
     pos_m: tuple[float, float, float]
     time_s: float
     reason: str
+    distance_m: float
+    """The vehicle's odometer at the event, m: the run's distances count what vehicles report
+    here (at arrival), not their periodic states."""
 
     CHECKS = {"id": _vid, "task_id": _opt(_int), "event": lambda v, n: _str(v, n, STATUS_EVENTS),
-              "pos_m": _vec3, "time_s": lambda v, n: _num(v, n, 0), "reason": _str}
+              "pos_m": _vec3, "time_s": lambda v, n: _num(v, n, 0), "reason": _str,
+              "distance_m": lambda v, n: _num(v, n, 0)}
 
 
 @dataclass(frozen=True)

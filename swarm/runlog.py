@@ -2,7 +2,8 @@
 
 * ``config.yaml``: the resolved config (every default filled in);
 * ``messages.log``: the run's log messages;
-* ``beams.csv``: one row per valid beam, columns :data:`BEAM_COLUMNS`;
+* ``beams.csv``: one row per valid beam, columns :data:`BEAM_COLUMNS` (the rows come from
+  the run tally, ``swarm.tally``, the same for the fast simulator and the runtime);
 * ``summary.json``: final figures, written atomically at the end (also after Ctrl-C,
   with ``"interrupted": true``);
 * ``recording.rrd``: the rerun recording (see ``swarm.recording``);
@@ -24,31 +25,6 @@ from swarm.errors import InputError, require
 BEAM_COLUMNS = ("beam", "time_s", "ugv_distance_m", "uav_distance_m", "value", "n_voxels",
                 "beam_length_m", "plume_error", "pattern", "ugv_x", "ugv_y", "ugv_z",
                 "uav_x", "uav_y", "uav_z", "ugv_id", "uav_id")
-
-
-ERROR_THRESHOLDS = (0.5, 0.37, 0.3)
-"""Plume errors whose first crossing time summary.json reports (time_to_error_s)."""
-
-
-def note_crossings(time_to_error: dict, t_s: float, err: float) -> None:
-    """Record ``t_s`` for every threshold that ``err`` reaches for the first time."""
-    for thr in ERROR_THRESHOLDS:
-        if time_to_error[thr] is None and err <= thr:
-            time_to_error[thr] = t_s
-
-
-def beam_row(rec, t_s, value, err, pattern, ugv, uav) -> dict:
-    """One beams.csv row (``ugv``/``uav`` have ``id``, ``pos_m``, ``distance_m``)."""
-    return {
-        "beam": rec.beam, "time_s": round(t_s, 3),
-        "ugv_distance_m": round(ugv.distance_m, 3), "uav_distance_m": round(uav.distance_m, 3),
-        "value": round(value, 6), "n_voxels": rec.n_voxels,
-        "beam_length_m": round(rec.length_m, 4), "plume_error": round(err, 6),
-        "pattern": pattern,
-        "ugv_x": float(ugv.pos_m[0]), "ugv_y": float(ugv.pos_m[1]), "ugv_z": float(ugv.pos_m[2]),
-        "uav_x": float(uav.pos_m[0]), "uav_y": float(uav.pos_m[1]), "uav_z": float(uav.pos_m[2]),
-        "ugv_id": ugv.id, "uav_id": uav.id,
-    }
 
 
 def default_run_dir(name: str, root: Path = Path("runs")) -> Path:

@@ -21,7 +21,7 @@ MESSAGES = {
                                      st.none() | seq, st.floats(0, 1e5), st.none() | st.floats(0, 2000)),
     protocol.Goal: st.builds(protocol.Goal, seq, vec, st.none() | vec, t, st.booleans()),
     protocol.Status: st.builds(protocol.Status, ids, seq, st.sampled_from(protocol.STATUS_EVENTS), vec, t,
-                               st.text(max_size=50)),
+                               st.text(max_size=50), st.floats(0, 1e5)),
     protocol.Task: st.builds(protocol.Task, seq, seq, ids, ids, vec, vec, st.text(max_size=40), t),
     protocol.Measurement: st.builds(protocol.Measurement, ids, seq, seq, ids, ids, vec, vec,
                                     st.floats(-1e6, 1e6), st.booleans(), t),
