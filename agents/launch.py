@@ -27,13 +27,14 @@ from sim.kinematics import Battery, Motion
 from sim.tdlas import SimTDLAS
 from swarm import protocol
 from swarm.protocol import sensor_id
-from swarm.build import Setup, build, make_mission, sensor_rngs
+from swarm.build import Setup, build, load_truth, make_mission, sensor_rngs
 from swarm.bus import LEASE_MS, Bus, open_session, zenoh_config
 from swarm.config import SimConfig, dump, validate
 from swarm.errors import InputError
 from swarm.runlog import RunFolder
 
 ROLES = ("allocator", "ugv", "uav", "sensor")
+SIMULATED_SENSORS = "swarm run (its sensors are simulated)"
 
 
 def autopilot_instance(setup: Setup, role: str, aid: str) -> int:
@@ -94,9 +95,11 @@ def agent_list(setup: Setup) -> list[tuple[str, str]]:
 
 def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys, log_dir: Path | None,
                run: RunFolder | None = None, on_progress=None, speedup: float | None = None,
-               mavlink: str | None = None):
+               mavlink: str | None = None, truth=None):
     """One agent of the mission. ``mavlink``: a vehicle's autopilot link (default UDP
-    14540 + its instance on 127.0.0.1)."""
+    14540 + its instance on 127.0.0.1). ``truth``: the true plume, which only a sensor
+    (it then simulates its TDLAS) and the allocator (it scores the estimate) are given;
+    without it a sensor has no instrument and the allocator reports no plume error."""
     cfg = setup.cfg
     clock = MissionClock()
     if role in ("ugv", "uav"):
@@ -127,14 +130,15 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
             raise InputError(f"--id {aid}: no sensor of that id; expected one of {', '.join(ugvs)}")
         index = list(ugvs).index(aid)
         rng = sensor_rngs(cfg.seed, len(ugvs))[index]
-        tdlas = SimTDLAS(setup.world, setup.truth, cfg.reconstruction.traversal, cfg.sensor.model,
-                         cfg.sensor.max_range_m, cfg.sensor.noise_std, rng)
+        tdlas = None if truth is None else SimTDLAS(
+            setup.world, truth, cfg.reconstruction.traversal, cfg.sensor.model, cfg.sensor.max_range_m,
+            cfg.sensor.noise_std, rng)
         return SensorAgent(aid, ugvs[aid], bus, keys, tdlas, cfg.time.dwell_s, clock, log_dir)
     if role == "allocator":
         mission = make_mission(setup)
         return AllocatorAgent(bus, keys, setup, mission, run, [a for a in agent_list(setup) if a[0] != "allocator"],
                               clock, speedup or cfg.runtime.speedup, log_dir, on_progress,
-                              {sensor_id(u): u for u in setup.ugvs}, truth=setup.truth)
+                              {sensor_id(u): u for u in setup.ugvs}, truth=truth)
     raise InputError(f"agent role {role!r}, expected one of {', '.join(ROLES)}")
 
 
@@ -179,8 +183,9 @@ async def run_local(setup: Setup, out_dir: Path, speedup: float | None = None, o
                     conf=None, view_url: str | None = None) -> dict:
     """Every agent in this process on one embedded session; returns the summary."""
     cfg = setup.cfg
+    truth = load_truth(setup, need=SIMULATED_SENSORS)
     run = RunFolder(out_dir, dump(cfg))
-    run.record(setup.world, setup.truth, cfg.name, live_url=view_url)
+    run.record(setup.world, truth, cfg.name, live_url=view_url)
     stop = asyncio.Event()
     _install_sigint(stop)
     session = open_session(conf or zenoh_config("peer"))
@@ -191,7 +196,8 @@ async def run_local(setup: Setup, out_dir: Path, speedup: float | None = None, o
     try:
         if cfg.runtime.driver == "mavlink" and cfg.runtime.emulate:
             emulators = await start_emulators(setup, speedup or cfg.runtime.speedup)
-        agents = [make_agent(role, aid, setup, bus, keys, out_dir / "agents", run, on_progress, speedup)
+        agents = [make_agent(role, aid, setup, bus, keys, out_dir / "agents", run, on_progress, speedup,
+                             truth=truth if role in ("allocator", "sensor") else None)
                   for role, aid in agent_list(setup)]
         allocator = agents[0]
         run.log.info("swarm run: %d agents in one process, speedup %.1f", len(agents), allocator.speedup)
@@ -231,8 +237,11 @@ def _agent_process(role: str, aid: str, cfg_data: dict, endpoint: str, out_dir: 
 async def run_agent(role: str, aid: str, cfg: SimConfig, conf, out_dir: Path | None,
                     speedup: float | None = None, own_folder: bool = True, mavlink: str | None = None,
                     echo: bool = False, resume: bool = False) -> int:
-    """One agent until the mission stops. The allocator writes the run folder."""
+    """One agent until the mission stops. The allocator writes the run folder. Only the
+    allocator and a sensor load the true plume, if the config names one (a field mission
+    does not)."""
     setup = build(cfg)
+    truth = load_truth(setup) if role in ("allocator", "sensor") else None
     stop = asyncio.Event()
     _install_sigint(stop)
     session = open_session(conf)
@@ -244,8 +253,8 @@ async def run_agent(role: str, aid: str, cfg: SimConfig, conf, out_dir: Path | N
         if role == "allocator":
             run = RunFolder(out_dir, dump(cfg)) if own_folder and not resume else \
                 RunFolder.open_existing(out_dir, resume=resume)
-            run.record(setup.world, setup.truth, cfg.name)
-        agent = make_agent(role, aid, setup, bus, keys, log_dir, run, speedup=speedup, mavlink=mavlink)
+            run.record(setup.world, truth, cfg.name)
+        agent = make_agent(role, aid, setup, bus, keys, log_dir, run, speedup=speedup, mavlink=mavlink, truth=truth)
         if echo:  # an agent on its own computer: its log also goes to stderr (the journal)
             handler = logging.StreamHandler()
             handler.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
@@ -284,6 +293,7 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_
     import json
 
     cfg = setup.cfg
+    load_truth(setup, need=SIMULATED_SENSORS)  # each agent process loads it; checked here first
     RunFolder.prepare(out_dir, dump(cfg))
     certs, settings = None, {}
     if secure:

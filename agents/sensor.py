@@ -23,8 +23,11 @@ class SensorAgent(Agent):
 
     Parameters
     ----------
-    tdlas : object with ``measure(ugv_m, uav_m) -> float | None``
-        The instrument (here ``sim.tdlas.SimTDLAS``).
+    tdlas : object with ``measure(ugv_m, uav_m) -> float | None``, or None
+        The instrument (here ``sim.tdlas.SimTDLAS``). None: no instrument is attached (a
+        field mission, which names no plume to simulate, before a device driver exists):
+        the agent runs, but takes no reading, and the allocator gives each task up after
+        ``runtime.task_timeout_s``.
     dwell_s : float
         Mission seconds from both arrivals to the reading.
     """
@@ -40,6 +43,7 @@ class SensorAgent(Agent):
         self._measuring: set[int] = set()
         self._jobs: set[asyncio.Task] = set()
         self.journal: Journal | None = None
+        self._warned = False
 
     def _begin(self, start: protocol.Control) -> None:
         """Join the mission that ``start`` began: its clock, and its measurement log."""
@@ -82,6 +86,9 @@ class SensorAgent(Agent):
             (self.subscribe(self.keys.control()), self._on_control),
         ]
         await self.claim()
+        if self.tdlas is None:
+            self.log.warning("no TDLAS instrument attached (the config names no plume to simulate): "
+                             "no reading will be taken")
         running = await self.mission_in_progress()
         if running is not None:
             self._begin(running)
@@ -134,6 +141,11 @@ class SensorAgent(Agent):
         if t is None or task_id in self._measuring:
             return
         if (t.ugv_id, task_id) in self._arrived and (t.uav_id, task_id) in self._arrived:
+            if self.tdlas is None:
+                if not self._warned:
+                    self._warned = True
+                    self.log.warning("task %d: both vehicles arrived, but no instrument: no reading", task_id)
+                return
             self._measuring.add(task_id)
             job = asyncio.create_task(self._measure(t))
             self._jobs.add(job)

@@ -18,7 +18,7 @@ import numpy as np
 
 from sim.kinematics import Battery, Motion, Trajectory, Unreachable
 from sim.tdlas import SimTDLAS
-from swarm.build import Setup, make_mission, seeded_rngs
+from swarm.build import Setup, load_truth, make_mission, seeded_rngs
 from swarm.mission import Dispatch, Reading
 from swarm.tally import RunTally
 
@@ -77,15 +77,19 @@ class FastSim:
     log : logging.Logger or None
     run : swarm.runlog.RunFolder or None
         Where the rows and, at the end, the estimate go.
+    truth : (n_state,) or None
+        The true plume the simulated sensor measures and the plume error is scored against
+        (default: the config's, :func:`swarm.build.load_truth`).
     """
 
-    def __init__(self, setup: Setup, on_beam=None, on_progress=None, log=None, run=None):
+    def __init__(self, setup: Setup, on_beam=None, on_progress=None, log=None, run=None, truth=None):
         cfg = setup.cfg
         self.setup, self.cfg = setup, cfg
+        self.truth = load_truth(setup, need="the fast simulator") if truth is None else truth
         self.on_progress, self.log = on_progress, log
         plan_rng, sensor_rng = seeded_rngs(cfg.seed, 2)
         self.mission = make_mission(setup, plan_rng)
-        self.sensor = SimTDLAS(setup.world, setup.truth, cfg.reconstruction.traversal,
+        self.sensor = SimTDLAS(setup.world, self.truth, cfg.reconstruction.traversal,
                                cfg.sensor.model, cfg.sensor.max_range_m, cfg.sensor.noise_std,
                                sensor_rng)
         model = cfg.time.model
@@ -102,7 +106,7 @@ class FastSim:
         self._arrivals: dict[int, dict[str, float]] = {}
         self._heap: list[_Event] = []
         self._seq = itertools.count()
-        self.tally = RunTally(setup, self.mission, setup.truth, run, on_beam)
+        self.tally = RunTally(setup, self.mission, self.truth, run, on_beam)
         self.wall_s = 0.0
         self.interrupted = False
         self._stop = False

@@ -1,6 +1,9 @@
-"""Composition of the core from a config: world, truth, graphs, planners, mission.
+"""Composition of the core from a config: world, graphs, planners, mission; and the truth.
 
 Everything that can be wrong with the input is checked here, before any run folder exists.
+The true plume is not part of a :class:`Setup`: only the simulated sensor, the fast
+simulator and the scoring may see it, and they load it with :func:`load_truth` (a field
+mission names no plume).
 """
 
 from __future__ import annotations
@@ -10,7 +13,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from swarm.config import SimConfig
+from swarm.config import PLUMES, SimConfig
 from swarm.errors import InputError
 from swarm.estimate import Reconstruction
 from swarm.mission import BatteryBudget, Mission
@@ -27,8 +30,6 @@ class Setup:
 
     cfg: SimConfig
     world: World
-    truth: np.ndarray
-    """(n_state,) ground-truth concentration."""
     ugv_graph: GridGraph
     uav_graph: GridGraph
     ugvs: dict
@@ -98,8 +99,8 @@ def section_masks(shape_yx: tuple[int, int], n: int) -> list[np.ndarray]:
     return masks
 
 
-def load_world(cfg: SimConfig) -> tuple[World, np.ndarray]:
-    """The voxel world and the true plume on its state vector."""
+def load_world(cfg: SimConfig) -> World:
+    """The voxel world of the config's map."""
     sx, sy, sz = cfg.world.size_m
     px = (int(round(sy / MAP_PIXEL_M)), int(round(sx / MAP_PIXEL_M)))
     heights = load_map_png(cfg.scenario.map_path(), px)
@@ -107,16 +108,29 @@ def load_world(cfg: SimConfig) -> tuple[World, np.ndarray]:
     if cfg.world.uav_min_layer >= world.shape[0]:
         raise InputError(f"world.uav_min_layer: {cfg.world.uav_min_layer}, expected below the "
                          f"{world.shape[0]} layers of the area")
-    plume = load_plume_npy(cfg.scenario.plume_path(), world.shape)
-    truth = world.truth_state(plume)
+    return world
+
+
+def load_truth(setup: Setup, need: str | None = None) -> np.ndarray | None:
+    """The true plume on the state vector, (n_state,); None when the config names none
+    (``scenario.plume: null``, a field mission). ``need``: what cannot do without it (the
+    error then names it)."""
+    cfg = setup.cfg
+    if cfg.scenario.plume is None:
+        if need is not None:
+            raise InputError(f"scenario.plume: null, but {need} measures a simulated plume: expected "
+                             f"a plume name ({', '.join(PLUMES)}) or a .npy path")
+        return None
+    world = setup.world
+    truth = world.truth_state(load_plume_npy(cfg.scenario.plume_path(), world.shape))
     if not np.any(truth > 0):
         raise InputError(f"plume {cfg.scenario.plume_path()}: no gas in any free voxel")
-    return world, truth
+    return truth
 
 
 def build(cfg: SimConfig) -> Setup:
-    """Load the scenario and build every core object the config names."""
-    world, truth = load_world(cfg)
+    """Load the map and build every core object the config names (not the truth)."""
+    world = load_world(cfg)
     layer = cfg.world.uav_min_layer
     cells = start_cells(world, cfg)
     # restrict free space to what the vehicles can reach from their starts
@@ -142,7 +156,7 @@ def build(cfg: SimConfig) -> Setup:
             planners[f"ugv{i}"] = make_planner(cfg, sub, travel, where=f" in section {i}")
     else:
         planners[None] = make_planner(cfg, world, travel)
-    return Setup(cfg, world, truth, ugv_graph, uav_graph, ugvs, uavs, pairs, planners, travel,
+    return Setup(cfg, world, ugv_graph, uav_graph, ugvs, uavs, pairs, planners, travel,
                  sections, battery_budget(cfg, uavs))
 
 

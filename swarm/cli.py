@@ -20,17 +20,21 @@ from swarm.errors import InputError
 EXIT_INPUT = 2
 
 
-def fast_sim(setup, run=None, on_progress=None, interruptible: bool = False) -> dict:
+def fast_sim(setup, run=None, on_progress=None, interruptible: bool = False, truth=None) -> dict:
     """One mission of ``setup`` on the fast simulator; returns its summary.
 
     With ``run`` (a :class:`swarm.runlog.RunFolder`) the beams, the recording, the estimate
     and the summary go into the run folder. ``interruptible``: the first Ctrl-C ends the
-    mission after the current event (``"interrupted": true``)."""
+    mission after the current event (``"interrupted": true``). ``truth``: the plume, if
+    already loaded."""
     from sim.fastsim import FastSim
+    from swarm.build import load_truth
 
+    if truth is None:
+        truth = load_truth(setup, need="swarm sim")
     if run is not None:
-        run.record(setup.world, setup.truth, setup.cfg.name)
-    sim = FastSim(setup, on_progress=on_progress, log=None if run is None else run.log, run=run)
+        run.record(setup.world, truth, setup.cfg.name)
+    sim = FastSim(setup, on_progress=on_progress, log=None if run is None else run.log, run=run, truth=truth)
     with _stop_on_sigint(sim.request_stop) if interruptible else contextlib.nullcontext():
         summary = sim.run()
     if run is not None:
@@ -39,19 +43,20 @@ def fast_sim(setup, run=None, on_progress=None, interruptible: bool = False) -> 
 
 
 def _cmd_sim(args) -> int:
-    from swarm.build import build
+    from swarm.build import build, load_truth
     from swarm.config import dump, load_sim_config
     from swarm.runlog import RunFolder, default_run_dir
 
     cfg = load_sim_config(Path(args.config), args.set or [])
     setup = build(cfg)
+    truth = load_truth(setup, need="swarm sim")  # checked before the run folder exists
     out = Path(args.out) if args.out else default_run_dir(cfg.name)
     run = RunFolder(out, dump(cfg))
     run.log.info("swarm sim %s -> %s", args.config, out)
     run.log.info("world %s voxels, %d state voxels; strategy %s; %d beams", setup.world.shape,
                  setup.world.n_state, cfg.strategy.kind, cfg.beams)
     with _progress(cfg.beams, quiet=args.quiet, log=run.log) as on_progress:
-        summary = fast_sim(setup, run, on_progress, interruptible=True)
+        summary = fast_sim(setup, run, on_progress, interruptible=True, truth=truth)
     _print_summary(out, summary)
     if summary["interrupted"]:
         print("interrupted: the run folder holds the beams measured so far", file=sys.stderr)
@@ -65,7 +70,9 @@ def _print_summary(out: Path, s: dict) -> None:
         return "not reached" if x is None else f"{x:.0f} s ({x / 3600:.2f} h)"
 
     print(f"run folder: {out}")
-    print(f"plume error: {s.get('plume_error', float('nan')):.4f} after {s.get('beams', 0)} beams; "
+    err = s.get("plume_error", float("nan"))
+    err = "not known (no plume: the truth is not known in the field)" if err is None else f"{err:.4f}"
+    print(f"plume error: {err} after {s.get('beams', 0)} beams; "
           f"mission time {s.get('mission_time_s', 0):.0f} s; wall {s.get('wall_time_s', 0):.1f} s")
     tte = s.get("time_to_error_s") or {}
     if tte:

@@ -33,8 +33,9 @@ class _Strict(BaseModel):
 class ScenarioConfig(_Strict):
     map: str = "M0-0"
     """A thesis map name (M0-0 ... M2-2) or a path to a .png map."""
-    plume: str = "centred"
-    """A thesis plume name or a path to a .npy plume."""
+    plume: str | None = "centred"
+    """A thesis plume name or a path to a .npy plume; null for none (a field mission: only
+    the simulated sensor, the fast simulator and the scoring need one)."""
     dir: str | None = None
     """Folder holding maps/ and plumes/; default: the repository's configs/scenarios."""
 
@@ -47,8 +48,8 @@ class ScenarioConfig(_Strict):
 
     @field_validator("plume")
     @classmethod
-    def _plume(cls, v: str) -> str:
-        if v not in PLUMES and not v.endswith(".npy"):
+    def _plume(cls, v: str | None) -> str | None:
+        if v is not None and v not in PLUMES and not v.endswith(".npy"):
             raise ValueError(f"expected one of {', '.join(PLUMES)} or a path to a .npy plume")
         return v
 
@@ -56,7 +57,9 @@ class ScenarioConfig(_Strict):
         base = Path(self.dir) if self.dir else SCENARIO_DIR
         return Path(self.map) if self.map.endswith(".png") else base / "maps" / f"{self.map}.png"
 
-    def plume_path(self) -> Path:
+    def plume_path(self) -> Path | None:
+        if self.plume is None:
+            return None
         base = Path(self.dir) if self.dir else SCENARIO_DIR
         return Path(self.plume) if self.plume.endswith(".npy") else base / "plumes" / f"{self.plume}.npy"
 

@@ -152,7 +152,8 @@ class Recorder:
         a = (float(row["uav_x"]), float(row["uav_y"]), float(row["uav_z"]))
         self._lines.append(np.array([g, a]))
         self._values.append(float(row["value"]))
-        self._buf.append((int(row["beam"]), float(row["time_s"]), float(row["plume_error"]),
+        err = float(row["plume_error"]) if row["plume_error"] != "" else np.nan  # "": the truth is not known
+        self._buf.append((int(row["beam"]), float(row["time_s"]), err,
                           row["ugv_id"], g, row["uav_id"], a))
         if int(row["beam"]) % self.every == 0:
             self._flush(estimate)

@@ -40,7 +40,8 @@ def load_run(run_dir: Path) -> dict:
         rows = list(csv.DictReader(f))
     cols = {}
     for key in ("beam", "time_s", "ugv_distance_m", "uav_distance_m", "plume_error"):
-        cols[key] = np.array([float(r[key]) for r in rows]) if rows else np.zeros(0)
+        # an empty plume error: the truth was not known (a field mission)
+        cols[key] = np.array([float(r[key]) if r[key] != "" else np.nan for r in rows]) if rows else np.zeros(0)
     per_vehicle = {}
     for r in rows:
         per_vehicle.setdefault(("ugv", r["ugv_id"]), []).append((float(r["time_s"]), float(r["ugv_distance_m"])))

@@ -109,7 +109,7 @@ class RunTally:
             self.run.save_estimate(m.world, m.estimate, self.truth)
         return {
             "name": cfg.name,
-            "scenario": f"{cfg.scenario.map}/{cfg.scenario.plume}",
+            "scenario": cfg.scenario.map if cfg.scenario.plume is None else f"{cfg.scenario.map}/{cfg.scenario.plume}",
             "strategy": cfg.strategy.kind if cfg.strategy.kind != "pattern" else ",".join(cfg.strategy.patterns),
             "mode": cfg.swarm.mode,
             "ugvs": len(self.ugv_ids),

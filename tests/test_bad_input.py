@@ -81,6 +81,19 @@ def test_plume_of_the_wrong_shape(capsys, tmp_path):
     assert str(path) in err and "(10, 20, 21)" in err and "expected (10, 20, 20)" in err
 
 
+def test_the_fast_simulator_needs_a_plume(capsys, tmp_path):
+    err = run_bad(capsys, tmp_path, "configs/deploy/field_pair.yaml")
+    assert "scenario.plume: null" in err and "swarm sim" in err
+
+
+def test_swarm_run_needs_a_plume_for_its_simulated_sensors(capsys, tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", "configs/missions/pair.yaml", "--set", "scenario.plume=null", "-q", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("swarm: error: scenario.plume: null") and "swarm run" in err
+    assert not out.exists()
+
+
 def test_plume_not_3d(capsys, tmp_path):
     path = tmp_path / "p.npy"
     np.save(path, np.ones((20, 20)))

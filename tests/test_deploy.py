@@ -45,3 +45,80 @@ def test_the_field_mission_builds_for_real_autopilots():
     rt = setup.cfg.runtime
     assert rt.driver == "mavlink" and not rt.emulate and rt.speedup == 1
     assert list(setup.ugvs) == ["ugv0"] and list(setup.uavs) == ["uav0"]
+
+
+async def test_the_four_field_agents_start_with_no_plume_file_anywhere(tmp_path, monkeypatch):
+    """field_pair.yaml names no plume: its allocator, rover, drone and sensor agents start as
+    on the vehicles (Zenoh clients of a router, MAVLink to an autopilot each; emulated here),
+    the mission starts, both vehicles reach their first beam, and no plume is read."""
+    import asyncio
+    import os
+    import shutil
+
+    import swarm.build
+    from agents.launch import agent_list, autopilot_instance, emulator_specs, free_port, run_agent
+    from sim.autopilot import Px4Emulator
+    from swarm import protocol
+    from swarm.build import load_truth
+    from swarm.bus import Bus, open_session, zenoh_config
+    from swarm.config import SCENARIO_DIR
+
+    site = tmp_path / "site"  # the map only: no plumes/ here, and none is to be read anywhere
+    (site / "maps").mkdir(parents=True)
+    shutil.copy(SCENARIO_DIR / "maps" / "M0-0.png", site / "maps")
+
+    def no_plume(*args):
+        raise AssertionError(f"a field agent read a plume: {args}")
+    monkeypatch.setattr(swarm.build, "load_plume_npy", no_plume)
+    cfg = load_sim_config(DEPLOY / "field_pair.yaml", [f"scenario.dir={site}", "runtime.speedup=10"])
+    setup = build(cfg)
+    assert cfg.scenario.plume is None and load_truth(setup) is None
+
+    base = 100 + os.getpid() % 100  # autopilot instances away from other tests' (14540 + 0, 1, ...)
+    specs = emulator_specs(setup, 10.0)
+    links = {}
+    for spec in specs:
+        role, aid = next((r, a) for r, a in agent_list(setup) if r in ("ugv", "uav")
+                         and autopilot_instance(setup, r, a) == spec["instance"])
+        spec["instance"] += base
+        links[aid] = f"udp:127.0.0.1:{14540 + spec['instance']}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_session(zenoh_config("router", listen=[endpoint]))
+    observer = open_session(zenoh_config("client", connect=[endpoint]))
+    bus = Bus(observer, asyncio.get_running_loop())
+    statuses = bus.subscribe("swarm/field_pair/*/*/status")
+    emulators = [await Px4Emulator(**spec).start() for spec in specs]
+    out = tmp_path / "runs"
+    agents = [asyncio.create_task(run_agent(role, aid, cfg, zenoh_config("client", connect=[endpoint]),
+                                            out / aid, mavlink=links.get(aid)))
+              for role, aid in agent_list(setup)]
+    clocks, arrived = [], {}
+    try:
+        deadline = asyncio.get_running_loop().time() + 60
+        while asyncio.get_running_loop().time() < deadline and not (len(clocks) == 4 and len(arrived) == 2):
+            for a in agents:
+                assert not a.done() or a.exception() is None, a.exception()
+            try:
+                batch = await asyncio.wait_for(statuses.batch(), 0.5)
+            except asyncio.TimeoutError:
+                batch = []
+            for _, payload, _ in batch:
+                s = protocol.decode(protocol.Status, payload)
+                if s.event == "arrived" and s.task_id is not None:
+                    arrived.setdefault(s.id, s.task_id)
+            # every agent that joined the mission answers on its clock key with its start
+            clocks = [protocol.decode(protocol.Control, p) for p in await bus.get("swarm/field_pair/clock/**")]
+    finally:
+        for a in agents:
+            a.cancel()
+        await asyncio.gather(*agents, return_exceptions=True)
+        for emu in emulators:
+            await emu.stop()
+        bus.close()
+        observer.close()
+        router.close()
+    assert len(clocks) == 4 and len({c.epoch_s for c in clocks}) == 1, clocks
+    assert set(arrived) == {"ugv0", "uav0"} and len(set(arrived.values())) == 1  # both at the first beam
+    run = out / "allocator"
+    assert "plume: null" in (run / "config.yaml").read_text()
+    assert not (run / "truth.npy").exists()

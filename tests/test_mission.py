@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from sim.fastsim import FastSim
-from swarm.build import build
+from swarm.build import build, load_truth
 from swarm.config import load_sim_config
 from swarm.estimate import plume_error
 from swarm.plan.cost import CostWeights
@@ -46,7 +46,7 @@ def test_two_pairs_share_one_reconstruction():
     assert {r["ugv_id"] for r in rows} == {"ugv0", "ugv1"}
     assert {r["uav_id"] for r in rows} == {"uav0", "uav1"}
     # one shared estimate: its error matches the rows' final figure
-    assert plume_error(sim.mission.estimate, sim.setup.truth) == pytest.approx(summary["plume_error"])
+    assert plume_error(sim.mission.estimate, sim.truth) == pytest.approx(summary["plume_error"])
     times = [r["time_s"] for r in rows]
     assert times == sorted(times)
 
@@ -122,7 +122,7 @@ def test_world_size_and_voxel_edge_are_configurable():
     setup = build(load_sim_config(None, ["world.voxel_m=0.5", "strategy.patterns=[cross_18_4_4]"]))
     assert setup.world.shape == (20, 40, 40)
     # the 1 m plume sampled at 0.5 m: 8 times the voxels, same sphere
-    assert (setup.truth > 0).sum() == pytest.approx(8 * 280, rel=0.01)
+    assert (load_truth(setup) > 0).sum() == pytest.approx(8 * 280, rel=0.01)
     summary, rows, _ = run("beams=20", "world.voxel_m=0.5", "strategy.patterns=[cross_18_4_4]")
     assert summary["beams"] == 20
 

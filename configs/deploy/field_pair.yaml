@@ -5,7 +5,8 @@
 name: field_pair
 seed: 1
 beams: 400
-scenario: {map: M0-0, plume: centred}        # replace map with your site's .png (200x200, gray/10 = m)
+scenario: {map: M0-0, plume: null}           # replace map with your site's .png (200x200, gray/10 = m);
+                                              # no plume: the field's is what is to be measured
 strategy: {kind: best_beam}
 cost: {c: 30}                                 # docs/results.md: the thesis' c = 3000 over-exploits
 swarm: {mode: pairs, ugvs: 1, uavs: 1, ugv_starts_m: [[1.5, 1.5]]}
