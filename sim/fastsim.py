@@ -18,15 +18,14 @@ import numpy as np
 
 from sim.kinematics import Battery, Motion, Trajectory, Unreachable
 from sim.tdlas import SimTDLAS
-from swarm.build import Setup, make_mission
-from swarm.estimate import plume_error
-from swarm.mission import Dispatch, Measurement
-from swarm.runlog import ERROR_THRESHOLDS, beam_row, note_crossings
+from swarm.build import Setup, load_truth, make_mission, seeded_rngs
+from swarm.mission import Dispatch, Reading
+from swarm.tally import RunTally
 
 
 
 @dataclass
-class _Vehicle:
+class _SimVehicle:
     id: str
     pos_m: np.ndarray
     heading_rad: float = 0.0
@@ -49,7 +48,7 @@ class _Vehicle:
 
 
 @dataclass
-class _Drone(_Vehicle):
+class _SimDrone(_SimVehicle):
     home_m: np.ndarray = None
     battery: Battery = None
     airborne: bool = False
@@ -66,11 +65,6 @@ class _Event:
     swapped: bool = field(compare=False, default=False)
 
 
-def seeded_rngs(seed: int, n: int) -> list[np.random.Generator]:
-    """Independent generators for the planner, the sensor, ... from one config seed."""
-    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]
-
-
 class FastSim:
     """Run one mission of ``setup`` in simulated time.
 
@@ -81,15 +75,21 @@ class FastSim:
         Called with each valid beam's row (the beams.csv columns).
     on_progress : callable(beams, target, plume_error, time_s) or None
     log : logging.Logger or None
+    run : swarm.runlog.RunFolder or None
+        Where the rows and, at the end, the estimate go.
+    truth : (n_state,) or None
+        The true plume the simulated sensor measures and the plume error is scored against
+        (default: the config's, :func:`swarm.build.load_truth`).
     """
 
-    def __init__(self, setup: Setup, on_beam=None, on_progress=None, log=None):
+    def __init__(self, setup: Setup, on_beam=None, on_progress=None, log=None, run=None, truth=None):
         cfg = setup.cfg
         self.setup, self.cfg = setup, cfg
-        self.on_beam, self.on_progress, self.log = on_beam, on_progress, log
+        self.truth = load_truth(setup, need="the fast simulator") if truth is None else truth
+        self.on_progress, self.log = on_progress, log
         plan_rng, sensor_rng = seeded_rngs(cfg.seed, 2)
         self.mission = make_mission(setup, plan_rng)
-        self.sensor = SimTDLAS(setup.world, setup.truth, cfg.reconstruction.traversal,
+        self.sensor = SimTDLAS(setup.world, self.truth, cfg.reconstruction.traversal,
                                cfg.sensor.model, cfg.sensor.max_range_m, cfg.sensor.noise_std,
                                sensor_rng)
         model = cfg.time.model
@@ -99,16 +99,14 @@ class FastSim:
                                  cfg.uav.accel_mps2, cfg.uav.yaw_rate_dps, ground=False)
         self.dwell_s = cfg.time.dwell_s
         self.arrival_m = cfg.time.arrival_m
-        self.ugvs = {i: _Vehicle(i, np.array(p)) for i, p in setup.ugvs.items()}
-        self.uavs = {i: _Drone(i, np.array(p), home_m=np.array(p),
+        self.ugvs = {i: _SimVehicle(i, np.array(p)) for i, p in setup.ugvs.items()}
+        self.uavs = {i: _SimDrone(i, np.array(p), home_m=np.array(p),
                                battery=Battery(cfg.uav.flight_time_s, cfg.uav.reserve_s, cfg.uav.swap_s))
                      for i, p in setup.uavs.items()}
         self._arrivals: dict[int, dict[str, float]] = {}
         self._heap: list[_Event] = []
         self._seq = itertools.count()
-        self.mission_time_s = 0.0
-        self.plume_error = plume_error(self.mission.estimate, setup.truth)
-        self.time_to_error: dict[float, float | None] = {t: None for t in ERROR_THRESHOLDS}
+        self.tally = RunTally(setup, self.mission, self.truth, run, on_beam)
         self.wall_s = 0.0
         self.interrupted = False
         self._stop = False
@@ -118,13 +116,13 @@ class FastSim:
         self._stop = True
 
     # -- vehicles ---------------------------------------------------------------------
-    def _move_ugv(self, v: _Vehicle, goal: np.ndarray, now: float) -> float:
+    def _move_ugv(self, v: _SimVehicle, goal: np.ndarray, now: float) -> float:
         pos, heading = v.pose_at(now)
         traj = self.ugv_motion.leg(pos, goal, heading)
         v.follow(traj, now)
         return now + traj.arrival_s(self.arrival_m)
 
-    def _move_uav(self, v: _Drone, goal: np.ndarray, face: np.ndarray, now: float) -> float:
+    def _move_uav(self, v: _SimDrone, goal: np.ndarray, face: np.ndarray, now: float) -> float:
         lift_m = float(v.home_m[2])
         lift = self.uav_motion.vertical_s(lift_m)
         if v.airborne:
@@ -151,7 +149,7 @@ class FastSim:
         v.mark_s = now
         return now + leg.arrival_s(self.arrival_m)
 
-    def _swap(self, v: _Drone, now: float) -> float:
+    def _swap(self, v: _SimDrone, now: float) -> float:
         """Home, land, swap; returns when the drone stands on its pad with a full battery."""
         if v.airborne:
             v.battery.drain(now - v.mark_s)
@@ -164,29 +162,32 @@ class FastSim:
             v.airborne = False
             now += home.duration_s + lift
         v.battery.swap()
+        self.tally.swapped()
         if self.log:
             self.log.info("%s: battery swap at t=%.1f s (%d so far)", v.id, now, v.battery.swaps)
         return now + v.battery.swap_s
 
     def _dispatch(self, d: Dispatch, now: float) -> None:
         task = d.task
+        v = self.ugvs[d.vehicle_id] if d.is_ugv else self.uavs[d.vehicle_id]
         if d.is_swap:
-            ready = self._swap(self.uavs[d.vehicle_id], now)
+            ready = self._swap(v, now)
+            self.tally.odometer(v.id, v.distance_m)
             heapq.heappush(self._heap, _Event(ready, next(self._seq), task.task_id, swapped=True))
             return
         try:
             if d.is_ugv:
-                v = self.ugvs[d.vehicle_id]
                 arrive = self._move_ugv(v, np.array(task.ugv_goal_m), now)
             else:
-                v = self.uavs[d.vehicle_id]
                 arrive = self._move_uav(v, np.array(task.uav_goal_m), np.array(task.ugv_goal_m), now)
         except Unreachable as exc:
+            self.tally.odometer(v.id, v.distance_m)
             if self.log:
                 self.log.warning("task %d: %s unreachable: %s", task.task_id, d.vehicle_id, exc)
             self._arrivals.pop(task.task_id, None)
             heapq.heappush(self._heap, _Event(now, next(self._seq), task.task_id, reached=False))
             return
+        self.tally.odometer(v.id, v.distance_m)  # as it will be on arrival: the leg is under way
         arr = self._arrivals.setdefault(task.task_id, {})
         arr[d.vehicle_id] = arrive
         if len(arr) == 2:
@@ -207,8 +208,7 @@ class FastSim:
             self.interrupted = True
         finally:
             self.wall_s = time.perf_counter() - t_wall
-        self.plume_error = plume_error(self.mission.estimate, self.setup.truth)
-        return self.summary()
+        return self.tally.summary(self.wall_s, self.interrupted)
 
     def _handle(self, ev: _Event) -> None:
         t = ev.time_s
@@ -228,44 +228,11 @@ class FastSim:
         if value is None:
             new = self.mission.on_failed(ev.task_id, t, "no line of sight" if ev.reached else "unreachable")
         else:
-            m = Measurement(ev.task_id, tuple(ugv.pos_m), tuple(uav.pos_m), value, t, uav.battery.remaining_s)
+            m = Reading(ev.task_id, tuple(ugv.pos_m), tuple(uav.pos_m), value, t, uav.battery.remaining_s)
             rec, new = self.mission.on_measurement(m)
             if rec.valid:
-                self._row(t, task, rec, value, ugv, uav)
+                self.tally.beam(rec, m, task.pattern, task.ugv_id, task.uav_id)
+                if self.on_progress:
+                    self.on_progress(rec.beam, self.cfg.beams, self.tally.plume_error, t)
         for d in new:
             self._dispatch(d, t)
-
-    def _row(self, t_s, task, rec, value, ugv, uav) -> None:
-        self.mission_time_s = t_s
-        err = plume_error(self.mission.estimate, self.setup.truth)
-        self.plume_error = err
-        note_crossings(self.time_to_error, t_s, err)
-        if self.on_beam:
-            self.on_beam(beam_row(rec, t_s, value, err, task.pattern, ugv, uav))
-        if self.on_progress:
-            self.on_progress(rec.beam, self.cfg.beams, err, t_s)
-
-    def summary(self) -> dict:
-        cfg = self.cfg
-        return {
-            "name": cfg.name,
-            "scenario": f"{cfg.scenario.map}/{cfg.scenario.plume}",
-            "strategy": cfg.strategy.kind if cfg.strategy.kind != "pattern" else ",".join(cfg.strategy.patterns),
-            "mode": cfg.swarm.mode,
-            "ugvs": len(self.ugvs),
-            "uavs": len(self.uavs),
-            "seed": cfg.seed,
-            "beams": self.mission.measured,
-            "beams_target": cfg.beams,
-            "failed_beams": self.mission.failures,
-            "plume_error": self.plume_error,
-            "mission_time_s": self.mission_time_s,
-            "ugv_distance_m": sum(v.distance_m for v in self.ugvs.values()),
-            "uav_distance_m": sum(v.distance_m for v in self.uavs.values()),
-            "battery_swaps": sum(v.battery.swaps for v in self.uavs.values()),
-            "time_to_error_s": {str(k): v for k, v in self.time_to_error.items()},
-            "lsqr_iterations": self.mission.recon.iterations,
-            "wall_time_s": self.wall_s,
-            "time_model": cfg.time.model,
-            "interrupted": self.interrupted,
-        }
