@@ -68,7 +68,7 @@ async def test_an_agent_whose_job_crashes_goes_down_with_the_traceback_in_its_lo
         put(keys.task("ugv0"), protocol.Task(1, 0, "ugv0", "uav0", (2.5, 2.5, 0.5), (2.5, 8.5, 5.5), "p", 0.0))
         await asyncio.sleep(0.2)
         for kind, vid, pos in (("ugv", "ugv0", (2.5, 2.5, 0.5)), ("uav", "uav0", (2.5, 8.5, 5.5))):
-            put(keys.status(kind, vid), protocol.Status(vid, 1, "arrived", pos, 1.0, ""))
+            put(keys.status(kind, vid), protocol.Status(vid, 1, "arrived", pos, 1.0, "", 0.0))
         with pytest.raises(TaskCrashed, match="reading of task 1 crashed: OSError: TDLAS not responding"):
             await asyncio.wait_for(run, 10)
     finally:
