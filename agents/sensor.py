@@ -23,8 +23,11 @@ class SensorAgent(Agent):
 
     Parameters
     ----------
-    tdlas : object with ``measure(ugv_m, uav_m) -> float | None``
-        The instrument (here ``sim.tdlas.SimTDLAS``).
+    tdlas : object with ``measure(ugv_m, uav_m) -> float | None``, or None
+        The instrument (here ``sim.tdlas.SimTDLAS``). None: no instrument is attached (a
+        field mission, which names no plume to simulate, before a device driver exists):
+        the agent runs, but takes no reading, and the allocator gives each task up after
+        ``runtime.task_timeout_s``.
     dwell_s : float
         Mission seconds from both arrivals to the reading.
     """
@@ -38,8 +41,8 @@ class SensorAgent(Agent):
         self._arrived: set[tuple[str, int]] = set()
         self._poses: dict[str, tuple[float, float, float]] = {}
         self._measuring: set[int] = set()
-        self._jobs: set[asyncio.Task] = set()
         self.journal: Journal | None = None
+        self._warned = False
 
     def _begin(self, start: protocol.Control) -> None:
         """Join the mission that ``start`` began: its clock, and its measurement log."""
@@ -82,6 +85,9 @@ class SensorAgent(Agent):
             (self.subscribe(self.keys.control()), self._on_control),
         ]
         await self.claim()
+        if self.tdlas is None:
+            self.log.warning("no TDLAS instrument attached (the config names no plume to simulate): "
+                             "no reading will be taken")
         running = await self.mission_in_progress()
         if running is not None:
             self._begin(running)
@@ -89,13 +95,12 @@ class SensorAgent(Agent):
         self._entities.append(self.bus.queryable(self.keys.log(self.id), self._answer_log, many=True))
         self.serve_clock()
         self._stop = stop
-        loops = [asyncio.create_task(self._pump(inbox, handler)) for inbox, handler in inboxes]
+        for inbox, handler in inboxes:
+            self.background.start(self._pump(inbox, handler), f"{handler.__name__} pump")
         try:
-            await stop.wait()
+            await self.background.until(stop)
         finally:
-            for t in loops + list(self._jobs):
-                t.cancel()
-            await asyncio.gather(*loops, *self._jobs, return_exceptions=True)
+            await self.background.cancel()  # the pumps, and the readings not yet taken
             self.close()
             if self.journal is not None:
                 self.journal.close()
@@ -134,10 +139,13 @@ class SensorAgent(Agent):
         if t is None or task_id in self._measuring:
             return
         if (t.ugv_id, task_id) in self._arrived and (t.uav_id, task_id) in self._arrived:
+            if self.tdlas is None:
+                if not self._warned:
+                    self._warned = True
+                    self.log.warning("task %d: both vehicles arrived, but no instrument: no reading", task_id)
+                return
             self._measuring.add(task_id)
-            job = asyncio.create_task(self._measure(t))
-            self._jobs.add(job)
-            job.add_done_callback(self._jobs.discard)
+            self.background.start(self._measure(t), f"reading of task {task_id}")
 
     async def _pose_now(self, kind: str, vid: str):
         """The vehicle's pose now (queried), else the one it reported on arrival.

@@ -1,6 +1,9 @@
-"""Composition of the core from a config: world, truth, graphs, planners, mission.
+"""Composition of the core from a config: world, graphs, planners, mission; and the truth.
 
 Everything that can be wrong with the input is checked here, before any run folder exists.
+The true plume is not part of a :class:`Setup`: only the simulated sensor, the fast
+simulator and the scoring may see it, and they load it with :func:`load_truth` (a field
+mission names no plume).
 """
 
 from __future__ import annotations
@@ -10,7 +13,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from swarm.config import SimConfig
+from swarm.config import PLUMES, SimConfig
 from swarm.errors import InputError
 from swarm.estimate import Reconstruction, SmoothReconstruction
 from swarm.mission import BatteryBudget, Mission
@@ -27,8 +30,6 @@ class Setup:
 
     cfg: SimConfig
     world: World
-    truth: np.ndarray
-    """(n_state,) ground-truth concentration."""
     ugv_graph: GridGraph
     uav_graph: GridGraph
     ugvs: dict
@@ -42,6 +43,8 @@ class Setup:
     travel: Travel
     sections: dict
     """Rover id -> (ny, nx) bool ground mask of its section (sections mode only)."""
+    battery: BatteryBudget | None
+    """The drones' flight-time budget as the mission core plans with it (None: unlimited)."""
 
 
 def start_cells(world: World, cfg: SimConfig) -> list[np.ndarray]:
@@ -96,8 +99,8 @@ def section_masks(shape_yx: tuple[int, int], n: int) -> list[np.ndarray]:
     return masks
 
 
-def load_world(cfg: SimConfig) -> tuple[World, np.ndarray]:
-    """The voxel world and the true plume on its state vector."""
+def load_world(cfg: SimConfig) -> World:
+    """The voxel world of the config's map."""
     sx, sy, sz = cfg.world.size_m
     px = (int(round(sy / MAP_PIXEL_M)), int(round(sx / MAP_PIXEL_M)))
     heights = load_map_png(cfg.scenario.map_path(), px)
@@ -105,16 +108,29 @@ def load_world(cfg: SimConfig) -> tuple[World, np.ndarray]:
     if cfg.world.uav_min_layer >= world.shape[0]:
         raise InputError(f"world.uav_min_layer: {cfg.world.uav_min_layer}, expected below the "
                          f"{world.shape[0]} layers of the area")
-    plume = load_plume_npy(cfg.scenario.plume_path(), world.shape)
-    truth = world.truth_state(plume)
+    return world
+
+
+def load_truth(setup: Setup, need: str | None = None) -> np.ndarray | None:
+    """The true plume on the state vector, (n_state,); None when the config names none
+    (``scenario.plume: null``, a field mission). ``need``: what cannot do without it (the
+    error then names it)."""
+    cfg = setup.cfg
+    if cfg.scenario.plume is None:
+        if need is not None:
+            raise InputError(f"scenario.plume: null, but {need} measures a simulated plume: expected "
+                             f"a plume name ({', '.join(PLUMES)}) or a .npy path")
+        return None
+    world = setup.world
+    truth = world.truth_state(load_plume_npy(cfg.scenario.plume_path(), world.shape))
     if not np.any(truth > 0):
         raise InputError(f"plume {cfg.scenario.plume_path()}: no gas in any free voxel")
-    return world, truth
+    return truth
 
 
 def build(cfg: SimConfig) -> Setup:
-    """Load the scenario and build every core object the config names."""
-    world, truth = load_world(cfg)
+    """Load the map and build every core object the config names (not the truth)."""
+    world = load_world(cfg)
     layer = cfg.world.uav_min_layer
     cells = start_cells(world, cfg)
     # restrict free space to what the vehicles can reach from their starts
@@ -140,8 +156,8 @@ def build(cfg: SimConfig) -> Setup:
             planners[f"ugv{i}"] = make_planner(cfg, sub, travel, where=f" in section {i}")
     else:
         planners[None] = make_planner(cfg, world, travel)
-    return Setup(cfg, world, truth, ugv_graph, uav_graph, ugvs, uavs, pairs, planners, travel,
-                 sections)
+    return Setup(cfg, world, ugv_graph, uav_graph, ugvs, uavs, pairs, planners, travel,
+                 sections, battery_budget(cfg, uavs))
 
 
 def make_planner(cfg: SimConfig, world: World, travel: Travel, where: str = ""):
@@ -186,21 +202,43 @@ def make_planner(cfg: SimConfig, world: World, travel: Travel, where: str = ""):
         raise InputError(f"{key}: {exc}{where}") from None
 
 
-def make_mission(setup: Setup, rng: np.random.Generator) -> Mission:
+def seeded_rngs(seed: int, n: int) -> list[np.random.Generator]:
+    """Independent generators from one config seed: [0] the planner's, [1] the sensor's (the
+    fast simulator's one sensor; the runtime's sensors spawn theirs from it,
+    :func:`sensor_rngs`). A run is a pure function of its config."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]
+
+
+def sensor_rngs(seed: int, n: int) -> list[np.random.Generator]:
+    """One generator for each of the runtime's ``n`` sensors, spawned from the sensor's
+    stream of :func:`seeded_rngs`."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2)[1].spawn(n)]
+
+
+def battery_budget(cfg: SimConfig, uavs: dict) -> BatteryBudget | None:
+    """The drones' flight-time budget for the mission core's estimates (None: unlimited)."""
+    u = cfg.uav
+    if u.flight_time_s is None:
+        return None
+    home_z_m = max(float(p[2]) for p in uavs.values())
+    # the kinematic legs there and home also accelerate and yaw (up to half a turn)
+    margin_s = 0.0 if cfg.time.model == "thesis" else 2 * (u.speed_mps / u.accel_mps2 + 180 / u.yaw_rate_dps)
+    return BatteryBudget(u.flight_time_s, u.reserve_s, u.swap_s, home_z_m / u.speed_mps, margin_s)
+
+
+def make_reconstruction(setup: Setup) -> Reconstruction | SmoothReconstruction:
+    """The shared estimate the mission core adds every valid beam to."""
     cfg = setup.cfg
     rc = cfg.reconstruction
     if rc.method == "smooth":
-        recon = SmoothReconstruction(setup.world, cfg.sensor.noise_std, rc.length_m, rc.weighted,
-                                     seed=cfg.seed)
-    else:
-        recon = Reconstruction(setup.world.n_state, rc.r, rc.atol, rc.btol, rc.iter_lim)
-    u = cfg.uav
-    battery = None
-    if u.flight_time_s is not None:
-        home_z_m = max(float(p[2]) for p in setup.uavs.values())
-        # the kinematic legs there and home also accelerate and yaw (up to half a turn)
-        margin_s = 0.0 if cfg.time.model == "thesis" else 2 * (u.speed_mps / u.accel_mps2 + 180 / u.yaw_rate_dps)
-        battery = BatteryBudget(u.flight_time_s, u.reserve_s, u.swap_s, home_z_m / u.speed_mps, margin_s)
-    return Mission(setup.world, setup.planners, recon, cfg.beams, setup.ugvs, setup.uavs,
-                   cfg.swarm.mode, setup.pairs, setup.travel, cfg.time.dwell_s, rng,
-                   cfg.reconstruction.traversal, cfg.sensor.max_range_m, cfg.cost.v > 0, battery)
+        return SmoothReconstruction(setup.world, cfg.sensor.noise_std, rc.length_m, rc.weighted,
+                                    seed=cfg.seed)
+    return Reconstruction(setup.world.n_state, rc.r, rc.atol, rc.btol, rc.iter_lim)
+
+
+def make_mission(setup: Setup, rng: np.random.Generator | None = None) -> Mission:
+    """The mission core of ``setup``: its reconstruction, planners and allocation.
+    ``rng``: the planner's generator (default: from the config seed)."""
+    if rng is None:
+        rng = seeded_rngs(setup.cfg.seed, 2)[0]
+    return Mission(setup, make_reconstruction(setup), rng)

@@ -10,7 +10,7 @@ frame is NED about its home. ``home_enu_m`` (the vehicle's launch point in the m
 ground level) converts at this edge only: north = y - y0, east = x - x0, down = -(z - z0).
 
 PX4 (DESIGN.md §6): the companion sends its own HEARTBEAT at 1 Hz; a position setpoint
-stream (SET_POSITION_TARGET_LOCAL_NED, frame LOCAL_NED, type mask 3576) runs at
+stream (SET_POSITION_TARGET_LOCAL_NED, frame LOCAL_NED, type mask 2552: position and yaw) runs at
 ``stream_hz`` (>= 10) from before the switch to OFFBOARD (DO_SET_MODE, param1 = 1,
 param2 = 6) until the driver closes; a mode change counts only once HEARTBEAT shows it, and
 a refused switch is retried with exponential backoff. Every command has a timeout and fails
@@ -20,6 +20,7 @@ with :class:`MavlinkError` naming the command and the result.
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import os
 import time
@@ -29,11 +30,10 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from agents.drivers.base import DriverError  # noqa: E402
+from swarm.autopilot_modes import ARDUPILOT_GUIDED, MAIN_OFFBOARD, POSITION_YAW_MASK, px4_custom_mode  # noqa: E402
+from swarm.background import Background  # noqa: E402
 from swarm.errors import InputError, require  # noqa: E402
-from sim.autopilot import MAIN_OFFBOARD, px4_custom_mode  # noqa: E402
 from swarm.world import PoseEnu  # noqa: E402
-
-ARDUPILOT_GUIDED = {"quad": 4, "rover": 15}
 
 
 class MavlinkError(DriverError):
@@ -182,8 +182,11 @@ class MavlinkDriver(asyncio.DatagramProtocol):
         return (ned[1] + x0, ned[0] + y0, -ned[2] + z0)
 
     # -- interface --------------------------------------------------------------------
-    async def connect(self) -> None:
+    async def connect(self, background: Background | None = None) -> None:
+        """Open the link and wait for the autopilot. The heartbeats and the setpoint stream
+        run in ``background`` (default the driver's own): a crash is logged, not silent."""
         loop = asyncio.get_running_loop()
+        background = background or Background(logging.getLogger(__name__))
         if self.kind == "serial":
             serial = require("serial", "onboard")
             try:
@@ -196,7 +199,7 @@ class MavlinkDriver(asyncio.DatagramProtocol):
                 await loop.create_datagram_endpoint(lambda: self, local_addr=(self.host, self.port))
             except OSError as exc:
                 raise MavlinkError(f"connect: cannot listen on {self.where} ({exc.strerror})") from None
-        self._tasks.append(asyncio.create_task(self._heartbeats()))
+        self._tasks.append(background.start(self._heartbeats(), f"MAVLink heartbeats on {self.where}"))
         try:
             await asyncio.wait_for(self._heard.wait(), self.timeout_s)
         except asyncio.TimeoutError:
@@ -207,7 +210,7 @@ class MavlinkDriver(asyncio.DatagramProtocol):
                 break
             await asyncio.sleep(0.05)
         self.setpoint = self.ned
-        self._tasks.append(asyncio.create_task(self._stream()))
+        self._tasks.append(background.start(self._stream(), f"MAVLink setpoint stream on {self.where}"))
 
     async def _heartbeats(self) -> None:
         while True:
@@ -223,7 +226,7 @@ class MavlinkDriver(asyncio.DatagramProtocol):
             if self.setpoint is not None:
                 x, y, z = self.setpoint
                 self.mav.send(self.mav.set_position_target_local_ned_encode(
-                    0, self.target_system, self.target_component, mavlink.MAV_FRAME_LOCAL_NED, 2552,
+                    0, self.target_system, self.target_component, mavlink.MAV_FRAME_LOCAL_NED, POSITION_YAW_MASK,
                     x, y, z, 0, 0, 0, 0, 0, 0, self.yaw, 0))
                 self.stream_sent += 1
             next_t += period
