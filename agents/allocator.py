@@ -173,7 +173,7 @@ class AllocatorAgent(Agent):
     async def _watchdog(self, done: asyncio.Event) -> None:
         """Give up tasks that take longer than runtime.task_timeout_s on the mission clock."""
         limit = self.setup.cfg.runtime.task_timeout_s
-        budget = self.setup.cfg.runtime.max_mission_s
+        budget = self.setup.cfg.max_mission_time_s
         while not done.is_set():
             await asyncio.sleep(0.2)
             now = self.clock.now_s()

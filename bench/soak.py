@@ -109,7 +109,7 @@ def soak(pairs: int = 8, minutes: float = 60.0, speedup: float = 20.0, every_min
     out = out or REPO / "runs" / f"{time.strftime('%Y%m%d-%H%M%S')}-soak"
     cfg = load_sim_config(REPO / "configs/sim/random.yaml", [
         "name=soak", f"seed={seed}", "beams=1000000", f"swarm.ugvs={pairs}", f"swarm.uavs={pairs}",
-        "scenario.map=M0-0", "scenario.plume=centred", f"runtime.max_mission_s={minutes * 60}",
+        "scenario.map=M0-0", "scenario.plume=centred", f"max_mission_time_s={minutes * 60}",
         "runtime.startup_timeout_s=120"])
     setup = build(cfg)
     holder = {}

@@ -109,6 +109,7 @@ class FastSim:
         self.tally = RunTally(setup, self.mission, self.truth, run, on_beam)
         self.wall_s = 0.0
         self.interrupted = False
+        self.time_limited = False
         self._stop = False
 
     def request_stop(self) -> None:
@@ -201,14 +202,18 @@ class FastSim:
         try:
             for d in self.mission.start():
                 self._dispatch(d, 0.0)
+            budget = self.cfg.max_mission_time_s
             while self._heap and not self.mission.done and not self._stop:
+                if budget is not None and self._heap[0].time_s > budget:
+                    self.time_limited = True
+                    break
                 self._handle(heapq.heappop(self._heap))
             self.interrupted = self._stop
         except KeyboardInterrupt:
             self.interrupted = True
         finally:
             self.wall_s = time.perf_counter() - t_wall
-        return self.tally.summary(self.wall_s, self.interrupted)
+        return self.tally.summary(self.wall_s, self.interrupted, time_limited=self.time_limited)
 
     def _handle(self, ev: _Event) -> None:
         t = ev.time_s

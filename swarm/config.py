@@ -197,9 +197,6 @@ class RuntimeConfig(_Strict):
     autopilot instance j, rover i instance uavs + i, listening on 14540 + instance)."""
     emulate: bool = True
     """With driver mavlink: `swarm run` starts one PX4 emulator (sim/autopilot) per vehicle."""
-    max_mission_s: PosFloat | None = None
-    """End the mission (not as interrupted) once the mission clock passes this, even with
-    beams left: an operation's time budget, and how soak tests run for a set time."""
     link_timeout_s: PosFloat = 3.0
     """With driver mavlink: wall seconds without an autopilot HEARTBEAT after which the
     vehicle is reported unavailable and its tasks are reassigned (MAVSDK's default is 3 s)."""
@@ -209,6 +206,10 @@ class SimConfig(_Strict):
     name: str = "sim"
     seed: int = 1
     beams: PosInt = 6000
+    max_mission_time_s: PosFloat | None = None
+    """End the mission once the mission clock passes this, s, even with beams left (not as
+    interrupted): crews plan by battery cycles. Whichever of it and ``beams`` comes first
+    ends the run."""
     scenario: ScenarioConfig = ScenarioConfig()
     world: WorldConfig = WorldConfig()
     reconstruction: ReconstructionConfig = ReconstructionConfig()

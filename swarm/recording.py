@@ -195,7 +195,11 @@ class Recorder:
             self._lines, self._values = [], []
         self._log_volume("plume/estimate", np.asarray(estimate))
 
-    def finish(self, estimate: np.ndarray) -> None:
+    def finish(self, estimate: np.ndarray, std: np.ndarray | None = None) -> None:
+        """The last beams and estimate, and the estimate's standard deviation (voxels whose
+        std exceeds 5 % of the plume's maximum, coloured on the same scale)."""
         self._flush(estimate)
+        if std is not None:
+            self._log_volume("plume/std", np.asarray(std))
         self.rec.flush()
         self.rec.disconnect()

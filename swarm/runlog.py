@@ -102,14 +102,15 @@ class RunFolder:
         self._rows += 1
         self._csv_file.flush()  # a crash or kill loses no written beam
 
-    def save_estimate(self, world, x_state, truth_state=None) -> None:
-        """``estimate.npy`` (and ``truth.npy``): [z, y, x] grids, NaN in occupied voxels."""
+    def save_estimate(self, world, x_state, truth_state=None, std_state=None) -> None:
+        """``estimate.npy`` (and ``truth.npy``, ``std.npy``: the estimate's posterior
+        standard deviation): [z, y, x] grids, NaN in occupied voxels."""
         import numpy as np
 
         if self.recorder is not None:
-            self.recorder.finish(x_state)
+            self.recorder.finish(x_state, std_state)
             self.recorder = None
-        for name, values in (("estimate", x_state), ("truth", truth_state)):
+        for name, values in (("estimate", x_state), ("truth", truth_state), ("std", std_state)):
             if values is None:
                 continue
             grid = np.full(world.occupied.size, np.nan)

@@ -21,7 +21,7 @@ import numpy as np
 
 from swarm.estimate import plume_error
 
-ERROR_THRESHOLDS = (0.5, 0.37, 0.3)
+ERROR_THRESHOLDS = (0.5, 0.37, 0.3, 0.2, 0.1)
 """Plume errors whose first crossing time summary.json reports (time_to_error_s)."""
 
 
@@ -105,8 +105,12 @@ class RunTally:
         run was interrupted. Also saves the final estimate into the run folder."""
         cfg, m = self.cfg, self.mission
         self.plume_error = self.error()
+        std = m.recon.std() if hasattr(m.recon, "std") and m.measured else None
         if self.run is not None:
-            self.run.save_estimate(m.world, m.estimate, self.truth)
+            self.run.save_estimate(m.world, m.estimate, self.truth, std)
+        coverage = None
+        if std is not None and self.truth is not None:
+            coverage = float(np.mean(np.abs(m.estimate - self.truth) <= 2.0 * std))
         return {
             "name": cfg.name,
             "scenario": cfg.scenario.map if cfg.scenario.plume is None else f"{cfg.scenario.map}/{cfg.scenario.plume}",
@@ -127,6 +131,7 @@ class RunTally:
             "lsqr_iterations": m.recon.iterations,
             "wall_time_s": wall_s,
             "time_model": cfg.time.model,
+            "coverage_2std": coverage,
             **extra,
             "interrupted": interrupted,
         }
