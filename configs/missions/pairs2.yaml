@@ -1,8 +1,9 @@
-# Two fixed rover-drone pairs sharing one reconstruction (the demo mission).
+# Two fixed rover-drone pairs sharing one reconstruction (the demo mission), with the
+# default method: the smooth reconstruction and the information planner; each pair's
+# plan is conditioned on the other's.
 name: pairs2
 seed: 1
-beams: 200
+beams: 300
 scenario: {map: M0-0, plume: centred}
-strategy: {kind: pattern, patterns: [hourglass_9_4_4]}
 swarm: {mode: pairs, ugvs: 2, uavs: 2}
 runtime: {speedup: 20}

@@ -21,8 +21,8 @@ the posterior and the plan follow the gas as it is found (sequentially optimised
 projections: Burger, Hauptmann, Helin, Hyvonen & Puska, Inverse Problems 37, 2021).
 
 ``Sigma`` is kept dense (n_state^2 floats: 128 MB at 4000 voxels). It is rebuilt from all
-measured and pending beams in beam space (Woodbury) whenever the beams have grown by a
-quarter since the last rebuild; in between, it is only conditioned on each planned beam.
+measured and pending beams in beam space (Woodbury) whenever the beams have grown by 40 %
+since the last rebuild; in between, it is only conditioned on each planned beam.
 Candidates are scored in two stages: an estimate of ``||Sigma a||^2`` from random probes
 (``E ||Z^T Sigma a||^2 / k``, Hutchinson 1989) with the exact ``a^T Sigma a`` screens every
 candidate, and the best ``shortlist`` are scored exactly.
@@ -39,6 +39,11 @@ from swarm.world import World
 
 
 _FOLD = 16
+_CACHE_NNZ = 30_000_000
+"""Candidate rows kept per rover cell, in stored entries (~360 MB): all cells of the
+thesis area at 1 m."""
+_REBUILD_GROWTH = 1.4
+"""Sigma is rebuilt under the current estimate's prior when the beams have grown by this."""
 
 
 def move_s(distance_m: np.ndarray, speed_mps: float, accel_mps2: float) -> np.ndarray:
@@ -99,6 +104,7 @@ class InfoPlanner:
         self._noise_var = 1.0
         self._built_beams = -1
         self._rows_cache: dict[int, tuple] = {}
+        self._rows_nnz = 0
         self.rebuilds = 0
         self._low = np.empty((0, n))
 
@@ -162,7 +168,7 @@ class InfoPlanner:
 
     def _sigma_a(self, cols: np.ndarray, vals: np.ndarray) -> np.ndarray:
         """``Sigma a`` (n,) for one sparse row, low-rank correction included."""
-        u = self.sigma_cov[:, cols] @ vals
+        u = vals @ self.sigma_cov[cols]          # rows: Sigma is symmetric, and rows are contiguous
         if len(self._low):
             u -= self._low.T @ (self._low[:, cols] @ vals)
         return u
@@ -183,8 +189,9 @@ class InfoPlanner:
             rows = beam_rows(self.world, g, self.air, self.traversal, self.max_range_m)
             keep = np.flatnonzero(rows.valid)
             hit = (keep, rows.rows[keep].tocsr())
-            if len(self._rows_cache) > 256:
-                self._rows_cache.pop(next(iter(self._rows_cache)))
+            self._rows_nnz += hit[1].nnz
+            while self._rows_nnz > _CACHE_NNZ and self._rows_cache:
+                self._rows_nnz -= self._rows_cache.pop(next(iter(self._rows_cache)))[1].nnz
             self._rows_cache[gi] = hit
         return hit
 
@@ -209,13 +216,13 @@ class InfoPlanner:
         """Candidate beams (rover cell, drone voxel, row): the rover cells of
         :meth:`_rover_options`, each with the drone voxels near the drone and a random
         sample of the others."""
-        near = np.flatnonzero(np.linalg.norm(self.air - uav_m[None], axis=1) <= self.drone_radius_m)
+        near = np.linalg.norm(self.air - uav_m[None], axis=1) <= self.drone_radius_m
         g_idx, a_idx, rows = [], [], []
         for gi in self._rover_options(ugv_m):
             keep, r = self._rows_from(int(gi))
             if not len(keep):
                 continue
-            take = np.flatnonzero(np.isin(keep, near))
+            take = np.flatnonzero(near[keep])
             take = np.union1d(take, self._rng.choice(len(keep), min(self.drone_sample, len(keep)),
                                                      replace=False))
             g_idx.append(np.full(len(take), gi))
@@ -265,7 +272,7 @@ class InfoPlanner:
     def plan(self, state: PlanState, rng: np.random.Generator, limit: int) -> list[PlannedBeam]:
         recon = state.recon
         beams = recon.n_beams + len(state.pending)
-        if self.sigma_cov is None or beams >= 1.25 * max(self._built_beams, 8) or \
+        if self.sigma_cov is None or beams >= _REBUILD_GROWTH * max(self._built_beams, 10) or \
                 (self._built_beams == 0 and beams > 0):
             self._rebuild(state)
         ugv_m, uav_m = np.asarray(state.ugv_m, float), np.asarray(state.uav_m, float)
