@@ -80,7 +80,15 @@ def test_conditioning_removes_the_information_a_beam_bought(setup):
     assert np.linalg.eigvalsh(sub).min() > -1e-9
 
 
-def test_info_maps_faster_per_mission_second_than_best_beam():
-    """One pair, M0-0 / centred, 20 minutes of mission time: info ends far below the
-    thesis' best beam (c = 30), which is still near 1."""
-    from swarm.cli import fast_sim  # noqa: F401  (composition root)
+def test_info_reaches_0_37_within_20_minutes_of_one_pair_where_best_beam_does_not():
+    """M0-0 / centred, one pair, 20 minutes of mission time (kinematic model): the default
+    method gets below 0.37; the thesis' best beam with c = 30 stays far above it."""
+    from sim.fastsim import FastSim
+
+    base = ["max_mission_time_s=1200", "beams=6000"]
+    info = FastSim(build(load_sim_config(None, base))).run()
+    thesis = FastSim(build(load_sim_config(None, base + [
+        "strategy.kind=best_beam", "reconstruction.method=tikhonov", "cost.c=30"]))).run()
+    assert info["time_limited"] and thesis["time_limited"]
+    assert info["time_to_error_s"]["0.37"] is not None and info["plume_error"] < 0.3
+    assert thesis["time_to_error_s"]["0.37"] is None and thesis["plume_error"] > 0.6
