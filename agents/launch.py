@@ -29,7 +29,7 @@ from swarm import protocol
 from swarm.protocol import sensor_id
 from swarm.build import Setup, build, load_truth, make_mission, sensor_rngs
 from swarm.bus import LEASE_MS, Bus, open_session, zenoh_config
-from swarm.config import SimConfig, dump, validate
+from swarm.config import MissionConfig, dump, validate
 from swarm.errors import InputError
 from swarm.runlog import RunFolder
 
@@ -232,7 +232,7 @@ def _agent_process(role: str, aid: str, cfg_data: dict, endpoint: str, out_dir: 
     own certificate from that folder)."""
     from swarm.security import tls_settings
 
-    cfg = validate(SimConfig, cfg_data, "config")
+    cfg = validate(MissionConfig, cfg_data, "config")
     settings = {"transport/link": tls_settings(Path(certs), aid, router=False)} if certs else None
     conf = zenoh_config("client", connect=[endpoint], cfg=[f"transport/link/tx/lease:{LEASE_MS}"],
                         settings=settings)
@@ -241,7 +241,7 @@ def _agent_process(role: str, aid: str, cfg_data: dict, endpoint: str, out_dir: 
     raise SystemExit(code)
 
 
-async def run_agent(role: str, aid: str, cfg: SimConfig, conf, out_dir: Path | None,
+async def run_agent(role: str, aid: str, cfg: MissionConfig, conf, out_dir: Path | None,
                     speedup: float | None = None, own_folder: bool = True, mavlink: str | None = None,
                     echo: bool = False, resume: bool = False) -> int:
     """One agent until the mission stops. The allocator writes the run folder. Only the

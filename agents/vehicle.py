@@ -14,7 +14,7 @@ import numpy as np
 from agents.base import Agent, MissionClock
 from agents.drivers.base import DriverError
 from swarm import protocol
-from swarm.config import SimConfig
+from swarm.config import MissionConfig
 from swarm.world import World
 
 
@@ -28,13 +28,13 @@ class VehicleAgent(Agent):
     driver : agents.drivers.base.Driver
     motion : sim.kinematics.Motion or None
         Travel-time estimates for the drone's battery rule.
-    cfg : SimConfig
+    cfg : MissionConfig
     world : World
         For the geofence: goals outside the area, in obstacles or below the drone's lowest
         layer are refused, whatever the allocator says.
     """
 
-    def __init__(self, kind: str, vid: str, bus, keys, driver, motion, cfg: SimConfig, world: World,
+    def __init__(self, kind: str, vid: str, bus, keys, driver, motion, cfg: MissionConfig, world: World,
                  clock: MissionClock, log_dir=None):
         super().__init__(kind, vid, bus, keys, log_dir)
         self.kind, self.driver, self.motion, self.cfg, self.world = kind, driver, motion, cfg, world

@@ -1,4 +1,4 @@
-"""Core benchmarks (issue 2 targets). Prints a Markdown table for docs/benchmarks.md.
+"""Core benchmarks, each against its target. Prints a Markdown table for docs/benchmarks.md.
 
     python bench/bench_core.py            # all, 3 repeats each
     python bench/bench_core.py --repeats 5 --only hourglass
@@ -70,10 +70,10 @@ def bench_run(name: str, repeats: int) -> dict:
 
 def bench_decision(repeats: int) -> dict:
     from swarm.build import build
-    from swarm.config import load_sim_config
+    from swarm.config import load_mission_config
     from swarm.plan.strategies import PlanState
 
-    setup = build(load_sim_config(REPO / "configs/sim/best_beam.yaml"))
+    setup = build(load_mission_config(REPO / "configs/sim/best_beam.yaml"))
     planner = setup.planners[None]
     n = setup.world.n_state
     rng = np.random.default_rng(0)

@@ -1,4 +1,4 @@
-"""Runtime benchmarks (issue 3). Prints Markdown tables for docs/benchmarks.md.
+"""Runtime benchmarks. Prints Markdown tables for docs/benchmarks.md.
 
     python bench/bench_runtime.py [--repeats 3] [--only latency|decision|cpu|overhead]
 
@@ -123,9 +123,9 @@ def latency_multi_process() -> list[float]:
 def decision(config: str, beams: int) -> list[float]:
     from sim.fastsim import FastSim
     from swarm.build import build
-    from swarm.config import load_sim_config
+    from swarm.config import load_mission_config
 
-    sim = FastSim(build(load_sim_config(REPO / config, [f"beams={beams}"])))
+    sim = FastSim(build(load_mission_config(REPO / config, [f"beams={beams}"])))
     times = []
     orig = sim.mission.on_measurement
 
@@ -170,10 +170,10 @@ def overhead(speedup: float, beams: int, busy: bool) -> dict:
     from agents.launch import run_local
     from sim.fastsim import FastSim
     from swarm.build import build
-    from swarm.config import load_sim_config
+    from swarm.config import load_mission_config
 
     def setup():
-        return build(load_sim_config(REPO / "configs/missions/pair.yaml", [f"beams={beams}"]))
+        return build(load_mission_config(REPO / "configs/missions/pair.yaml", [f"beams={beams}"]))
 
     fast = FastSim(setup()).run()["mission_time_s"]
     spinners = [multiprocessing.Process(target=_spin, daemon=True) for _ in range(os.cpu_count() if busy else 0)]

@@ -1,4 +1,4 @@
-"""Soak test (issue 6): a multi-process mission under a stream of agent faults.
+"""Soak test: a multi-process mission under a stream of agent faults.
 
     python bench/soak.py [--pairs 8] [--minutes 60] [--speedup 20] [--every-min 2] [--allocator-kills 2]
 
@@ -36,7 +36,7 @@ from agents.launch import run_processes  # noqa: E402
 from swarm.bus import LEASE_MS  # noqa: E402
 from swarm import protocol  # noqa: E402
 from swarm.build import build  # noqa: E402
-from swarm.config import load_sim_config  # noqa: E402
+from swarm.config import load_mission_config  # noqa: E402
 
 
 def _rows(out: Path) -> int:
@@ -107,7 +107,7 @@ def soak(pairs: int = 8, minutes: float = 60.0, speedup: float = 20.0, every_min
          allocator_kills: int = 2, seed: int = 1, out: Path | None = None) -> dict:
     """Run the soak; returns the report (also written to ``out/soak.json``)."""
     out = out or REPO / "runs" / f"{time.strftime('%Y%m%d-%H%M%S')}-soak"
-    cfg = load_sim_config(REPO / "configs/sim/random.yaml", [
+    cfg = load_mission_config(REPO / "configs/sim/random.yaml", [
         "name=soak", f"seed={seed}", "beams=1000000", f"swarm.ugvs={pairs}", f"swarm.uavs={pairs}",
         "scenario.map=M0-0", "scenario.plume=centred", f"runtime.max_mission_s={minutes * 60}",
         "runtime.startup_timeout_s=120"])

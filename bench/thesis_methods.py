@@ -15,7 +15,7 @@ from pathlib import Path
 
 from sim.fastsim import FastSim
 from swarm.build import build
-from swarm.config import load_sim_config
+from swarm.config import load_mission_config
 
 REPO = Path(__file__).resolve().parents[1]
 METHODS = ["random", "hourglass_9_4_4", "cross_9_4_4", "inverted_pyramid_9_8_8", "pyramid_9_8_8",
@@ -23,7 +23,7 @@ METHODS = ["random", "hourglass_9_4_4", "cross_9_4_4", "inverted_pyramid_9_8_8",
 
 
 def run(name: str, overrides: list[str]) -> dict:
-    cfg = load_sim_config(REPO / "configs" / "sim" / f"{name}.yaml", overrides)
+    cfg = load_mission_config(REPO / "configs" / "sim" / f"{name}.yaml", overrides)
     return FastSim(build(cfg)).run()
 
 

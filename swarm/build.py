@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from swarm.config import PLUMES, SimConfig
+from swarm.config import PLUMES, MissionConfig
 from swarm.errors import InputError
 from swarm.estimate import Reconstruction
 from swarm.mission import BatteryBudget, Mission
@@ -28,7 +28,7 @@ from swarm.world import MAP_PIXEL_M, World, build_world, load_map_png, load_plum
 class Setup:
     """A validated, ready-to-run mission description."""
 
-    cfg: SimConfig
+    cfg: MissionConfig
     world: World
     ugv_graph: GridGraph
     uav_graph: GridGraph
@@ -47,7 +47,7 @@ class Setup:
     """The drones' flight-time budget as the mission core plans with it (None: unlimited)."""
 
 
-def start_cells(world: World, cfg: SimConfig) -> list[np.ndarray]:
+def start_cells(world: World, cfg: MissionConfig) -> list[np.ndarray]:
     """Ground cells (ix, iy) to start from: one per rover, and one per drone pad."""
     sw, layer = cfg.swarm, cfg.world.uav_min_layer
     ok = world.ugv_free & world.uav_free[layer]
@@ -99,7 +99,7 @@ def section_masks(shape_yx: tuple[int, int], n: int) -> list[np.ndarray]:
     return masks
 
 
-def load_world(cfg: SimConfig) -> World:
+def load_world(cfg: MissionConfig) -> World:
     """The voxel world of the config's map."""
     sx, sy, sz = cfg.world.size_m
     px = (int(round(sy / MAP_PIXEL_M)), int(round(sx / MAP_PIXEL_M)))
@@ -128,7 +128,7 @@ def load_truth(setup: Setup, need: str | None = None) -> np.ndarray | None:
     return truth
 
 
-def build(cfg: SimConfig) -> Setup:
+def build(cfg: MissionConfig) -> Setup:
     """Load the map and build every core object the config names (not the truth)."""
     world = load_world(cfg)
     layer = cfg.world.uav_min_layer
@@ -160,7 +160,7 @@ def build(cfg: SimConfig) -> Setup:
                  sections, battery_budget(cfg, uavs))
 
 
-def make_planner(cfg: SimConfig, world: World, travel: Travel, where: str = ""):
+def make_planner(cfg: MissionConfig, world: World, travel: Travel, where: str = ""):
     s, rc = cfg.strategy, cfg.reconstruction
     weights = CostWeights(cfg.cost.c, cfg.cost.d, cfg.cost.m, cfg.cost.v)
     orderer = Orderer(travel, s.ordering)
@@ -202,7 +202,7 @@ def sensor_rngs(seed: int, n: int) -> list[np.random.Generator]:
     return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2)[1].spawn(n)]
 
 
-def battery_budget(cfg: SimConfig, uavs: dict) -> BatteryBudget | None:
+def battery_budget(cfg: MissionConfig, uavs: dict) -> BatteryBudget | None:
     """The drones' flight-time budget for the mission core's estimates (None: unlimited)."""
     u = cfg.uav
     if u.flight_time_s is None:

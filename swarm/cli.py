@@ -44,10 +44,10 @@ def fast_sim(setup, run=None, on_progress=None, interruptible: bool = False, tru
 
 def _cmd_sim(args) -> int:
     from swarm.build import build, load_truth
-    from swarm.config import dump, load_sim_config
+    from swarm.config import dump, load_mission_config
     from swarm.runlog import RunFolder, default_run_dir
 
-    cfg = load_sim_config(Path(args.config), args.set or [])
+    cfg = load_mission_config(Path(args.config), args.set or [])
     setup = build(cfg)
     truth = load_truth(setup, need="swarm sim")  # checked before the run folder exists
     out = Path(args.out) if args.out else default_run_dir(cfg.name)
@@ -150,10 +150,10 @@ def _cmd_run(args) -> int:
 
     from agents.launch import run_local, run_processes
     from swarm.build import build
-    from swarm.config import load_sim_config
+    from swarm.config import load_mission_config
     from swarm.runlog import default_run_dir
 
-    cfg = load_sim_config(Path(args.config), args.set or [])
+    cfg = load_mission_config(Path(args.config), args.set or [])
     if args.speedup is not None and args.speedup <= 0:
         raise InputError(f"--speedup {args.speedup}: expected a number > 0")
     setup = build(cfg)
@@ -190,10 +190,10 @@ def _cmd_agent(args) -> int:
 
     from agents.launch import run_agent
     from swarm.bus import config_from_args
-    from swarm.config import load_sim_config
+    from swarm.config import load_mission_config
     from swarm.runlog import default_run_dir
 
-    cfg = load_sim_config(Path(args.config), args.set or [])
+    cfg = load_mission_config(Path(args.config), args.set or [])
     conf = config_from_args(args, default_mode="client" if args.connect else "peer")
     out = Path(args.out) if args.out else (default_run_dir(cfg.name) if args.role == "allocator" else None)
     if args.mavlink and (args.role not in ("ugv", "uav") or cfg.runtime.driver != "mavlink"):
@@ -354,9 +354,9 @@ def _cmd_certs(args) -> int:
 def _cmd_acl(args) -> int:
     from swarm import protocol, security
     from swarm.build import build
-    from swarm.config import load_sim_config
+    from swarm.config import load_mission_config
 
-    setup = build(load_sim_config(Path(args.config), args.set or []))
+    setup = build(load_mission_config(Path(args.config), args.set or []))
     acl = security.acl_policy(protocol.Keys(setup.cfg.name), list(setup.ugvs), list(setup.uavs),
                               {protocol.sensor_id(u): u for u in setup.ugvs})
     router = {"mode": "router", "listen": {"endpoints": [args.listen]},

@@ -197,7 +197,10 @@ class RuntimeConfig(_Strict):
     vehicle is reported unavailable and its tasks are reassigned (MAVSDK's default is 3 s)."""
 
 
-class SimConfig(_Strict):
+class MissionConfig(_Strict):
+    """One mission, for every way it runs: the fast simulator, the runtime on one machine,
+    and the agents of a field mission, which all load the same file."""
+
     name: str = "sim"
     seed: int = 1
     beams: PosInt = 6000
@@ -289,11 +292,11 @@ def load_yaml(path: Path) -> dict[str, Any]:
     return data
 
 
-def load_sim_config(path: Path | None, overrides: list[str] = ()) -> SimConfig:
-    """Read a sim config file (or the defaults) and apply ``--set`` overrides."""
+def load_mission_config(path: Path | None, overrides: list[str] = ()) -> MissionConfig:
+    """Read a mission config file (or the defaults) and apply ``--set`` overrides."""
     data = load_yaml(path) if path is not None else {}
     data = apply_overrides(data, list(overrides))
-    return validate(SimConfig, data, f"config {path}" if path else "config")
+    return validate(MissionConfig, data, f"config {path}" if path else "config")
 
 
 def dump(cfg: BaseModel) -> str:

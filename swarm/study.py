@@ -31,7 +31,7 @@ from typing import Any, Dict, List
 import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
-from swarm.config import load_sim_config, load_yaml, validate
+from swarm.config import load_mission_config, load_yaml, validate
 from swarm.errors import InputError
 from swarm.report import write_table
 
@@ -83,7 +83,7 @@ def _run_one(base: str, overrides: dict[str, Any], out: str, simulate) -> dict:
     from swarm.config import dump
     from swarm.runlog import RunFolder
 
-    cfg = load_sim_config(Path(base), [f"{k}={_flat(v)}" for k, v in overrides.items()])
+    cfg = load_mission_config(Path(base), [f"{k}={_flat(v)}" for k, v in overrides.items()])
     setup = build(cfg)
     folder = Path(out)
     if folder.exists():
@@ -112,7 +112,7 @@ def run_study(path: Path, out: Path, simulate, jobs: int = 1, on_progress=None) 
     varying = [k for k in {**study.grid, **{k: 0 for e in study.list for k in e}}]
     # validate every run's config before starting anything
     for o in runs:
-        load_sim_config(base, [f"{k}={_flat(v)}" for k, v in o.items()])
+        load_mission_config(base, [f"{k}={_flat(v)}" for k, v in o.items()])
     ids = [run_id(o, varying) for o in runs]
     out.mkdir(parents=True, exist_ok=True)
     (out / "study.yaml").write_text(Path(path).read_text())
@@ -181,7 +181,7 @@ def scale(config: Path, vehicles: list[int], mode: str, seeds: list[int], run, o
         times = {"0.5": [], "0.37": [], "0.3": []}
         errs = []
         for seed in seeds:
-            cfg = load_sim_config(config, [*overrides, f"seed={seed}", f"swarm.mode={mode}",
+            cfg = load_mission_config(config, [*overrides, f"seed={seed}", f"swarm.mode={mode}",
                                            f"swarm.ugvs={n}", f"swarm.uavs={n}"])
             s = run(build(cfg), n, seed)
             for k in times:

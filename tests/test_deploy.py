@@ -8,7 +8,7 @@ import pytest
 
 from swarm.build import build
 from swarm.cli import parser
-from swarm.config import load_sim_config
+from swarm.config import load_mission_config
 
 DEPLOY = Path(__file__).resolve().parents[1] / "configs" / "deploy"
 INSTANCES = {"ugv": "ugv0", "uav": "uav0", "sensor": "tdlas_ugv0"}
@@ -41,7 +41,7 @@ def test_every_unit_runs_a_valid_swarm_command(unit):
 
 
 def test_the_field_mission_builds_for_real_autopilots():
-    setup = build(load_sim_config(DEPLOY / "field_pair.yaml"))
+    setup = build(load_mission_config(DEPLOY / "field_pair.yaml"))
     rt = setup.cfg.runtime
     assert rt.driver == "mavlink" and not rt.emulate and rt.speedup == 1
     assert list(setup.ugvs) == ["ugv0"] and list(setup.uavs) == ["uav0"]
@@ -70,7 +70,7 @@ async def test_the_four_field_agents_start_with_no_plume_file_anywhere(tmp_path,
     def no_plume(*args):
         raise AssertionError(f"a field agent read a plume: {args}")
     monkeypatch.setattr(swarm.build, "load_plume_npy", no_plume)
-    cfg = load_sim_config(DEPLOY / "field_pair.yaml", [f"scenario.dir={site}", "runtime.speedup=10"])
+    cfg = load_mission_config(DEPLOY / "field_pair.yaml", [f"scenario.dir={site}", "runtime.speedup=10"])
     setup = build(cfg)
     assert cfg.scenario.plume is None and load_truth(setup) is None
 

@@ -16,13 +16,13 @@ from agents.journal import Journal
 from agents.launch import run_processes
 from swarm import protocol
 from swarm.build import build
-from swarm.config import load_sim_config
+from swarm.config import load_mission_config
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def setup_of(name, *overrides):
-    return build(load_sim_config(REPO / "configs" / "missions" / f"{name}.yaml", list(overrides)))
+    return build(load_mission_config(REPO / "configs" / "missions" / f"{name}.yaml", list(overrides)))
 
 
 def rows_of(out):

@@ -181,9 +181,9 @@ def _leaf_keys(model, prefix=""):
 
 
 def _config_keys():
-    from swarm.config import SimConfig
+    from swarm.config import MissionConfig
 
-    return _leaf_keys(SimConfig) + ["nope", "swarm.nope", "world.size_m.x", ""]
+    return _leaf_keys(MissionConfig) + ["nope", "swarm.nope", "world.size_m.x", ""]
 
 
 yaml_values = st.one_of(
@@ -197,10 +197,10 @@ yaml_values = st.one_of(
 @given(overrides=st.lists(st.tuples(st.sampled_from(_config_keys()), yaml_values), min_size=1, max_size=4))
 def test_random_config_overrides_end_in_a_valid_setup_or_a_clean_error(overrides):
     from swarm.build import build
-    from swarm.config import load_sim_config
+    from swarm.config import load_mission_config
 
     try:
-        cfg = load_sim_config(None, [f"{k}={v}" for k, v in overrides])
+        cfg = load_mission_config(None, [f"{k}={v}" for k, v in overrides])
         if cfg.beams <= 10_000 and cfg.swarm.ugvs * cfg.swarm.uavs <= 64:
             build(cfg)
     except InputError as exc:
@@ -210,11 +210,11 @@ def test_random_config_overrides_end_in_a_valid_setup_or_a_clean_error(overrides
 @settings(max_examples=200, deadline=None, database=None)
 @given(text=st.text(max_size=300) | st.binary(max_size=300).map(lambda b: b.decode("latin-1")))
 def test_random_config_files_end_in_a_clean_error(tmp_path_factory, text):
-    from swarm.config import load_sim_config
+    from swarm.config import load_mission_config
 
     path = tmp_path_factory.mktemp("cfg") / "c.yaml"
     path.write_text(text, encoding="utf-8", errors="surrogateescape")
     try:
-        load_sim_config(path)
+        load_mission_config(path)
     except InputError as exc:
         assert str(exc)

@@ -5,13 +5,13 @@ from pathlib import Path
 
 from agents.launch import run_local
 from swarm.build import build
-from swarm.config import load_sim_config
+from swarm.config import load_mission_config
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 async def test_a_20_beam_mission_completes_over_udp_mavlink(tmp_path):
-    setup = build(load_sim_config(REPO / "configs/missions/mavlink_pair.yaml"))
+    setup = build(load_mission_config(REPO / "configs/missions/mavlink_pair.yaml"))
     out = tmp_path / "run"
     import asyncio
 
@@ -27,7 +27,7 @@ async def test_a_20_beam_mission_completes_over_udp_mavlink(tmp_path):
     # 10; the rest is autopilot handshakes and message hops stretched by the speedup)
     from sim.fastsim import FastSim
 
-    kinematic = FastSim(build(load_sim_config(REPO / "configs/missions/mavlink_pair.yaml",
+    kinematic = FastSim(build(load_mission_config(REPO / "configs/missions/mavlink_pair.yaml",
                                               ["runtime.driver=simulated"]))).run()
     assert abs(summary["mission_time_s"] / kinematic["mission_time_s"] - 1) <= 0.3
 
@@ -39,7 +39,7 @@ async def test_a_mission_longer_than_a_battery_completes_with_the_drone_flying_a
     # a 60 s battery for a mission of some 200 s of flight: PX4 emulator's ground crew swaps
     # a landed drone's battery in 10 s; the drone takes off again from its pad each time
     flight_s, speed_mps = 60.0, 2.0
-    setup = build(load_sim_config(REPO / "configs/missions/mavlink_pair.yaml", [
+    setup = build(load_mission_config(REPO / "configs/missions/mavlink_pair.yaml", [
         "name=mavlink_swaps", f"uav.flight_time_s={flight_s}", "uav.reserve_s=15", "uav.swap_s=10",
         f"uav.speed_mps={speed_mps}"]))
     out = tmp_path / "run"
@@ -60,7 +60,7 @@ async def test_a_drone_whose_heartbeat_stops_is_unavailable_and_its_tasks_are_re
 
     from agents.launch import start_emulators
 
-    setup = build(load_sim_config(REPO / "configs/missions/mavlink_pair.yaml", [
+    setup = build(load_mission_config(REPO / "configs/missions/mavlink_pair.yaml", [
         "name=mavlink_loss", "beams=14", "swarm.ugvs=2", "swarm.uavs=2", "strategy.kind=random",
         "runtime.emulate=false", "runtime.link_timeout_s=1.5"]))
     emulators = await start_emulators(setup, 10)
@@ -99,7 +99,7 @@ async def test_an_offboard_switch_refused_every_time_is_reported_as_a_failed_tas
     from swarm import protocol
     from swarm.bus import Bus, open_session, zenoh_config
 
-    setup = build(load_sim_config(REPO / "configs/missions/mavlink_pair.yaml", [
+    setup = build(load_mission_config(REPO / "configs/missions/mavlink_pair.yaml", [
         "name=mode_refused", "runtime.emulate=false"]))
     emu = await Px4Emulator(0, "quad", speedup=10, reject_offboard=1000).start()
     session = open_session(zenoh_config("peer"))
@@ -157,7 +157,7 @@ def test_multi_process_mode_starts_an_emulator_process_per_vehicle(tmp_path):
 
     from agents.launch import run_processes
 
-    setup = build(load_sim_config(REPO / "configs/missions/mavlink_pair.yaml", ["name=mavlink_procs", "beams=6"]))
+    setup = build(load_mission_config(REPO / "configs/missions/mavlink_pair.yaml", ["name=mavlink_procs", "beams=6"]))
     summary = run_processes(setup, tmp_path / "run", speedup=10)
     assert summary["beams"] == 6 and not summary["interrupted"]
     assert {p.name for p in multiprocessing.active_children()} == set()  # emulators and agents gone

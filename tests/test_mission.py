@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from sim.fastsim import FastSim
+from swarm.beams import beam_rows
 from swarm.build import build, load_truth
-from swarm.config import load_sim_config
+from swarm.config import load_mission_config
 from swarm.estimate import plume_error
 from swarm.plan.cost import CostWeights
 from swarm.plan.strategies import PlanState
@@ -13,18 +14,19 @@ from swarm.plan.strategies import PlanState
 
 def run(*overrides):
     rows = []
-    sim = FastSim(build(load_sim_config(None, list(overrides))), on_beam=rows.append)
+    sim = FastSim(build(load_mission_config(None, list(overrides))), on_beam=rows.append)
     return sim.run(), rows, sim
 
 
 def test_pattern_batches_are_measured_then_reconstructed():
     summary, rows, sim = run("beams=27", "strategy.patterns=[hourglass_9_4_4]")
     errs = [r["plume_error"] for r in rows]
-    # the estimate (and so the error) changes only after the 9th beam of each pattern
-    for i in range(len(errs)):
-        if i % 9 != 8 and i + 1 < len(errs):
-            assert errs[i] == errs[i + 1] or (i + 1) % 9 == 8
-    assert summary["beams"] == 27
+    # the estimate (and so the error) changes only with the 9th beam of a pattern, when the
+    # next one is planned from it; and it does change, for the better
+    changes = [i for i in range(1, len(errs)) if errs[i] != errs[i - 1]]
+    assert changes and all(i % 9 == 8 for i in changes)
+    assert errs[-1] < errs[0]
+    assert summary["beams"] == 27 and summary["plume_error"] == pytest.approx(errs[-1], abs=1e-6)
 
 
 def test_measurements_shape_the_plan_toward_the_plume():
@@ -55,24 +57,37 @@ def test_more_pairs_than_start_positions_is_a_clear_error():
     from swarm.errors import InputError
 
     with pytest.raises(InputError, match="500 rovers and 500 drones need 500 start cells"):
-        build(load_sim_config(None, ["swarm.ugvs=500", "swarm.uavs=500"]))
+        build(load_mission_config(None, ["swarm.ugvs=500", "swarm.uavs=500"]))
 
 
 @pytest.mark.parametrize("strategy", ["random", "best_beam", "n_best", "pattern"])
 def test_every_strategy_is_deterministic(strategy):
     a = run("beams=20", f"strategy.kind={strategy}")[1]
     b = run("beams=20", f"strategy.kind={strategy}")[1]
-    assert a == b
+    assert len(a) == 20 and a == b
 
 
-def test_exact_sensor_and_traversal_run():
-    summary, rows, _ = run("beams=30", "reconstruction.traversal=exact", "sensor.model=exact",
-                           "sensor.noise_std=0.01")
-    assert summary["beams"] == 30
+def test_the_exact_sensor_integrates_exact_chords_and_adds_its_noise():
+    exact = ("beams=30", "reconstruction.traversal=exact", "sensor.model=exact")
+    _, clean, sim = run(*exact)
+    summary, noisy, _ = run(*exact, "sensor.noise_std=0.01")
+    assert summary["beams"] == len(noisy) == 30
+    world, truth = sim.setup.world, sim.truth
+
+    def integral(r, traversal):
+        ends = [np.array([[r[f"{k}_x"], r[f"{k}_y"], r[f"{k}_z"]]]) for k in ("ugv", "uav")]
+        return float((beam_rows(world, *ends, traversal).rows @ truth)[0])
+    assert max(abs(r["value"] - integral(r, "exact")) for r in clean) < 1e-5
+    assert max(abs(r["value"] - integral(r, "bresenham")) for r in clean) > 0.1  # not the matched model
+    # the first pattern is planned before any reading: same beams, readings apart by the noise
+    first = range(9)
+    assert all(noisy[i]["ugv_x"] == clean[i]["ugv_x"] and noisy[i]["uav_y"] == clean[i]["uav_y"] for i in first)
+    diff = np.array([noisy[i]["value"] - clean[i]["value"] for i in first])
+    assert 0.005 < diff.std() < 0.02
 
 
 def test_variance_term_steers_the_planner():
-    setup = build(load_sim_config(None, ["strategy.patterns=[cross_9_2_2]"]))
+    setup = build(load_mission_config(None, ["strategy.patterns=[cross_9_2_2]"]))
     world, planner = setup.world, setup.planners[None]
     n = world.n_state
     centre = np.array([10.5, 10.5, 0.5])
@@ -88,18 +103,38 @@ def test_variance_term_steers_the_planner():
     assert (np.mean([b.ugv_m[:2] for b in steered], axis=0) > 14).all()
 
 
-def test_mission_hands_the_variance_to_the_planner_when_v_is_set():
-    summary, rows, sim = run("beams=10", "strategy.patterns=[cross_9_2_2]", "cost.v=10")
-    assert sim.mission.use_variance and summary["beams"] == 10
+@pytest.mark.parametrize("v", [0, 10])
+def test_mission_hands_the_variance_to_the_planner_only_when_v_is_set(v):
+    sim = FastSim(build(load_mission_config(None, ["beams=10", "strategy.patterns=[cross_9_2_2]", f"cost.v={v}"])))
+    planner, seen = sim.setup.planners[None], []
+    plan = planner.plan
+
+    def spy(state, rng, limit):
+        seen.append(state.variance)
+        return plan(state, rng, limit)
+    planner.plan = spy
+    assert sim.run()["beams"] == 10 and len(seen) >= 2
+    if v == 0:
+        assert all(var is None for var in seen)
+    else:
+        n = sim.setup.world.n_state
+        assert all(var is not None and var.shape == (n,) and (var > 0).all() for var in seen)
+        assert not np.array_equal(seen[0], seen[-1])  # the beams measured since narrowed it
 
 
 def test_obstacle_maps_only_measure_valid_beams():
-    summary, rows, _ = run("beams=100", "scenario.map=M2-2", "strategy.kind=random")
+    summary, rows, sim = run("beams=100", "scenario.map=M2-2", "strategy.kind=random")
     assert summary["beams"] == 100 and len(rows) == 100
+    world = sim.setup.world
+    assert world.occupied.any()
+    for r in rows:  # every recorded beam has line of sight between the poses it was measured at
+        ends = [np.array([[r[f"{k}_x"], r[f"{k}_y"], r[f"{k}_z"]]]) for k in ("ugv", "uav")]
+        b = beam_rows(world, *ends)
+        assert b.valid[0] and int(b.n_voxels[0]) == r["n_voxels"] > 0
 
 
 def test_a_set_of_patterns_is_chosen_among():
-    setup = build(load_sim_config(None, ["strategy.patterns=[hourglass_9_4_4,cross_9_2_2]"]))
+    setup = build(load_mission_config(None, ["strategy.patterns=[hourglass_9_4_4,cross_9_2_2]"]))
     planner = setup.planners[None]
     c = planner.candidates
     assert set(c.labels) == {"hourglass_9_4_4", "cross_9_2_2"}
@@ -119,7 +154,7 @@ def test_a_set_of_patterns_is_chosen_among():
 
 
 def test_world_size_and_voxel_edge_are_configurable():
-    setup = build(load_sim_config(None, ["world.voxel_m=0.5", "strategy.patterns=[cross_18_4_4]"]))
+    setup = build(load_mission_config(None, ["world.voxel_m=0.5", "strategy.patterns=[cross_18_4_4]"]))
     assert setup.world.shape == (20, 40, 40)
     # the 1 m plume sampled at 0.5 m: 8 times the voxels, same sphere
     assert (load_truth(setup) > 0).sum() == pytest.approx(8 * 280, rel=0.01)
@@ -128,7 +163,7 @@ def test_world_size_and_voxel_edge_are_configurable():
 
 
 def test_sections_keep_each_pair_in_its_own_section():
-    setup = build(load_sim_config(None, ["beams=120", "swarm.mode=sections", "swarm.ugvs=4", "swarm.uavs=4",
+    setup = build(load_mission_config(None, ["beams=120", "swarm.mode=sections", "swarm.ugvs=4", "swarm.uavs=4",
                                          "strategy.patterns=[hourglass_9_2_2]"]))
     rows = []
     FastSim(setup, on_beam=rows.append).run()
@@ -144,7 +179,7 @@ def test_sections_keep_each_pair_in_its_own_section():
 
 
 def test_two_drones_are_never_sent_to_the_same_point_at_once():
-    setup = build(load_sim_config(None, ["beams=200", "swarm.mode=free", "swarm.ugvs=2", "swarm.uavs=3",
+    setup = build(load_mission_config(None, ["beams=200", "swarm.mode=free", "swarm.ugvs=2", "swarm.uavs=3",
                                          "strategy.patterns=[pyramid_9_3_3]"]))
     sim = FastSim(setup)
     mission = sim.mission
@@ -198,7 +233,7 @@ def _drive(mission, dispatches, lose=None, back=None, battery=None):
 def _battery_mission(mode, ugvs, uavs, beams=30):
     from swarm.build import make_mission
 
-    setup = build(load_sim_config(None, [f"beams={beams}", f"swarm.ugvs={ugvs}", f"swarm.uavs={uavs}",
+    setup = build(load_mission_config(None, [f"beams={beams}", f"swarm.ugvs={ugvs}", f"swarm.uavs={uavs}",
                                          f"swarm.mode={mode}", "strategy.kind=random",
                                          "uav.flight_time_s=600", "uav.reserve_s=60", "uav.swap_s=100"]))
     return make_mission(setup, np.random.default_rng(0))
@@ -285,7 +320,7 @@ def test_fixed_pairs_do_not_swap_early():
 def test_a_lost_drone_gets_no_more_work_and_its_tasks_go_to_the_others(mode):
     from swarm.build import make_mission
 
-    setup = build(load_sim_config(None, ["beams=60", "swarm.ugvs=2", "swarm.uavs=2", f"swarm.mode={mode}",
+    setup = build(load_mission_config(None, ["beams=60", "swarm.ugvs=2", "swarm.uavs=2", f"swarm.mode={mode}",
                                          "strategy.kind=random"]))
     mission = make_mission(setup, np.random.default_rng(0))
     mission.start()
@@ -304,7 +339,7 @@ def test_a_lost_drone_gets_no_more_work_and_its_tasks_go_to_the_others(mode):
 def test_a_vehicle_that_is_back_gets_work_again():
     from swarm.build import make_mission
 
-    setup = build(load_sim_config(None, ["beams=80", "swarm.ugvs=2", "swarm.uavs=2", "swarm.mode=free",
+    setup = build(load_mission_config(None, ["beams=80", "swarm.ugvs=2", "swarm.uavs=2", "swarm.mode=free",
                                          "strategy.kind=random"]))
     mission = make_mission(setup, np.random.default_rng(0))
     seen = _drive(mission, mission.start(), lose={10: "uav0"}, back={30: "uav0"})
@@ -316,7 +351,7 @@ def test_a_vehicle_that_is_back_gets_work_again():
 def test_losing_every_drone_stalls_the_mission_instead_of_spinning():
     from swarm.build import make_mission
 
-    setup = build(load_sim_config(None, ["beams=20", "strategy.kind=random"]))
+    setup = build(load_mission_config(None, ["beams=20", "strategy.kind=random"]))
     mission = make_mission(setup, np.random.default_rng(0))
     mission.start()
     void, new = mission.vehicle_lost("uav0", 0.0)
@@ -326,7 +361,7 @@ def test_losing_every_drone_stalls_the_mission_instead_of_spinning():
 
 def test_an_idle_drone_takes_over_a_waiting_rovers_task_when_drones_are_the_bottleneck():
     # best beams near the vehicles: short rover moves, the drones fly: drones are the bottleneck
-    setup = build(load_sim_config(None, ["beams=300", "swarm.ugvs=2", "swarm.uavs=2", "swarm.mode=free",
+    setup = build(load_mission_config(None, ["beams=300", "swarm.ugvs=2", "swarm.uavs=2", "swarm.mode=free",
                                          "strategy.kind=best_beam", "cost.c=30"]))
     sim = FastSim(setup)
     taken = []
@@ -346,7 +381,7 @@ def test_an_idle_drone_takes_over_a_waiting_rovers_task_when_drones_are_the_bott
 
 
 def test_no_take_over_when_rovers_are_the_bottleneck():
-    setup = build(load_sim_config(None, ["beams=150", "swarm.ugvs=2", "swarm.uavs=2", "swarm.mode=free",
+    setup = build(load_mission_config(None, ["beams=150", "swarm.ugvs=2", "swarm.uavs=2", "swarm.mode=free",
                                          "strategy.kind=random"]))
     sim = FastSim(setup)
     sim.mission.allocation.idle_drone = lambda a, f=sim.mission.allocation.idle_drone: \
@@ -357,7 +392,7 @@ def test_no_take_over_when_rovers_are_the_bottleneck():
 
 def test_the_drones_battery_estimate_follows_its_readings_through_long_queues():
     # hourglass batches queue 9 tasks at a time; each reading corrects the estimate once
-    sim = FastSim(build(load_sim_config(None, ["beams=60", "strategy.patterns=[hourglass_9_4_4]"])))
+    sim = FastSim(build(load_mission_config(None, ["beams=60", "strategy.patterns=[hourglass_9_4_4]"])))
     summary = sim.run()
     assert summary["battery_swaps"] == 0  # about 350 s of a 1080 s battery: no swap needed
     drone, battery = sim.mission.fleet.vehicles["uav0"], sim.uavs["uav0"].battery

@@ -32,8 +32,8 @@ from agents.launch import make_agent
 from swarm import protocol
 from swarm.build import build
 from swarm.bus import Bus, open_session, zenoh_config
-from swarm.config import load_sim_config
-setup = build(load_sim_config("configs/missions/mavlink_pair.yaml", ["swarm.ugvs=2", "swarm.uavs=2"]))
+from swarm.config import load_mission_config
+setup = build(load_mission_config("configs/missions/mavlink_pair.yaml", ["swarm.ugvs=2", "swarm.uavs=2"]))
 async def main():
     session = open_session(zenoh_config("peer"))
     bus = Bus(session, asyncio.get_running_loop())

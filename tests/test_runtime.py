@@ -20,14 +20,14 @@ from sim.fastsim import FastSim
 from swarm import protocol
 from swarm.build import build
 from swarm.bus import Bus, open_session, zenoh_config
-from swarm.config import load_sim_config
+from swarm.config import load_mission_config
 from tests.conftest import interrupt_when
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def setup_of(name, *overrides):
-    return build(load_sim_config(REPO / "configs" / "missions" / f"{name}.yaml", list(overrides)))
+    return build(load_mission_config(REPO / "configs" / "missions" / f"{name}.yaml", list(overrides)))
 
 
 def rows_of(out):

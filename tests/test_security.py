@@ -14,7 +14,7 @@ from agents.launch import run_processes
 from swarm import protocol, security
 from swarm.build import build
 from swarm.bus import open_session, zenoh_config
-from swarm.config import load_sim_config
+from swarm.config import load_mission_config
 from swarm.errors import InputError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -116,7 +116,7 @@ def test_a_drone_may_publish_only_its_own_keys(pki):
 
 
 def test_swarm_acl_names_every_agent_of_the_mission():
-    setup = build(load_sim_config(MISSION))
+    setup = build(load_mission_config(MISSION))
     acl = security.acl_policy(protocol.Keys("pairs2"), list(setup.ugvs), list(setup.uavs),
                               {protocol.sensor_id(u): u for u in setup.ugvs})
     assert {s["id"] for s in acl["subjects"]} == {"allocator", "ugv0", "ugv1", "uav0", "uav1",
@@ -130,7 +130,7 @@ def test_swarm_acl_names_every_agent_of_the_mission():
 
 
 def test_the_secure_mission_completes(tmp_path):
-    setup = build(load_sim_config(REPO / "configs" / "missions" / "pair.yaml", ["name=secure", "beams=12"]))
+    setup = build(load_mission_config(REPO / "configs" / "missions" / "pair.yaml", ["name=secure", "beams=12"]))
     summary = run_processes(setup, tmp_path / "run", speedup=100, secure=True)
     assert summary["beams"] == 12 and not summary["interrupted"] and summary["restarts"] == {}
     assert (tmp_path / "run" / "certs" / "uav0.pem").exists()

@@ -11,13 +11,13 @@ from sim.fastsim import FastSim
 from swarm import protocol
 from swarm.build import build
 from swarm.bus import zenoh_config
-from swarm.config import load_sim_config
+from swarm.config import load_mission_config
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def _setup(*overrides):
-    return build(load_sim_config(REPO / "configs" / "missions" / "pair.yaml", list(overrides)))
+    return build(load_mission_config(REPO / "configs" / "missions" / "pair.yaml", list(overrides)))
 
 
 async def test_the_runtime_counts_the_odometers_vehicles_report_at_arrival(tmp_path):
