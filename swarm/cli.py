@@ -387,6 +387,8 @@ def _cmd_autopilot(args) -> int:
 
     if not 0 <= args.instance <= 254:
         raise InputError(f"--instance {args.instance}: expected 0 .. 254 (system id 1+i, ports 14580+i / 14540+i)")
+    if not 0 <= args.gcs_port <= 65535:
+        raise InputError(f"--gcs-port {args.gcs_port}: expected a UDP port, or 0 for no ground-station link")
     home = _floats(args.home, 2, "--home", "X,Y in metres, e.g. 1.5,1.5")
     for flag, value in (("--speedup", args.speedup), ("--flight-time-s", args.flight_time_s),
                         ("--swap-s", args.swap_s), ("--fail-after-s", args.fail_after_s)):
@@ -397,11 +399,14 @@ def _cmd_autopilot(args) -> int:
         try:
             emu = await Px4Emulator(args.instance, args.vehicle, args.failsafe, speedup=args.speedup,
                                     home_enu_m=home, flight_time_s=args.flight_time_s,
-                                    swap_s=args.swap_s, fail_after_s=args.fail_after_s).start()
+                                    swap_s=args.swap_s, fail_after_s=args.fail_after_s,
+                                    gcs_port=args.gcs_port or None).start()
         except OSError as exc:
-            raise InputError(f"autopilot: cannot bind UDP 127.0.0.1:{14580 + args.instance} ({exc.strerror})") from None
+            raise InputError(f"autopilot: {exc.strerror}") from None
+        gcs = "" if len(emu.links) < 2 else \
+            f"; ground station link bound udp 127.0.0.1:{emu.links[1].local[1]}, sending to {args.gcs_port}"
         print(f"emulated PX4 {args.vehicle} {args.instance}: bound udp 127.0.0.1:{emu.local[1]}, "
-              f"sending to {emu.remote[1]} (connect with udpin:0.0.0.0:{emu.remote[1]}); Ctrl-C stops",
+              f"sending to {emu.remote[1]} (connect with udpin:0.0.0.0:{emu.remote[1]}){gcs}; Ctrl-C stops",
               file=sys.stderr)
         try:
             await emu.until()  # a crash (already logged with its traceback) ends it non-zero
@@ -543,7 +548,8 @@ def parser() -> argparse.ArgumentParser:
     apl = sub.add_parser("autopilot", help="run one emulated PX4 autopilot (MAVLink over UDP)",
                          description="A MAVLink autopilot emulator that behaves on the wire as PX4 "
                                      "does (simulation): binds UDP 14580+I on 127.0.0.1 and sends to "
-                                     "14540+I. See sim/autopilot.py for what it covers.")
+                                     "14540+I (the companion's link); a ground station's link binds "
+                                     "18570+I and sends to 14550. See sim/autopilot.py for what it covers.")
     apl.add_argument("--instance", type=int, default=0)
     apl.add_argument("--vehicle", choices=("quad", "rover"), default="quad")
     apl.add_argument("--failsafe", choices=("hold", "rtl"), default="hold",
@@ -558,6 +564,9 @@ def parser() -> argparse.ArgumentParser:
                      help="battery flight time of a quad, s (PX4's failsafes: RTL at 7 %%, land at 5 %%)")
     apl.add_argument("--swap-s", type=float, default=None,
                      help="a ground crew swaps a landed, disarmed quad's battery after this many s")
+    apl.add_argument("--gcs-port", type=int, default=14550, metavar="PORT",
+                     help="the ground-station link (bound on 18570+I, as PX4 SITL) sends here until a "
+                          "ground station talks to it; 0: no such link; default 14550")
     apl.add_argument("--fail-after-s", type=float, default=None, metavar="S",
                      help="fault drill: the physics task crashes after S s of vehicle time "
                           "(the emulator then exits with status 1)")
