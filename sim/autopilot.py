@@ -544,20 +544,21 @@ class Px4Emulator:
             self._landed_at = None
 
     def _leg_limits(self, target) -> tuple[float, float, float]:
-        """(speed, acceleration, yaw rate) of a straight leg to ``target``: a quad's along
-        the line, so that neither its horizontal part exceeds MPC_XY_VEL_MAX nor its
-        vertical part MPC_Z_VEL_MAX_UP (climb) or _DN (descent); a rover's from its settings."""
+        """(speed, acceleration, yaw rate) of a straight leg to ``target``. A quad's speed
+        along the line is at most MPC_XY_VEL_MAX, and less where its vertical part would
+        exceed MPC_Z_VEL_MAX_UP (climb) or _DN (descent). PX4 limits the horizontal and the
+        vertical speed apart, so that a climbing PX4 flies a little faster along a slanted
+        line; the point mass keeps one speed along it, as sim.kinematics and the simulated
+        driver fly. A rover's limits are its settings (no MPC_* in a PX4 rover)."""
         if self.vehicle == "rover":
             return self.speed, self.accel, self.turn_rate
         p = self.params
         xy = max(0.01, finite_or(p["MPC_XY_VEL_MAX"], self.speed))
         z_lim = max(0.01, finite_or(p["MPC_Z_VEL_MAX_UP" if target[2] < self.pos[2] else "MPC_Z_VEL_MAX_DN"],
                                     self.speed))
-        h = math.hypot(target[0] - self.pos[0], target[1] - self.pos[1])
         v = abs(target[2] - self.pos[2])
-        length = math.hypot(h, v)
-        speed = min(xy * length / h if h > 1e-9 else math.inf, z_lim * length / v if v > 1e-9 else math.inf)
-        speed = xy if math.isinf(speed) else speed
+        length = math.dist(target, self.pos)
+        speed = min(xy, z_lim * length / v if v > 1e-9 else math.inf)
         accel = max(0.1, finite_or(p["MPC_ACC_HOR"], self.accel))
         yaw_rate = math.radians(max(1.0, finite_or(p["MPC_YAWRAUTO_MAX"], math.degrees(self.turn_rate))))
         return speed, accel, yaw_rate
