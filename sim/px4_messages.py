@@ -17,6 +17,8 @@ from __future__ import annotations
 import math
 import os
 
+from swarm.autopilot_modes import px4_custom_mode
+
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
@@ -57,8 +59,7 @@ def heartbeat(emu, mav):
     base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if emu.armed else 0)
     kind = M.MAV_TYPE_QUADROTOR if emu.vehicle == "quad" else M.MAV_TYPE_GROUND_ROVER
     status = M.MAV_STATE_ACTIVE if emu.armed else M.MAV_STATE_STANDBY
-    main, sub = emu.mode
-    return mav.heartbeat_encode(kind, M.MAV_AUTOPILOT_PX4, base, (main << 16) | (sub << 24), status)
+    return mav.heartbeat_encode(kind, M.MAV_AUTOPILOT_PX4, base, px4_custom_mode(*emu.mode), status)
 
 
 def _volts_mv(pct: float) -> int:
