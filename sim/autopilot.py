@@ -422,9 +422,11 @@ class Px4Emulator:
                 self.yaw = yaw
             return [x, y, 0.0 if self.vehicle == "rover" else z]
         if sub == SUB_TAKEOFF:
+            target = [self.pos[0], self.pos[1], self.takeoff_z]
             if self.pos[2] <= self.takeoff_z + 0.1:
                 self._set_mode(MAIN_AUTO, SUB_LOITER)
-            return [self.pos[0], self.pos[1], self.takeoff_z]
+                self.hold = target  # Hold at the take-off altitude, not where Hold began
+            return target
         if sub == SUB_LAND:
             return [self.pos[0], self.pos[1], 0.0]
         if sub == SUB_RTL:
