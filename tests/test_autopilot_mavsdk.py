@@ -6,6 +6,8 @@ import random
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.plugins.param import ParamError
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from sim.autopilot import Px4Emulator
@@ -105,6 +107,43 @@ async def test_mavsdk_flies_two_sorties_in_a_row_with_a_disarm_on_the_pad_betwee
                     assert await _until(tel.armed, bool)
                     await act.disarm()
                     assert not await _until(tel.armed, lambda a: not a)
+        assert emu.background.crashed is None
+    finally:
+        await emu.stop()
+
+
+async def test_mavsdk_gets_and_sets_parameters_and_a_set_take_off_altitude_is_flown():
+    instance = random.randint(100, 200)
+    emu = await Px4Emulator(instance, speedup=4, gcs_port=None).start()
+    try:
+        cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        async with Mavsdk(cfg) as sdk:
+            await sdk.add_any_connection(f"udpin://0.0.0.0:{14540 + instance}")
+            system = await sdk.first_autopilot(timeout_s=10.0)
+            assert system is not None
+            tel, act, param = TelemetryAsync(system), ActionAsync(system), ParamAsync(system)
+            assert await param.get_param_int("MAV_SYS_ID") == 1 + instance  # int32, bytewise
+            assert await param.get_param_float("MIS_TAKEOFF_ALT") == 2.5
+            everything = await param.get_all_params()
+            assert len(everything.int_params) + len(everything.float_params) == len(emu.params)
+            await param.set_param_float("MIS_TAKEOFF_ALT", 4.0)
+            await param.set_param_int("COM_OBL_RC_ACT", 4)
+            assert emu.params["MIS_TAKEOFF_ALT"] == 4.0 and emu.params["COM_OBL_RC_ACT"] == 4
+            assert await param.get_param_float("MIS_TAKEOFF_ALT") == 4.0
+            try:
+                await param.get_param_float("NO_SUCH_PARAM")
+                raise AssertionError("an unknown parameter was read")
+            except ParamError:
+                pass
+            health = await _until(tel.health, lambda h: h.is_armable and h.is_home_position_ok)
+            assert health.is_armable
+            await act.arm()
+            assert await _until(tel.armed, bool)
+            await act.takeoff()  # to MIS_TAKEOFF_ALT, as just set
+            pos = await _until(tel.position, lambda p: abs(p.relative_altitude_m - 4.0) < 0.15)
+            assert abs(pos.relative_altitude_m - 4.0) < 0.15
+            await act.land()
+            assert not await _until(tel.armed, lambda a: not a)
         assert emu.background.crashed is None
     finally:
         await emu.stop()
