@@ -89,6 +89,17 @@ _AMSL_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT)
 _MOTION_PARAMS = ("MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_ACC_HOR", "MPC_YAWRAUTO_MAX")
 
 
+class _ModeRequest:
+    """A SET_MODE message in the shape of DO_SET_MODE's parameters."""
+
+    def __init__(self, base: int, main: int, sub: int, src_component: int):
+        self.param1, self.param2, self.param3 = float(base), float(main), float(sub)
+        self._src = src_component
+
+    def get_srcComponent(self) -> int:
+        return self._src
+
+
 class Px4Emulator:
     """One emulated PX4 vehicle, instance ``instance``.
 
@@ -265,11 +276,16 @@ class Px4Emulator:
     # -- messages ---------------------------------------------------------------------
     def handle(self, msg, link) -> None:
         """A message about the vehicle, from ``link`` (the link answers the others)."""
-        if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and msg.target_system in (0, self.sysid):
+        kind = msg.get_type()
+        if kind == "SET_POSITION_TARGET_LOCAL_NED" and msg.target_system in (0, self.sysid):
             if msg.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED and msg.type_mask in POSITION_MASKS \
                     and all(math.isfinite(v) for v in (msg.x, msg.y, msg.z)):
                 self.setpoint = [msg.x, msg.y, msg.z, msg.yaw if msg.type_mask == 2552 else None]
                 self.setpoint_at = self.now()
+        elif kind == "SET_MODE" and msg.target_system == self.sysid:
+            # the old way to change mode: PX4 makes a DO_SET_MODE of it and sends no ACK
+            main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
+            self._set_mode_command(_ModeRequest(msg.base_mode, main, sub, msg.get_srcComponent()))
 
     def command(self, c, is_int: bool, link) -> int:
         """The result of a vehicle command (COMMAND_LONG, or COMMAND_INT when ``is_int``)."""
@@ -298,6 +314,9 @@ class Px4Emulator:
             self._set_mode(MAIN_AUTO, SUB_RTL)
             self.statustext(m.MAV_SEVERITY_INFO, "Returning to launch")
             return m.MAV_RESULT_ACCEPTED
+        if c.command == m.MAV_CMD_MISSION_START:
+            self.statustext(m.MAV_SEVERITY_CRITICAL, "Mission start denied! No valid mission")
+            return m.MAV_RESULT_DENIED
         return m.MAV_RESULT_UNSUPPORTED
 
     def _arm_disarm(self, c) -> int:

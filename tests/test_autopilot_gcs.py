@@ -215,6 +215,8 @@ async def test_set_parameters_change_how_the_vehicle_behaves():
         assert await wait_for(lambda: companion.mode() != (MAIN_OFFBOARD, 0), 5)
         assert time.monotonic() - lost > 1.8
         assert companion.mode() == (MAIN_AUTO, SUB_LAND)
+        text = await companion.next("STATUSTEXT", lambda t: "offboard control lost" in t.text, since=0)
+        assert text is not None and text.severity == M.MAV_SEVERITY_CRITICAL
 
 
 async def test_com_disarm_prflt_and_mis_takeoff_alt_when_set():
@@ -339,6 +341,30 @@ async def test_unknown_auto_sub_modes_mission_without_a_mission_and_stick_modes_
             == M.MAV_RESULT_TEMPORARILY_REJECTED  # Position: no sticks
         assert await companion.command(sysid, M.MAV_CMD_DO_SET_MODE, 1, MAIN_AUTO, SUB_LAND) == M.MAV_RESULT_ACCEPTED
         assert await wait_for(lambda: companion.mode() == (MAIN_AUTO, SUB_LAND), 3)
+
+
+async def test_the_battery_failsafe_follows_com_low_bat_act_and_tells_each_level():
+    async with vehicle(speedup=20, flight_time_s=30.0) as (emu, companion, _):
+        sysid = emu.sysid
+        assert await set_param(companion, sysid, "COM_LOW_BAT_ACT", 0, M.MAV_PARAM_TYPE_INT32)  # warnings only
+        assert await companion.command(sysid, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+        assert await companion.command(sysid, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == M.MAV_RESULT_ACCEPTED
+        for word, severity in (("Low", M.MAV_SEVERITY_WARNING), ("Critical", M.MAV_SEVERITY_CRITICAL),
+                               ("Emergency", M.MAV_SEVERITY_EMERGENCY)):
+            text = await companion.next("STATUSTEXT", lambda t: t.text.startswith(f"{word} battery"), 5, since=0)
+            assert text is not None and text.severity == severity
+        assert companion.mode() == (MAIN_AUTO, SUB_LOITER) and companion.armed()  # told, not acted on
+        assert await set_param(companion, sysid, "COM_LOW_BAT_ACT", 2, M.MAV_PARAM_TYPE_INT32)  # land
+        assert await wait_for(lambda: companion.mode() == (MAIN_AUTO, SUB_LAND), 3)
+
+
+async def test_set_mode_message_and_mission_start_without_a_mission():
+    async with vehicle() as (emu, companion, _):
+        sysid = emu.sysid
+        companion.mav.send(companion.mav.set_mode_encode(sysid, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                                         (MAIN_AUTO << 16) | (SUB_LAND << 24)))
+        assert await wait_for(lambda: companion.mode() == (MAIN_AUTO, SUB_LAND), 3)
+        assert await companion.command(sysid, M.MAV_CMD_MISSION_START) == M.MAV_RESULT_DENIED
 
 
 async def test_command_int_repositions_and_takes_off_and_refuses_the_rest():
