@@ -111,9 +111,9 @@ class Px4Emulator:
     vehicle : {"quad", "rover"}
     failsafe : {"hold", "rtl"}
         What offboard loss falls back to (COM_OBL_RC_ACT 5 or 3).
-    speed_mps, accel_mps2 : float
-        Speed and acceleration limits of the point-mass model (a quad's MPC_XY_VEL_MAX,
-        MPC_Z_VEL_MAX_UP/_DN and MPC_ACC_HOR).
+    speed_mps, accel_mps2, turn_rate_dps : float
+        Speed, acceleration and turn-rate limits of the point-mass model (a quad's
+        MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/_DN, MPC_ACC_HOR and MPC_YAWRAUTO_MAX).
     auto_disarm_s, offboard_loss_s, takeoff_alt_m, rtl_alt_m : float
         COM_DISARM_PRFLT, COM_OF_LOSS_T, MIS_TAKEOFF_ALT, RTL_RETURN_ALT.
     gcs_port : int or None
@@ -274,8 +274,8 @@ class Px4Emulator:
             self._leg = None
 
     # -- messages ---------------------------------------------------------------------
-    def handle(self, msg, link) -> None:
-        """A message about the vehicle, from ``link`` (the link answers the others)."""
+    def handle(self, msg) -> None:
+        """A message about the vehicle (a link answers the others itself)."""
         kind = msg.get_type()
         if kind == "SET_POSITION_TARGET_LOCAL_NED" and msg.target_system in (0, self.sysid):
             if msg.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED and msg.type_mask in POSITION_MASKS \
@@ -287,7 +287,7 @@ class Px4Emulator:
             main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
             self._set_mode_command(_ModeRequest(msg.base_mode, main, sub, msg.get_srcComponent()))
 
-    def command(self, c, is_int: bool, link) -> int:
+    def command(self, c, is_int: bool) -> int:
         """The result of a vehicle command (COMMAND_LONG, or COMMAND_INT when ``is_int``)."""
         m = mavlink
         if is_int:

@@ -163,7 +163,7 @@ class Link(asyncio.DatagramProtocol):
         if handler is not None:
             handler(msg)
         else:
-            self.emu.handle(msg, self)
+            self.emu.handle(msg)
 
     def _ack(self, msg, command: int, result: int) -> None:
         self.send(self.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
@@ -191,7 +191,7 @@ class Link(asyncio.DatagramProtocol):
         elif c.command in LINK_COMMANDS and not is_int:
             result = self._link_command(c)
         else:
-            result = emu.command(c, is_int, self)
+            result = emu.command(c, is_int)
         emu.commands.append((c.command, result))
         self._ack(c, c.command, result)
 
