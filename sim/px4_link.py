@@ -309,6 +309,3 @@ class Link(asyncio.DatagramProtocol):
     def _on_ping(self, msg) -> None:
         if msg.target_system == 0 and msg.target_component == 0:  # a request, not an answer to ours
             self.send(self.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
-
-    def _on_heartbeat(self, msg) -> None:
-        pass
