@@ -44,10 +44,10 @@ def fast_sim(setup, run=None, on_progress=None, interruptible: bool = False, tru
 
 def _cmd_sim(args) -> int:
     from swarm.build import build, load_truth
-    from swarm.config import dump, load_sim_config
+    from swarm.config import dump, load_mission_config
     from swarm.runlog import RunFolder, default_run_dir
 
-    cfg = load_sim_config(Path(args.config), args.set or [])
+    cfg = load_mission_config(Path(args.config), args.set or [])
     setup = build(cfg)
     truth = load_truth(setup, need="swarm sim")  # checked before the run folder exists
     out = Path(args.out) if args.out else default_run_dir(cfg.name)
@@ -150,10 +150,10 @@ def _cmd_run(args) -> int:
 
     from agents.launch import run_local, run_processes
     from swarm.build import build
-    from swarm.config import load_sim_config
+    from swarm.config import load_mission_config
     from swarm.runlog import default_run_dir
 
-    cfg = load_sim_config(Path(args.config), args.set or [])
+    cfg = load_mission_config(Path(args.config), args.set or [])
     if args.speedup is not None and args.speedup <= 0:
         raise InputError(f"--speedup {args.speedup}: expected a number > 0")
     setup = build(cfg)
@@ -190,10 +190,10 @@ def _cmd_agent(args) -> int:
 
     from agents.launch import run_agent
     from swarm.bus import config_from_args
-    from swarm.config import load_sim_config
+    from swarm.config import load_mission_config
     from swarm.runlog import default_run_dir
 
-    cfg = load_sim_config(Path(args.config), args.set or [])
+    cfg = load_mission_config(Path(args.config), args.set or [])
     conf = config_from_args(args, default_mode="client" if args.connect else "peer")
     out = Path(args.out) if args.out else (default_run_dir(cfg.name) if args.role == "allocator" else None)
     if args.mavlink and (args.role not in ("ugv", "uav") or cfg.runtime.driver != "mavlink"):
@@ -354,9 +354,9 @@ def _cmd_certs(args) -> int:
 def _cmd_acl(args) -> int:
     from swarm import protocol, security
     from swarm.build import build
-    from swarm.config import load_sim_config
+    from swarm.config import load_mission_config
 
-    setup = build(load_sim_config(Path(args.config), args.set or []))
+    setup = build(load_mission_config(Path(args.config), args.set or []))
     acl = security.acl_policy(protocol.Keys(setup.cfg.name), list(setup.ugvs), list(setup.uavs),
                               {protocol.sensor_id(u): u for u in setup.ugvs})
     router = {"mode": "router", "listen": {"endpoints": [args.listen]},
@@ -389,6 +389,8 @@ def _cmd_autopilot(args) -> int:
 
     if not 0 <= args.instance <= 254:
         raise InputError(f"--instance {args.instance}: expected 0 .. 254 (system id 1+i, ports 14580+i / 14540+i)")
+    if not 0 <= args.gcs_port <= 65535:
+        raise InputError(f"--gcs-port {args.gcs_port}: expected a UDP port, or 0 for no ground-station link")
     home = _floats(args.home, 2, "--home", "X,Y in metres, e.g. 1.5,1.5")
     for flag, value in (("--speedup", args.speedup), ("--flight-time-s", args.flight_time_s),
                         ("--swap-s", args.swap_s), ("--fail-after-s", args.fail_after_s)):
@@ -399,11 +401,14 @@ def _cmd_autopilot(args) -> int:
         try:
             emu = await Px4Emulator(args.instance, args.vehicle, args.failsafe, speedup=args.speedup,
                                     home_enu_m=home, flight_time_s=args.flight_time_s,
-                                    swap_s=args.swap_s, fail_after_s=args.fail_after_s).start()
+                                    swap_s=args.swap_s, fail_after_s=args.fail_after_s,
+                                    gcs_port=args.gcs_port or None).start()
         except OSError as exc:
-            raise InputError(f"autopilot: cannot bind UDP 127.0.0.1:{14580 + args.instance} ({exc.strerror})") from None
+            raise InputError(f"autopilot: {exc.strerror}") from None
+        gcs = "" if len(emu.links) < 2 else \
+            f"; ground station link bound udp 127.0.0.1:{emu.links[1].local[1]}, sending to {args.gcs_port}"
         print(f"emulated PX4 {args.vehicle} {args.instance}: bound udp 127.0.0.1:{emu.local[1]}, "
-              f"sending to {emu.remote[1]} (connect with udpin:0.0.0.0:{emu.remote[1]}); Ctrl-C stops",
+              f"sending to {emu.remote[1]} (connect with udpin:0.0.0.0:{emu.remote[1]}){gcs}; Ctrl-C stops",
               file=sys.stderr)
         try:
             await emu.until()  # a crash (already logged with its traceback) ends it non-zero
@@ -545,7 +550,8 @@ def parser() -> argparse.ArgumentParser:
     apl = sub.add_parser("autopilot", help="run one emulated PX4 autopilot (MAVLink over UDP)",
                          description="A MAVLink autopilot emulator that behaves on the wire as PX4 "
                                      "does (simulation): binds UDP 14580+I on 127.0.0.1 and sends to "
-                                     "14540+I. See sim/autopilot.py for what it covers.")
+                                     "14540+I (the companion's link); a ground station's link binds "
+                                     "18570+I and sends to 14550. See sim/autopilot.py for what it covers.")
     apl.add_argument("--instance", type=int, default=0)
     apl.add_argument("--vehicle", choices=("quad", "rover"), default="quad")
     apl.add_argument("--failsafe", choices=("hold", "rtl"), default="hold",
@@ -560,6 +566,9 @@ def parser() -> argparse.ArgumentParser:
                      help="battery flight time of a quad, s (PX4's failsafes: RTL at 7 %%, land at 5 %%)")
     apl.add_argument("--swap-s", type=float, default=None,
                      help="a ground crew swaps a landed, disarmed quad's battery after this many s")
+    apl.add_argument("--gcs-port", type=int, default=14550, metavar="PORT",
+                     help="the ground-station link (bound on 18570+I, as PX4 SITL) sends here until a "
+                          "ground station talks to it; 0: no such link; default 14550")
     apl.add_argument("--fail-after-s", type=float, default=None, metavar="S",
                      help="fault drill: the physics task crashes after S s of vehicle time "
                           "(the emulator then exits with status 1)")
