@@ -306,6 +306,15 @@ class AllocatorAgent(Agent):
         if rec.valid:
             self._row(msg, reading, task.pattern, rec)
         self._dispatch(new)
+        # plan the next batches once these goals have reached the vehicles, which may share
+        # this event loop: they drive on while the planner computes
+        asyncio.get_running_loop().call_later(0.005, self._plan_ahead)
+
+    def _plan_ahead(self) -> None:
+        try:
+            self._dispatch(self.mission.plan_ahead())
+        except Exception as exc:  # a callback, not a task: report it as the tasks' crashes are
+            self.background.fail("planning ahead", exc)
 
     def _record_untasked(self, msg: protocol.Measurement, write_row: bool) -> None:
         """A reading no current task waits for still goes into the estimate, once."""

@@ -239,5 +239,5 @@ class FastSim:
                 self.tally.beam(rec, m, task.pattern, task.ugv_id, task.uav_id)
                 if self.on_progress:
                     self.on_progress(rec.beam, self.cfg.beams, self.tally.plume_error, t)
-        for d in new:
+        for d in new + self.mission.plan_ahead():
             self._dispatch(d, t)

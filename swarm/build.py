@@ -177,7 +177,7 @@ def make_planner(cfg: MissionConfig, world: World, travel: Travel, where: str = 
                 raise InputError("strategy.kind: info plans with the smooth reconstruction's "
                                  "posterior, expected reconstruction.method: smooth")
             return InfoPlanner(world, travel, rc.traversal, cfg.sensor.max_range_m, speeds,
-                               batch=s.n, seed=cfg.seed)
+                               rc.length_m, batch=s.n, seed=cfg.seed)
         if s.kind == "random":
             return RandomPlanner(world, rc.traversal, cfg.sensor.max_range_m)
         if s.kind == "pattern":

@@ -202,6 +202,20 @@ class SmoothPrior:
         return self._inv
 
 
+_PRIORS: dict = {}
+
+
+def smooth_prior(world, length_m: float) -> SmoothPrior:
+    """The one :class:`SmoothPrior` of a world's state space and correlation length, shared
+    by the reconstruction and the planners (its dense inverse is computed once)."""
+    key = (world.shape, world.voxel_m, world.voxel_of_state.tobytes(), float(length_m))
+    prior = _PRIORS.get(key)
+    if prior is None:
+        _PRIORS.clear()  # one mission's world at a time: keep memory bounded
+        prior = _PRIORS[key] = SmoothPrior(world, length_m)
+    return prior
+
+
 def nonneg_quadratic(matvec, b: np.ndarray, x0: np.ndarray, diag: np.ndarray,
                      rtol: float = 1e-10, max_iter: int = 500) -> tuple[np.ndarray, int]:
     """Minimise ``1/2 x^T H x - b^T x`` subject to ``x >= 0`` (H symmetric positive definite).
@@ -329,7 +343,7 @@ class SmoothReconstruction:
         self.noise_std = float(noise_std)
         self.weighted = bool(weighted)
         self.rtol, self.ml_beams = rtol, ml_beams
-        self.prior = SmoothPrior(world, length_m)
+        self.prior = smooth_prior(world, length_m)
         self.a = self.prior.a
         self._data = np.empty(1024)
         self._cols = np.empty(1024, dtype=np.int32)
@@ -448,8 +462,8 @@ class SmoothReconstruction:
         md = self.matrix() @ sp.diags(d)
         ya = (md @ self.prior.a_inv).T / lam                   # (n, m): A^-1 D M^T / lambda
         kmat = sigma ** 2 * np.eye(md.shape[0]) + md @ ya
-        from scipy.linalg import cho_factor, cho_solve
+        from scipy.linalg import cho_solve
 
-        sol = cho_solve(cho_factor(kmat, lower=True, check_finite=False), ya.T, check_finite=False)
+        sol = cho_solve((np.linalg.cholesky(kmat), True), ya.T, check_finite=False)
         var = np.diag(self.prior.a_inv) / lam - np.einsum("ij,ji->i", ya, sol)
         return d * np.sqrt(np.maximum(var, 0.0))

@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 
 from swarm.build import build
-from swarm.config import load_sim_config
+from swarm.config import load_mission_config
 from swarm.plan.strategies import PlanState
 
 
 @pytest.fixture(scope="module")
 def setup():
-    cfg = load_sim_config(None, ["scenario.plume=double", "swarm.ugvs=2", "swarm.uavs=2"])
+    cfg = load_mission_config(None, ["scenario.plume=double", "swarm.ugvs=2", "swarm.uavs=2"])
     return build(cfg)
 
 
@@ -19,7 +19,10 @@ def _recon_with_beams(setup, n, seed=3):
     from swarm.beams import beam_rows
     from swarm.build import make_reconstruction
 
+    from swarm.build import load_truth
+
     world, rng = setup.world, np.random.default_rng(seed)
+    truth = load_truth(setup)
     rec = make_reconstruction(setup)
     gy, gx = np.nonzero(world.ugv_free)
     az, ay, ax = np.nonzero(world.uav_free)
@@ -27,7 +30,7 @@ def _recon_with_beams(setup, n, seed=3):
     rows = beam_rows(world, world.centre_m(np.c_[gx[i], gy[i], 0 * i]),
                      world.centre_m(np.c_[ax[j], ay[j], az[j]]))
     for k in np.flatnonzero(rows.valid):
-        rec.add(rows.rows[k], float((rows.rows[k] @ setup.truth)[0]))
+        rec.add(rows.rows[k], float((rows.rows[k] @ truth)[0]))
     rec.solve()
     return rec
 
@@ -86,8 +89,8 @@ def test_info_reaches_0_37_within_20_minutes_of_one_pair_where_best_beam_does_no
     from sim.fastsim import FastSim
 
     base = ["max_mission_time_s=1200", "beams=6000"]
-    info = FastSim(build(load_sim_config(None, base))).run()
-    thesis = FastSim(build(load_sim_config(None, base + [
+    info = FastSim(build(load_mission_config(None, base))).run()
+    thesis = FastSim(build(load_mission_config(None, base + [
         "strategy.kind=best_beam", "reconstruction.method=tikhonov", "cost.c=30"]))).run()
     assert info["time_limited"] and thesis["time_limited"]
     assert info["time_to_error_s"]["0.37"] is not None and info["plume_error"] < 0.3

@@ -80,11 +80,11 @@ async def test_runtime_and_fast_sim_agree(tmp_path):
 
 async def test_runtime_and_fast_sim_agree_with_the_information_planner(tmp_path):
     """pair.yaml with the default method (smooth + info), 30 beams: mission time within
-    15 %, error within 0.05. At speedup 2: the planner's tens of milliseconds per decision
+    15 %, error within 0.05. At speedup 4: the planner's tens of milliseconds per decision
     count on the mission clock times the speedup (docs/benchmarks.md)."""
     info = ("strategy.kind=info", "reconstruction.method=smooth", "beams=30")
     sim = FastSim(setup_of("pair", *info)).run()
-    run = await run_local(setup_of("pair", *info), tmp_path / "run", speedup=2)
+    run = await run_local(setup_of("pair", *info), tmp_path / "run", speedup=4)
     assert run["beams"] == sim["beams"] == 30
     assert abs(run["mission_time_s"] - sim["mission_time_s"]) <= 0.15 * sim["mission_time_s"]
     assert abs(run["plume_error"] - sim["plume_error"]) <= 0.05

@@ -53,6 +53,9 @@ class Mission:
         full_s = np.inf if setup.battery is None else setup.battery.flight_time_s
         self.fleet = Fleet(setup.ugvs, setup.uavs, full_s, setup.world.n_state, task_base)
         self.battery = battery_policy(setup.battery, self.fleet, setup.travel, cfg.time.dwell_s)
+        self._lookahead = max(getattr(p, "lookahead", 0) for p in setup.planners.values())
+        """Tasks a rover may still have when its next batch is planned (planners that set
+        ``lookahead`` plan while the vehicles work, so that they need not wait for it)."""
         self.allocation = ALLOCATIONS[cfg.swarm.mode](self.fleet, setup.planners, setup.pairs, setup.travel,
                                                      cfg.time.dwell_s, self.battery)
         self.failures = 0
@@ -112,8 +115,18 @@ class Mission:
         if self.done:
             self.recon.solve()
             return rec, []
-        self._refill()
+        if not self._lookahead:
+            self._refill()
         return rec, self._dispatch_idle()
+
+    def plan_ahead(self) -> list[Dispatch]:
+        """With a planner that plans ahead (``lookahead``): plan the next batches, after the
+        dispatches of :meth:`on_measurement` have gone out, and return what idle vehicles
+        do next. A driver calls it after every measurement; otherwise it does nothing."""
+        if not self._lookahead or self.done:
+            return []
+        self._refill()
+        return self._dispatch_idle()
 
     def on_failed(self, task_id: int, time_s: float, reason: str = "") -> list[Dispatch]:
         """A task could not be carried out (unreachable, timed out, no line of sight)."""
@@ -241,7 +254,8 @@ class Mission:
         return out
 
     def _refill(self) -> None:
-        """Plan for every rover with nothing left to do.
+        """Plan for every rover with nothing left to do (or with no more than the planner's
+        ``lookahead`` tasks left: it is planned for while it works on them).
 
         A batch planned from an idle rover's position may go to vehicles that finish it
         sooner; the idle rover then plans again, up to ``_REPLANS`` times, so that it does
@@ -251,7 +265,8 @@ class Mission:
             v = f.vehicles[ugv_id]
             partners = [a for g, a in self.allocation.combos() if g == ugv_id]
             for _ in range(_REPLANS):
-                if not partners or not v.idle or self._remaining() <= 0:
+                left = len(v.queue) + (v.active is not None)
+                if not partners or left > self._lookahead or self._remaining() <= 0:
                     break
                 uav = min((f.vehicles[u] for u in partners), key=lambda a: a.plan_free_s)
                 batch = self._plan(self.allocation.planner(ugv_id), v.plan_pos_m, uav.plan_pos_m)

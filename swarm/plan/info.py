@@ -21,7 +21,7 @@ the posterior and the plan follow the gas as it is found (sequentially optimised
 projections: Burger, Hauptmann, Helin, Hyvonen & Puska, Inverse Problems 37, 2021).
 
 ``Sigma`` is kept dense (n_state^2 floats: 128 MB at 4000 voxels). It is rebuilt from all
-measured and pending beams in beam space (Woodbury) whenever the beams have grown by 40 %
+measured and pending beams in beam space (Woodbury) whenever the beams have grown by half
 since the last rebuild; in between, it is only conditioned on each planned beam.
 Candidates are scored in two stages: an estimate of ``||Sigma a||^2`` from random probes
 (``E ||Z^T Sigma a||^2 / k``, Hutchinson 1989) with the exact ``a^T Sigma a`` screens every
@@ -42,7 +42,7 @@ _FOLD = 16
 _CACHE_NNZ = 30_000_000
 """Candidate rows kept per rover cell, in stored entries (~360 MB): all cells of the
 thesis area at 1 m."""
-_REBUILD_GROWTH = 1.4
+_REBUILD_GROWTH = 1.5
 """Sigma is rebuilt under the current estimate's prior when the beams have grown by this."""
 
 
@@ -71,6 +71,8 @@ class InfoPlanner:
     speeds : dict
         ``ugv_speed_mps``, ``ugv_accel_mps2``, ``ugv_turn_dps``, ``uav_speed_mps``,
         ``uav_accel_mps2``, ``uav_yaw_dps``, ``dwell_s``.
+    length_m : float
+        The reconstruction prior's correlation length, metres.
     batch : int
         Beams per decision.
     rover_radius_m : float
@@ -79,8 +81,12 @@ class InfoPlanner:
     probes, shortlist : int
     """
 
+    lookahead = 1
+    """The mission core plans a rover's next batch when one task is left, so that in the
+    runtime the vehicles work while the planner computes."""
+
     def __init__(self, world: World, travel: Travel, traversal: str, max_range_m: float,
-                 speeds: dict, batch: int = 4, rover_radius_m: float = 3.0,
+                 speeds: dict, length_m: float, batch: int = 4, rover_radius_m: float = 3.0,
                  rover_far: int = 4, drone_radius_m: float = 4.0, drone_sample: int = 300,
                  probes: int = 32, screen: int = 1024, shortlist: int = 32, seed: int = 0):
         self.world, self.travel = world, travel
@@ -97,6 +103,9 @@ class InfoPlanner:
         if not len(self.ground) or not len(self.air):
             raise ValueError("no free ground cell or no free drone voxel")
         n = world.n_state
+        from swarm.estimate import smooth_prior
+
+        smooth_prior(world, length_m).a_inv  # computed now, before any mission clock runs
         self._rng = np.random.default_rng(seed)
         self._z = self._rng.standard_normal((probes, n))
         self.sigma_cov: np.ndarray | None = None
@@ -125,12 +134,12 @@ class InfoPlanner:
         rows += [b.row for b in state.pending if b.row is not None]
         cov = a_inv.copy()
         if rows:
-            from scipy.linalg import cho_factor, solve_triangular
+            from scipy.linalg import solve_triangular
 
             md = (sp.vstack(rows, format="csr") @ sp.diags(d)).tocsr()
             y = np.asarray(md @ a_inv)                            # (m, n) = M D A^-1
-            k = lam * sigma ** 2 * np.eye(md.shape[0]) + np.asarray(y @ md.T.toarray())
-            c, _ = cho_factor(k, lower=True, check_finite=False)
+            k = lam * sigma ** 2 * np.eye(md.shape[0]) + np.asarray(md @ y.T)
+            c = np.linalg.cholesky(k)   # numpy's: scipy's is slow on C-order input
             w = solve_triangular(c, y, lower=True, check_finite=False)
             cov -= w.T @ w
         cov *= d[:, None] / lam
@@ -272,7 +281,7 @@ class InfoPlanner:
     def plan(self, state: PlanState, rng: np.random.Generator, limit: int) -> list[PlannedBeam]:
         recon = state.recon
         beams = recon.n_beams + len(state.pending)
-        if self.sigma_cov is None or beams >= _REBUILD_GROWTH * max(self._built_beams, 10) or \
+        if self.sigma_cov is None or beams >= _REBUILD_GROWTH * max(self._built_beams, 16) or \
                 (self._built_beams == 0 and beams > 0):
             self._rebuild(state)
         ugv_m, uav_m = np.asarray(state.ugv_m, float), np.asarray(state.uav_m, float)
