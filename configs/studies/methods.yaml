@@ -1,0 +1,19 @@
+# The evaluation of issue 16: the thesis' methods (pinned in configs/sim/) against the
+# default, on the 25 thesis scenarios and the 3 leaks, without noise and with 2 % noise
+# (of a median beam value: sensor.noise_std is set per scenario by bench/methods.py),
+# seeds 1-3 for the random method. 3 hours of mission time each. Large: 5 methods x 28
+# scenarios x 2 noise levels (x 3 seeds for random) = 392 runs.
+name: methods
+base: ../sim/info.yaml
+set: {beams: 20000, max_mission_time_s: 10800}
+grid:
+  scenario.map: [M0-0, M1-1, M0-2, M2-0, M2-2]
+  scenario.plume: [centred, side, double, layered, layered_double, leak_unstable, leak_neutral, leak_stable]
+list:
+  - {strategy.kind: info}
+  - {strategy.kind: best_beam, reconstruction.method: tikhonov, cost.c: 30}
+  - {strategy.kind: pattern, strategy.patterns: [hourglass_9_4_4], reconstruction.method: tikhonov, cost.c: 30}
+  - {strategy.kind: pattern, strategy.patterns: [cube_9_8_8], reconstruction.method: tikhonov, cost.c: 30}
+  - {strategy.kind: random, reconstruction.method: tikhonov, seed: 1}
+  - {strategy.kind: random, reconstruction.method: tikhonov, seed: 2}
+  - {strategy.kind: random, reconstruction.method: tikhonov, seed: 3}
