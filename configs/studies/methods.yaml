@@ -1,8 +1,7 @@
-# The evaluation of issue 16: the thesis' methods (pinned in configs/sim/) against the
-# default, on the 25 thesis scenarios and the 3 leaks, without noise and with 2 % noise
-# (of a median beam value: sensor.noise_std is set per scenario by bench/methods.py),
-# seeds 1-3 for the random method. 3 hours of mission time each. Large: 5 methods x 28
-# scenarios x 2 noise levels (x 3 seeds for random) = 392 runs.
+# The thesis' methods (as pinned in configs/sim/, with c = 30) against the default, on the
+# 25 thesis scenarios and the 3 leaks, 3 hours of mission time each, no sensor noise,
+# seeds 1-3 for the random method: 7 runs x 40 scenarios = 280 runs (many hours on 2
+# cores). Add `sensor.noise_std` to `set` for a noisy repeat.
 name: methods
 base: ../sim/info.yaml
 set: {beams: 20000, max_mission_time_s: 10800}
