@@ -33,3 +33,8 @@ def interrupt_when(proc, ready, timeout_s: float = 60.0):
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)
     return proc.returncode, stderr
+
+
+THESIS = ["strategy.kind=pattern", "strategy.patterns=[hourglass_9_4_4]", "reconstruction.method=tikhonov"]
+"""Overrides that give the thesis' method (the defaults before smooth + info), for tests of
+the mission core's bookkeeping that were written against it and pin its behaviour."""

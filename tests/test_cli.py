@@ -25,6 +25,21 @@ def swarm(*args, cwd=REPO):
                           capture_output=True, text=True, timeout=300)
 
 
+def test_sim_with_the_default_method_writes_its_uncertainty(tmp_path):
+    """configs/sim/info.yaml: std.npy beside the estimate, finite and positive in free
+    voxels, and the coverage figure in summary.json."""
+    import numpy as np
+
+    out = tmp_path / "run"
+    p = swarm("sim", "configs/sim/info.yaml", "--set", "beams=40", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    std, est = np.load(out / "std.npy"), np.load(out / "estimate.npy")
+    assert std.shape == est.shape and np.array_equal(np.isnan(std), np.isnan(est))
+    assert (std[~np.isnan(std)] > 0).all() and np.nanmin(est) >= 0.0
+    summary = json.loads((out / "summary.json").read_text())
+    assert 0.5 < summary["coverage_2std"] <= 1.0 and summary["strategy"] == "info"
+
+
 def test_sim_end_to_end_writes_the_thesis_run_folder(tmp_path):
     out = tmp_path / "run"
     p = swarm("sim", "configs/sim/hourglass_9_4_4.yaml", "--set", "beams=60", "--out", str(out))
@@ -45,7 +60,7 @@ def test_sim_end_to_end_writes_the_thesis_run_folder(tmp_path):
     assert summary["beams"] == 60
     assert summary["plume_error"] == pytest.approx(float(rows[-1]["plume_error"]), abs=1e-6)
     assert summary["mission_time_s"] == pytest.approx(times[-1], abs=1e-3)
-    assert set(summary["time_to_error_s"]) == {"0.5", "0.37", "0.3"}
+    assert set(summary["time_to_error_s"]) == {"0.5", "0.37", "0.3", "0.2", "0.1"}
     assert "beams: 60" in (out / "config.yaml").read_text()
     assert "beam 60/60" in (out / "messages.log").read_text()
 

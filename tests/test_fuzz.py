@@ -16,6 +16,7 @@ from agents.base import Agent
 from swarm import protocol
 from swarm.errors import InputError
 from test_protocol import MESSAGES
+from tests.conftest import THESIS
 
 CASES = 10_000
 PER_EXAMPLE = 10
@@ -200,7 +201,7 @@ def test_random_config_overrides_end_in_a_valid_setup_or_a_clean_error(overrides
     from swarm.config import load_mission_config
 
     try:
-        cfg = load_mission_config(None, [f"{k}={v}" for k, v in overrides])
+        cfg = load_mission_config(None, [*THESIS, *(f"{k}={v}" for k, v in overrides)])
         if cfg.beams <= 10_000 and cfg.swarm.ugvs * cfg.swarm.uavs <= 64:
             build(cfg)
     except InputError as exc:

@@ -8,6 +8,7 @@ from sim.kinematics import Battery, Motion, trapezoid_s
 from swarm.build import build
 from swarm.config import load_mission_config
 from swarm.plan.paths import GridGraph
+from tests.conftest import THESIS
 
 
 def test_trapezoid_profile():
@@ -62,7 +63,7 @@ def test_battery_reserve():
 
 
 def _sim(*overrides):
-    cfg = load_mission_config(None, ["scenario.map=M0-0", *overrides])
+    cfg = load_mission_config(None, [*THESIS, "scenario.map=M0-0", *overrides])
     sim = FastSim(build(cfg))
     return sim.run(), sim
 
@@ -79,7 +80,7 @@ def test_kinematic_model_is_slower_than_the_thesis_estimate():
 def test_battery_swaps_enter_the_mission_clock():
     rows = []
     no_swap, _ = _sim("beams=120", "uav.flight_time_s=null")
-    cfg = load_mission_config(None, ["beams=120", "uav.flight_time_s=300", "uav.reserve_s=60",
+    cfg = load_mission_config(None, [*THESIS, "beams=120", "uav.flight_time_s=300", "uav.reserve_s=60",
                                  "uav.swap_s=200"])
     sim = FastSim(build(cfg), on_beam=rows.append)
     swapped = sim.run()
@@ -112,7 +113,7 @@ def test_trajectory_poses_follow_the_profile(open_world):
 
 def test_vehicles_measure_from_where_they_actually_are():
     rows = []
-    cfg = load_mission_config(None, ["beams=20", "time.arrival_m=1.0"])
+    cfg = load_mission_config(None, [*THESIS, "beams=20", "time.arrival_m=1.0"])
     FastSim(build(cfg), on_beam=rows.append).run()
     # arrival within 1 m, then a 1 s dwell: close to but not exactly at the voxel centres
     off = [abs(r["uav_x"] - (math.floor(r["uav_x"]) + 0.5)) + abs(r["uav_y"] - (math.floor(r["uav_y"]) + 0.5))

@@ -10,11 +10,12 @@ from swarm.config import load_mission_config
 from swarm.estimate import plume_error
 from swarm.plan.cost import CostWeights
 from swarm.plan.strategies import PlanState
+from tests.conftest import THESIS
 
 
 def run(*overrides):
     rows = []
-    sim = FastSim(build(load_mission_config(None, list(overrides))), on_beam=rows.append)
+    sim = FastSim(build(load_mission_config(None, [*THESIS, *overrides])), on_beam=rows.append)
     return sim.run(), rows, sim
 
 
@@ -57,7 +58,7 @@ def test_more_pairs_than_start_positions_is_a_clear_error():
     from swarm.errors import InputError
 
     with pytest.raises(InputError, match="500 rovers and 500 drones need 500 start cells"):
-        build(load_mission_config(None, ["swarm.ugvs=500", "swarm.uavs=500"]))
+        build(load_mission_config(None, [*THESIS, "swarm.ugvs=500", "swarm.uavs=500"]))
 
 
 @pytest.mark.parametrize("strategy", ["random", "best_beam", "n_best", "pattern"])
@@ -87,7 +88,7 @@ def test_the_exact_sensor_integrates_exact_chords_and_adds_its_noise():
 
 
 def test_variance_term_steers_the_planner():
-    setup = build(load_mission_config(None, ["strategy.patterns=[cross_9_2_2]"]))
+    setup = build(load_mission_config(None, [*THESIS, "strategy.patterns=[cross_9_2_2]"]))
     world, planner = setup.world, setup.planners[None]
     n = world.n_state
     centre = np.array([10.5, 10.5, 0.5])
@@ -105,7 +106,7 @@ def test_variance_term_steers_the_planner():
 
 @pytest.mark.parametrize("v", [0, 10])
 def test_mission_hands_the_variance_to_the_planner_only_when_v_is_set(v):
-    sim = FastSim(build(load_mission_config(None, ["beams=10", "strategy.patterns=[cross_9_2_2]", f"cost.v={v}"])))
+    sim = FastSim(build(load_mission_config(None, [*THESIS, "beams=10", "strategy.patterns=[cross_9_2_2]", f"cost.v={v}"])))
     planner, seen = sim.setup.planners[None], []
     plan = planner.plan
 
@@ -134,7 +135,7 @@ def test_obstacle_maps_only_measure_valid_beams():
 
 
 def test_a_set_of_patterns_is_chosen_among():
-    setup = build(load_mission_config(None, ["strategy.patterns=[hourglass_9_4_4,cross_9_2_2]"]))
+    setup = build(load_mission_config(None, [*THESIS, "strategy.patterns=[hourglass_9_4_4,cross_9_2_2]"]))
     planner = setup.planners[None]
     c = planner.candidates
     assert set(c.labels) == {"hourglass_9_4_4", "cross_9_2_2"}
@@ -154,7 +155,7 @@ def test_a_set_of_patterns_is_chosen_among():
 
 
 def test_world_size_and_voxel_edge_are_configurable():
-    setup = build(load_mission_config(None, ["world.voxel_m=0.5", "strategy.patterns=[cross_18_4_4]"]))
+    setup = build(load_mission_config(None, [*THESIS, "world.voxel_m=0.5", "strategy.patterns=[cross_18_4_4]"]))
     assert setup.world.shape == (20, 40, 40)
     # the 1 m plume sampled at 0.5 m: 8 times the voxels, same sphere
     assert (load_truth(setup) > 0).sum() == pytest.approx(8 * 280, rel=0.01)
@@ -163,7 +164,7 @@ def test_world_size_and_voxel_edge_are_configurable():
 
 
 def test_sections_keep_each_pair_in_its_own_section():
-    setup = build(load_mission_config(None, ["beams=120", "swarm.mode=sections", "swarm.ugvs=4", "swarm.uavs=4",
+    setup = build(load_mission_config(None, [*THESIS, "beams=120", "swarm.mode=sections", "swarm.ugvs=4", "swarm.uavs=4",
                                          "strategy.patterns=[hourglass_9_2_2]"]))
     rows = []
     FastSim(setup, on_beam=rows.append).run()
@@ -179,7 +180,7 @@ def test_sections_keep_each_pair_in_its_own_section():
 
 
 def test_two_drones_are_never_sent_to_the_same_point_at_once():
-    setup = build(load_mission_config(None, ["beams=200", "swarm.mode=free", "swarm.ugvs=2", "swarm.uavs=3",
+    setup = build(load_mission_config(None, [*THESIS, "beams=200", "swarm.mode=free", "swarm.ugvs=2", "swarm.uavs=3",
                                          "strategy.patterns=[pyramid_9_3_3]"]))
     sim = FastSim(setup)
     mission = sim.mission
@@ -233,7 +234,7 @@ def _drive(mission, dispatches, lose=None, back=None, battery=None):
 def _battery_mission(mode, ugvs, uavs, beams=30):
     from swarm.build import make_mission
 
-    setup = build(load_mission_config(None, [f"beams={beams}", f"swarm.ugvs={ugvs}", f"swarm.uavs={uavs}",
+    setup = build(load_mission_config(None, [*THESIS, f"beams={beams}", f"swarm.ugvs={ugvs}", f"swarm.uavs={uavs}",
                                          f"swarm.mode={mode}", "strategy.kind=random",
                                          "uav.flight_time_s=600", "uav.reserve_s=60", "uav.swap_s=100"]))
     return make_mission(setup, np.random.default_rng(0))
@@ -320,7 +321,7 @@ def test_fixed_pairs_do_not_swap_early():
 def test_a_lost_drone_gets_no_more_work_and_its_tasks_go_to_the_others(mode):
     from swarm.build import make_mission
 
-    setup = build(load_mission_config(None, ["beams=60", "swarm.ugvs=2", "swarm.uavs=2", f"swarm.mode={mode}",
+    setup = build(load_mission_config(None, [*THESIS, "beams=60", "swarm.ugvs=2", "swarm.uavs=2", f"swarm.mode={mode}",
                                          "strategy.kind=random"]))
     mission = make_mission(setup, np.random.default_rng(0))
     mission.start()
@@ -339,7 +340,7 @@ def test_a_lost_drone_gets_no_more_work_and_its_tasks_go_to_the_others(mode):
 def test_a_vehicle_that_is_back_gets_work_again():
     from swarm.build import make_mission
 
-    setup = build(load_mission_config(None, ["beams=80", "swarm.ugvs=2", "swarm.uavs=2", "swarm.mode=free",
+    setup = build(load_mission_config(None, [*THESIS, "beams=80", "swarm.ugvs=2", "swarm.uavs=2", "swarm.mode=free",
                                          "strategy.kind=random"]))
     mission = make_mission(setup, np.random.default_rng(0))
     seen = _drive(mission, mission.start(), lose={10: "uav0"}, back={30: "uav0"})
@@ -351,7 +352,7 @@ def test_a_vehicle_that_is_back_gets_work_again():
 def test_losing_every_drone_stalls_the_mission_instead_of_spinning():
     from swarm.build import make_mission
 
-    setup = build(load_mission_config(None, ["beams=20", "strategy.kind=random"]))
+    setup = build(load_mission_config(None, [*THESIS, "beams=20", "strategy.kind=random"]))
     mission = make_mission(setup, np.random.default_rng(0))
     mission.start()
     void, new = mission.vehicle_lost("uav0", 0.0)
@@ -361,7 +362,7 @@ def test_losing_every_drone_stalls_the_mission_instead_of_spinning():
 
 def test_an_idle_drone_takes_over_a_waiting_rovers_task_when_drones_are_the_bottleneck():
     # best beams near the vehicles: short rover moves, the drones fly: drones are the bottleneck
-    setup = build(load_mission_config(None, ["beams=300", "swarm.ugvs=2", "swarm.uavs=2", "swarm.mode=free",
+    setup = build(load_mission_config(None, [*THESIS, "beams=300", "swarm.ugvs=2", "swarm.uavs=2", "swarm.mode=free",
                                          "strategy.kind=best_beam", "cost.c=30"]))
     sim = FastSim(setup)
     taken = []
@@ -381,7 +382,7 @@ def test_an_idle_drone_takes_over_a_waiting_rovers_task_when_drones_are_the_bott
 
 
 def test_no_take_over_when_rovers_are_the_bottleneck():
-    setup = build(load_mission_config(None, ["beams=150", "swarm.ugvs=2", "swarm.uavs=2", "swarm.mode=free",
+    setup = build(load_mission_config(None, [*THESIS, "beams=150", "swarm.ugvs=2", "swarm.uavs=2", "swarm.mode=free",
                                          "strategy.kind=random"]))
     sim = FastSim(setup)
     sim.mission.allocation.idle_drone = lambda a, f=sim.mission.allocation.idle_drone: \
@@ -392,7 +393,7 @@ def test_no_take_over_when_rovers_are_the_bottleneck():
 
 def test_the_drones_battery_estimate_follows_its_readings_through_long_queues():
     # hourglass batches queue 9 tasks at a time; each reading corrects the estimate once
-    sim = FastSim(build(load_mission_config(None, ["beams=60", "strategy.patterns=[hourglass_9_4_4]"])))
+    sim = FastSim(build(load_mission_config(None, [*THESIS, "beams=60", "strategy.patterns=[hourglass_9_4_4]"])))
     summary = sim.run()
     assert summary["battery_swaps"] == 0  # about 350 s of a 1080 s battery: no swap needed
     drone, battery = sim.mission.fleet.vehicles["uav0"], sim.uavs["uav0"].battery

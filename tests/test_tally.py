@@ -53,4 +53,4 @@ async def test_the_runtime_counts_the_odometers_vehicles_report_at_arrival(tmp_p
     sim = FastSim(_setup("beams=12")).run()
     assert list(sim) == [k for k in summary if k in sim]
     assert set(summary) - set(sim) == {"runtime", "speedup", "messages_rejected", "vehicles_lost",
-                                       "tasks_reassigned", "readings", "readings_replayed", "time_limited"}
+                                       "tasks_reassigned", "readings", "readings_replayed"}
