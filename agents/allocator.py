@@ -173,7 +173,7 @@ class AllocatorAgent(Agent):
     async def _watchdog(self, done: asyncio.Event) -> None:
         """Give up tasks that take longer than runtime.task_timeout_s on the mission clock."""
         limit = self.setup.cfg.runtime.task_timeout_s
-        budget = self.setup.cfg.runtime.max_mission_s
+        budget = self.setup.cfg.max_mission_time_s
         while not done.is_set():
             await asyncio.sleep(0.2)
             now = self.clock.now_s()
@@ -306,6 +306,15 @@ class AllocatorAgent(Agent):
         if rec.valid:
             self._row(msg, reading, task.pattern, rec)
         self._dispatch(new)
+        # plan the next batches once these goals have reached the vehicles, which may share
+        # this event loop: they drive on while the planner computes
+        asyncio.get_running_loop().call_later(0.005, self._plan_ahead)
+
+    def _plan_ahead(self) -> None:
+        try:
+            self._dispatch(self.mission.plan_ahead())
+        except Exception as exc:  # a callback, not a task: report it as the tasks' crashes are
+            self.background.fail("planning ahead", exc)
 
     def _record_untasked(self, msg: protocol.Measurement, write_row: bool) -> None:
         """A reading no current task waits for still goes into the estimate, once."""

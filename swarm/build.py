@@ -15,7 +15,7 @@ import numpy as np
 
 from swarm.config import PLUMES, MissionConfig
 from swarm.errors import InputError
-from swarm.estimate import Reconstruction
+from swarm.estimate import Reconstruction, SmoothReconstruction
 from swarm.mission import BatteryBudget, Mission
 from swarm.plan.cost import CostWeights
 from swarm.plan.paths import GridGraph
@@ -165,6 +165,19 @@ def make_planner(cfg: MissionConfig, world: World, travel: Travel, where: str = 
     weights = CostWeights(cfg.cost.c, cfg.cost.d, cfg.cost.m, cfg.cost.v)
     orderer = Orderer(travel, s.ordering)
     try:
+        if s.kind == "info":
+            from swarm.plan.info import InfoPlanner
+
+            u, a = cfg.ugv, cfg.uav
+            speeds = dict(ugv_speed_mps=u.speed_mps, ugv_accel_mps2=u.accel_mps2,
+                          ugv_turn_dps=u.turn_rate_dps, uav_speed_mps=a.speed_mps,
+                          uav_accel_mps2=a.accel_mps2, uav_yaw_dps=a.yaw_rate_dps,
+                          dwell_s=cfg.time.dwell_s)
+            if rc.method != "smooth":
+                raise InputError("strategy.kind: info plans with the smooth reconstruction's "
+                                 "posterior, expected reconstruction.method: smooth")
+            return InfoPlanner(world, travel, rc.traversal, cfg.sensor.max_range_m, speeds,
+                               rc.length_m, batch=s.n, seed=cfg.seed)
         if s.kind == "random":
             return RandomPlanner(world, rc.traversal, cfg.sensor.max_range_m)
         if s.kind == "pattern":
@@ -213,9 +226,13 @@ def battery_budget(cfg: MissionConfig, uavs: dict) -> BatteryBudget | None:
     return BatteryBudget(u.flight_time_s, u.reserve_s, u.swap_s, home_z_m / u.speed_mps, margin_s)
 
 
-def make_reconstruction(setup: Setup) -> Reconstruction:
+def make_reconstruction(setup: Setup) -> Reconstruction | SmoothReconstruction:
     """The shared estimate the mission core adds every valid beam to."""
-    rc = setup.cfg.reconstruction
+    cfg = setup.cfg
+    rc = cfg.reconstruction
+    if rc.method == "smooth":
+        return SmoothReconstruction(setup.world, cfg.sensor.noise_std, rc.length_m, rc.weighted,
+                                    seed=cfg.seed)
     return Reconstruction(setup.world.n_state, rc.r, rc.atol, rc.btol, rc.iter_lim)
 
 
