@@ -18,8 +18,11 @@ from swarm.plan.patterns import PatternSpec
 
 MAPS = ("M0-0", "M1-1", "M0-2", "M2-0", "M2-2")
 PLUMES = ("centred", "side", "double", "layered", "layered_double")
-REPO_ROOT = Path(__file__).resolve().parents[1]
-SCENARIO_DIR = REPO_ROOT / "configs" / "scenarios"
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+"""The shipped configs: the repository's configs/, which the package carries as swarm/configs
+(a link in the source tree, package data in a wheel), so that an installed ``swarm`` finds
+them without the repository."""
+SCENARIO_DIR = CONFIG_DIR / "scenarios"
 
 PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -36,7 +39,7 @@ class ScenarioConfig(_Strict):
     plume: str = "centred"
     """A thesis plume name or a path to a .npy plume."""
     dir: str | None = None
-    """Folder holding maps/ and plumes/; default: the repository's configs/scenarios."""
+    """Folder holding maps/ and plumes/; default: the shipped configs/scenarios."""
 
     @field_validator("map")
     @classmethod
@@ -264,7 +267,29 @@ def validate(model: type[BaseModel], data: dict[str, Any], source: str) -> BaseM
         raise InputError(f"{source}: {key}: {msg}{got}{more}") from None
 
 
+SHIPPED_FOLDERS = ("sim", "missions", "deploy", "studies")
+
+
+def config_path(path: Path | str) -> Path:
+    """The file a config argument names: the path itself where it exists; otherwise a shipped
+    config, named as in the repository (``configs/sim/random.yaml``) or by its name alone
+    (``random`` or ``random.yaml``, looked up in configs/sim, missions, deploy and studies in
+    that order). A name that matches nothing comes back unchanged (to be reported missing)."""
+    p = Path(path)
+    if p.exists() or p.is_absolute():
+        return p
+    if len(p.parts) > 1 and p.parts[0] == "configs":
+        candidates = [CONFIG_DIR.joinpath(*p.parts[1:])]
+    elif len(p.parts) == 1:
+        candidates = [CONFIG_DIR / folder / f"{p.name.removesuffix('.yaml')}.yaml" for folder in SHIPPED_FOLDERS]
+    else:
+        candidates = []
+    return next((c for c in candidates if c.is_file()), p)
+
+
 def load_yaml(path: Path) -> dict[str, Any]:
+    """A config file's top-level mapping; ``path`` as :func:`config_path` resolves it."""
+    path = config_path(path)
     try:
         text = Path(path).read_text()
     except FileNotFoundError:
@@ -285,7 +310,9 @@ def load_yaml(path: Path) -> dict[str, Any]:
 
 
 def load_sim_config(path: Path | None, overrides: list[str] = ()) -> SimConfig:
-    """Read a sim config file (or the defaults) and apply ``--set`` overrides."""
+    """Read a sim config file (a path or a shipped config's name; or the defaults) and apply
+    ``--set`` overrides."""
+    path = config_path(path) if path is not None else None
     data = load_yaml(path) if path is not None else {}
     data = apply_overrides(data, list(overrides))
     return validate(SimConfig, data, f"config {path}" if path else "config")

@@ -32,7 +32,7 @@ from typing import Any, Dict, List
 import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
-from swarm.config import load_sim_config, load_yaml, validate
+from swarm.config import config_path, load_sim_config, load_yaml, validate
 from swarm.errors import InputError
 
 RESULT_COLUMNS = ("run", "plume_error", "time_to_0.5_s", "time_to_0.37_s", "time_to_0.3_s",
@@ -68,6 +68,7 @@ def run_id(overrides: dict[str, Any], varying: list[str]) -> str:
 
 
 def load_study(path: Path) -> tuple[StudyConfig, Path]:
+    path = config_path(path)  # a shipped study by name: its base is found beside it
     study = validate(StudyConfig, load_yaml(path), f"study {path}")
     base = Path(study.base)
     if not base.is_absolute() and not base.exists():
@@ -110,7 +111,8 @@ def _done(folder: Path) -> dict | None:
 
 
 def run_study(path: Path, out: Path, jobs: int = 1, on_progress=None) -> list[dict]:
-    """Run (or resume) a study; returns one result row per run."""
+    """Run (or resume) a study (a path or a shipped study's name); returns one result row per run."""
+    path = config_path(path)
     study, base = load_study(path)
     runs = expand(study)
     varying = [k for k in {**study.grid, **{k: 0 for e in study.list for k in e}}]
