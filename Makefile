@@ -18,8 +18,12 @@ demo: $(STAMP)
 sim-demo: $(STAMP)
 	$(BIN)/swarm sim configs/sim/hourglass_9_4_4.yaml
 
+# The suite waits more than it computes (missions at a fixed speedup, autopilot timers), so
+# it runs on more workers than the machine has cores (docs/benchmarks.md has the timings).
+TEST_WORKERS ?= 4
+
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_core.py

@@ -32,8 +32,9 @@ def installed(tmp_path_factory):
     shutil.copytree(REPO, src, symlinks=True, ignore=shutil.ignore_patterns(
         ".git", ".venv", "build", "runs", "*.egg-info", "__pycache__", ".hypothesis", ".pytest_cache"))
     pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
-    subprocess.run([*pip, "wheel", str(src), "--no-deps", "-w", str(tmp / "dist")], cwd=tmp, check=True,
-                   capture_output=True, timeout=300)
+    # with this venv's setuptools (the test extra's), so that the test needs no package index
+    subprocess.run([*pip, "wheel", str(src), "--no-deps", "--no-build-isolation", "-w", str(tmp / "dist")],
+                   cwd=tmp, check=True, capture_output=True, timeout=300)
     (wheel,) = (tmp / "dist").glob("plume_swarm-*.whl")
     venv = tmp / "venv"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=60)
