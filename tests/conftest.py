@@ -1,3 +1,6 @@
+import os
+import sys
+
 import numpy as np
 import pytest
 
@@ -33,3 +36,61 @@ def interrupt_when(proc, ready, timeout_s: float = 60.0):
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)
     return proc.returncode, stderr
+
+
+
+# Under pytest-xdist (make test), work is handed out in collection order. The modules whose
+# tests wait longest on the wall clock (missions at a fixed speedup, MAVLink autopilots) go
+# first, so the run ends with the short CPU-bound tests filling the gaps, not with a long wait
+# that started last. The rest keep pytest's order.
+_FIRST = ("test_mavlink_mission.py", "test_autopilot.py", "test_autopilot_mavsdk.py", "test_mavlink_driver.py",
+          "test_runtime.py", "test_faults.py")
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(_FIRST)))
+
+
+# Tests marked wall_clock assert on durations: a mission's time against the fast simulator's
+# (the runtime's wall milliseconds per beam count times the speedup), a detection within 2 s,
+# a rate. On 2 cores, parallel workers busy with CPU-bound tests would stretch them. So, where
+# the niceness can be lowered back (root, as in CI), every worker runs at nice 10 and a
+# wall_clock test at nice 0: the scheduler gives it the CPU when it wants it, and the CPU-bound
+# tests take the rest. Niceness is per thread on Linux: every thread of the worker is set
+# (Zenoh's runtime threads live across tests); processes a test starts inherit it.
+_BACKGROUND_NICE = 10
+
+
+def _can_lower_niceness() -> bool:
+    import resource
+
+    return os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_NICE)[0] >= 20
+
+
+def _set_niceness(value: int) -> None:
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.setpriority(os.PRIO_PROCESS, int(tid), value)
+        except ProcessLookupError:  # a thread that just ended
+            pass
+
+
+_RENICED = bool(os.environ.get("PYTEST_XDIST_WORKER")) and sys.platform == "linux" and _can_lower_niceness()
+
+
+def pytest_configure(config):
+    if _RENICED:
+        _set_niceness(_BACKGROUND_NICE)
+
+
+@pytest.fixture(autouse=True)
+def _wall_clock_priority(request):
+    if not _RENICED or request.node.get_closest_marker("wall_clock") is None:
+        yield
+        return
+    _set_niceness(0)
+    try:
+        yield
+    finally:
+        _set_niceness(_BACKGROUND_NICE)

@@ -11,6 +11,10 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from sim.autopilot import MAIN_AUTO, MAIN_OFFBOARD, SUB_LOITER, Px4Emulator, px4_mode_of  # noqa: E402
 
+# MAVLink UDP ports 14540+i / 14580+i: one worker runs every such test, one at a time; they
+# wait for autopilot timers and rates on the wall clock
+pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock]
+
 
 class Gcs(asyncio.DatagramProtocol):
     """A minimal companion: binds 14540+i as PX4's peer does, and keeps what it hears."""

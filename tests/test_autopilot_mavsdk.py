@@ -3,12 +3,17 @@
 import asyncio
 import random
 
+import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from sim.autopilot import Px4Emulator
+
+# MAVLink UDP ports 14540+i / 14580+i: one worker runs every such test, one at a time; they
+# wait for autopilot timers and rates on the wall clock
+pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock]
 
 # MAVSDK's FlightMode enum values
 HOLD, LAND, OFFBOARD = 3, 6, 7

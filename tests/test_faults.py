@@ -97,6 +97,7 @@ def test_a_killed_drone_agent_loses_its_tasks_restarts_and_rejoins(tmp_path):
     assert summary["beams"] == summary["readings"] == valid_logged(out)
 
 
+@pytest.mark.wall_clock
 def test_a_frozen_rover_agent_is_detected_within_two_seconds_and_its_tasks_reassigned(tmp_path):
     out = tmp_path / "run"
     frozen = {}
@@ -121,6 +122,7 @@ def test_a_frozen_rover_agent_is_detected_within_two_seconds_and_its_tasks_reass
     assert summary["beams"] == summary["readings"] == valid_logged(out)
 
 
+@pytest.mark.wall_clock
 def test_a_short_soak_loses_no_reading_and_detects_every_fault(tmp_path):
     """bench/soak.py at a small scale: 3 pairs, 12 simulated minutes at x40, a fault every 2
     minutes, the allocator killed once (the full run's figures are in docs/reliability.md)."""
@@ -151,6 +153,7 @@ async def test_a_drone_at_its_battery_reserve_goes_home_swaps_and_comes_back(tmp
     assert summary["battery_swaps"] == swaps  # the drone's own swaps, reported to the allocator
 
 
+@pytest.mark.wall_clock
 async def test_a_free_swarm_sends_an_idle_drone_low_on_battery_for_a_swap(tmp_path):
     from agents.launch import run_local
     from sim.fastsim import FastSim
@@ -170,6 +173,7 @@ async def test_a_free_swarm_sends_an_idle_drone_low_on_battery_for_a_swap(tmp_pa
     assert summary["mission_time_s"] == pytest.approx(fast["mission_time_s"], rel=0.15)
 
 
+@pytest.mark.wall_clock
 async def test_a_drone_takes_over_a_task_in_the_runtime_and_its_sensor_measures_it(tmp_path):
     from agents.launch import run_local
     from sim.fastsim import FastSim

@@ -84,6 +84,8 @@ def mutate(rng: random.Random, body: dict) -> bytes:
 
 
 _COUNT: dict = {}
+# the fuzz test of a type and the check of its count read one _COUNT: one worker runs both
+_COUNTED = [pytest.param(c, id=c.__name__, marks=pytest.mark.xdist_group(f"fuzz-{c.__name__}")) for c in MESSAGES]
 
 
 def _check(cls, payload) -> None:
@@ -97,7 +99,7 @@ def _check(cls, payload) -> None:
         assert isinstance(msg, cls) and protocol.decode(cls, protocol.encode(msg)) == msg
 
 
-@pytest.mark.parametrize("cls", list(MESSAGES), ids=lambda c: c.__name__)
+@pytest.mark.parametrize("cls", _COUNTED)
 @settings(max_examples=CASES // PER_EXAMPLE, deadline=None, database=None)
 @given(data=st.data(), seed=st.integers(0, 2**32))
 def test_decoders_survive_ten_thousand_hostile_payloads_each_and_count_rejections(cls, data, seed):
@@ -107,7 +109,7 @@ def test_decoders_survive_ten_thousand_hostile_payloads_each_and_count_rejection
         _check(cls, mutate(rng, body))
 
 
-@pytest.mark.parametrize("cls", list(MESSAGES), ids=lambda c: c.__name__)
+@pytest.mark.parametrize("cls", _COUNTED)
 def test_each_decoder_saw_its_ten_thousand_cases(cls):
     if cls not in _COUNT:
         pytest.skip("the fuzz test of this type did not run in this session")

@@ -10,6 +10,10 @@ import pytest
 from agents.drivers.mavlink import MavlinkDriver, MavlinkError
 from sim.autopilot import MAIN_AUTO, SUB_LAND, Px4Emulator, px4_mode_of
 
+# MAVLink UDP ports 14540+i / 14580+i: one worker runs every such test, one at a time; they
+# wait for autopilot timers and rates on the wall clock
+pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock]
+
 
 async def test_drone_connects_takes_off_goes_to_enu_goals_and_lands():
     i = random.randint(201, 220)

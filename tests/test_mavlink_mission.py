@@ -3,9 +3,15 @@
 import csv
 from pathlib import Path
 
+import pytest
+
 from agents.launch import run_local
 from swarm.build import build
 from swarm.config import load_sim_config
+
+# MAVLink UDP ports 14540+i / 14580+i: one worker runs every such test, one at a time; they
+# wait for autopilot timers and rates on the wall clock
+pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock]
 
 REPO = Path(__file__).resolve().parents[1]
 

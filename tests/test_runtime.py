@@ -64,6 +64,7 @@ def test_multi_process_mode_completes(tmp_path):
     assert multiprocessing.active_children() == []
 
 
+@pytest.mark.wall_clock
 async def test_runtime_and_fast_sim_agree(tmp_path):
     """configs/missions/pair.yaml: same seed, 200 beams: mission time within 15 %, error within 0.05.
 
@@ -78,6 +79,7 @@ async def test_runtime_and_fast_sim_agree(tmp_path):
     assert abs(run["plume_error"] - sim["plume_error"]) <= 0.05
 
 
+@pytest.mark.wall_clock
 def test_clean_shutdown_leaves_no_threads(tmp_path):
     """As swarm run does it: asyncio.run; afterwards no Zenoh, executor or agent thread."""
     before = {t.ident for t in threading.enumerate()}
@@ -180,6 +182,7 @@ def test_duplicate_agent_on_the_bus_via_the_cli(tmp_path):
         router.wait(10)
 
 
+@pytest.mark.wall_clock
 @pytest.mark.parametrize("mode_args", [["-e"], ["--mode", "peer", "-e"]])
 def test_unreachable_endpoint_is_a_clear_error_within_5_s(mode_args):
     port = _free_port()
