@@ -47,6 +47,12 @@ def _rows(out: Path) -> int:
         return 0
 
 
+def _first_beam_time_s(out: Path) -> float:
+    """The mission time of the first row of beams.csv (there is one)."""
+    with open(out / "beams.csv") as f:
+        return float(next(csv.DictReader(f))["time_s"])
+
+
 def _log_time(line: str) -> float:
     return datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
 
@@ -66,7 +72,12 @@ class Injector(threading.Thread):
     def run(self) -> None:
         while _rows(self.out) < 1 and not self.stop.is_set():  # the mission has begun
             time.sleep(0.05)
-        t0 = time.time()
+        if self.stop.is_set():
+            return
+        # faults come every `every_min` minutes of the mission clock from the mission's start:
+        # back-dated by the first beam's mission time, which otherwise shifts the schedule
+        # later (and its last fault past the mission's end) the longer the machine takes to it
+        t0 = time.time() - _first_beam_time_s(self.out) / self.speedup
         n = int(self.minutes // self.every_min)
         kill_at = {round((k + 1) * n / (self.allocator_kills + 1)) for k in range(self.allocator_kills)}
         for k in range(1, n):
