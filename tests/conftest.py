@@ -55,17 +55,19 @@ def pytest_collection_modifyitems(items):
 # Tests marked wall_clock assert on durations: a mission's time against the fast simulator's
 # (the runtime's wall milliseconds per beam count times the speedup), a detection within 2 s,
 # a rate. On 2 cores, parallel workers busy with CPU-bound tests would stretch them. So, where
-# the niceness can be lowered back (root, as in CI), every worker runs at nice 10 and a
-# wall_clock test at nice 0: the scheduler gives it the CPU when it wants it, and the CPU-bound
-# tests take the rest. Niceness is per thread on Linux: every thread of the worker is set
-# (Zenoh's runtime threads live across tests); processes a test starts inherit it.
-_BACKGROUND_NICE = 10
+# the niceness can be lowered back (root, as in CI), every xdist worker runs 10 nicer than it
+# started and a wall_clock test at the niceness it started with: the kernel gives it the CPU
+# when it wants it, and the CPU-bound tests take the rest. Niceness is per thread on Linux:
+# every thread of the worker is set (Zenoh's runtime threads live across tests); processes a
+# test starts inherit it.
+_BASE_NICE = os.getpriority(os.PRIO_PROCESS, 0)
+_BACKGROUND_NICE = min(_BASE_NICE + 10, 19)
 
 
 def _can_lower_niceness() -> bool:
     import resource
 
-    return os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_NICE)[0] >= 20
+    return os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_NICE)[0] >= 20 - _BASE_NICE
 
 
 def _set_niceness(value: int) -> None:
@@ -89,7 +91,7 @@ def _wall_clock_priority(request):
     if not _RENICED or request.node.get_closest_marker("wall_clock") is None:
         yield
         return
-    _set_niceness(0)
+    _set_niceness(_BASE_NICE)
     try:
         yield
     finally:
