@@ -96,3 +96,51 @@ def _wall_clock_priority(request):
         yield
     finally:
         _set_niceness(_BACKGROUND_NICE)
+
+
+# A test that ends its worker (pytest-timeout's thread method does, at a hang) is run again by
+# xdist's group scheduling on another worker, up to its restart limit: each time a full
+# timeout. Workers mark the test they run in a folder the controller gives them; a test still
+# marked was running when a worker died, and fails at once instead of running again.
+@pytest.hookimpl(optionalhook=True)
+def pytest_configure_node(node):
+    import tempfile
+
+    config = node.config
+    if not hasattr(config, "_running_dir"):
+        config._running_dir = tempfile.mkdtemp(prefix="pytest-running-")
+    node.workerinput["running_dir"] = config._running_dir
+
+
+def pytest_unconfigure(config):
+    import shutil
+
+    if hasattr(config, "_running_dir"):
+        shutil.rmtree(config._running_dir, ignore_errors=True)
+
+
+def _running_mark(config, nodeid: str):
+    import hashlib
+    from pathlib import Path
+
+    folder = getattr(config, "workerinput", {}).get("running_dir")
+    return Path(folder) / hashlib.sha1(nodeid.encode()).hexdigest() if folder else None
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    mark = _running_mark(item.config, item.nodeid)
+    if mark is None:
+        return
+    if mark.exists():
+        pytest.fail("this test ended its worker earlier in this run (a timeout or a crash: see its first report); "
+                    "not run again", pytrace=False)
+    mark.touch()
+
+
+@pytest.hookimpl(hookwrapper=True, trylast=True)
+def pytest_runtest_teardown(item, nextitem):
+    yield
+    mark = _running_mark(item.config, item.nodeid)
+    if mark is not None:
+        mark.unlink(missing_ok=True)
