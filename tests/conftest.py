@@ -138,9 +138,11 @@ def pytest_runtest_setup(item):
     mark.touch()
 
 
-@pytest.hookimpl(hookwrapper=True, trylast=True)
+@pytest.hookimpl(wrapper=True, trylast=True)
 def pytest_runtest_teardown(item, nextitem):
-    yield
-    mark = _running_mark(item.config, item.nodeid)
-    if mark is not None:
-        mark.unlink(missing_ok=True)
+    try:
+        return (yield)
+    finally:
+        mark = _running_mark(item.config, item.nodeid)
+        if mark is not None:
+            mark.unlink(missing_ok=True)
