@@ -20,7 +20,7 @@ sim-demo: $(STAMP)
 
 # The suite waits more than it computes (missions at a fixed speedup, autopilot timers), so
 # it runs on more workers than the machine has cores (docs/benchmarks.md has the timings).
-TEST_WORKERS ?= 4
+TEST_WORKERS ?= 6
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)

@@ -98,6 +98,7 @@ def test_a_killed_drone_agent_loses_its_tasks_restarts_and_rejoins(tmp_path):
 
 
 @pytest.mark.wall_clock
+@pytest.mark.xdist_group("agent-processes")  # one burst of agent start-ups at a time
 def test_a_frozen_rover_agent_is_detected_within_two_seconds_and_its_tasks_reassigned(tmp_path):
     out = tmp_path / "run"
     frozen = {}
@@ -123,6 +124,7 @@ def test_a_frozen_rover_agent_is_detected_within_two_seconds_and_its_tasks_reass
 
 
 @pytest.mark.wall_clock
+@pytest.mark.xdist_group("agent-processes")  # one burst of agent start-ups at a time
 def test_a_short_soak_loses_no_reading_and_detects_every_fault(tmp_path):
     """bench/soak.py at a small scale: 3 pairs, 12 simulated minutes at x40, a fault every 2
     minutes, the allocator killed once (the full run's figures are in docs/reliability.md)."""
