@@ -17,7 +17,8 @@ from swarm.errors import InputError
 from swarm.plan.patterns import PatternSpec
 
 MAPS = ("M0-0", "M1-1", "M0-2", "M2-0", "M2-2")
-PLUMES = ("centred", "side", "double", "layered", "layered_double")
+PLUMES = ("centred", "side", "double", "layered", "layered_double",
+          "leak_unstable", "leak_neutral", "leak_stable")
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 """The shipped configs: the repository's configs/, which the package carries as swarm/configs
 (a link in the source tree, package data in a wheel), so that an installed ``swarm`` finds
@@ -36,8 +37,10 @@ class _Strict(BaseModel):
 class ScenarioConfig(_Strict):
     map: str = "M0-0"
     """A thesis map name (M0-0 ... M2-2) or a path to a .png map."""
-    plume: str = "centred"
-    """A thesis plume name or a path to a .npy plume."""
+    plume: str | None = "centred"
+    """A plume name (the thesis' five or a leak, see PLUMES) or a path to a .npy plume; null
+    for none (a field mission: only the simulated sensor, the fast simulator and the scoring
+    need one)."""
     dir: str | None = None
     """Folder holding maps/ and plumes/; default: the shipped configs/scenarios."""
 
@@ -50,8 +53,8 @@ class ScenarioConfig(_Strict):
 
     @field_validator("plume")
     @classmethod
-    def _plume(cls, v: str) -> str:
-        if v not in PLUMES and not v.endswith(".npy"):
+    def _plume(cls, v: str | None) -> str | None:
+        if v is not None and v not in PLUMES and not v.endswith(".npy"):
             raise ValueError(f"expected one of {', '.join(PLUMES)} or a path to a .npy plume")
         return v
 
@@ -59,7 +62,9 @@ class ScenarioConfig(_Strict):
         base = Path(self.dir) if self.dir else SCENARIO_DIR
         return Path(self.map) if self.map.endswith(".png") else base / "maps" / f"{self.map}.png"
 
-    def plume_path(self) -> Path:
+    def plume_path(self) -> Path | None:
+        if self.plume is None:
+            return None
         base = Path(self.dir) if self.dir else SCENARIO_DIR
         return Path(self.plume) if self.plume.endswith(".npy") else base / "plumes" / f"{self.plume}.npy"
 
@@ -195,7 +200,10 @@ class RuntimeConfig(_Strict):
     vehicle is reported unavailable and its tasks are reassigned (MAVSDK's default is 3 s)."""
 
 
-class SimConfig(_Strict):
+class MissionConfig(_Strict):
+    """One mission, for every way it runs: the fast simulator, the runtime on one machine,
+    and the agents of a field mission, which all load the same file."""
+
     name: str = "sim"
     seed: int = 1
     beams: PosInt = 6000
@@ -309,13 +317,13 @@ def load_yaml(path: Path) -> dict[str, Any]:
     return data
 
 
-def load_sim_config(path: Path | None, overrides: list[str] = ()) -> SimConfig:
-    """Read a sim config file (a path or a shipped config's name; or the defaults) and apply
-    ``--set`` overrides."""
+def load_mission_config(path: Path | None, overrides: list[str] = ()) -> MissionConfig:
+    """Read a mission config file (a path or a shipped config's name; or the defaults) and
+    apply ``--set`` overrides."""
     path = config_path(path) if path is not None else None
     data = load_yaml(path) if path is not None else {}
     data = apply_overrides(data, list(overrides))
-    return validate(SimConfig, data, f"config {path}" if path else "config")
+    return validate(MissionConfig, data, f"config {path}" if path else "config")
 
 
 def dump(cfg: BaseModel) -> str:

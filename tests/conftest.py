@@ -43,8 +43,8 @@ def interrupt_when(proc, ready, timeout_s: float = 60.0):
 # tests wait longest on the wall clock (missions at a fixed speedup, MAVLink autopilots) go
 # first, so the run ends with the short CPU-bound tests filling the gaps, not with a long wait
 # that started last. The rest keep pytest's order.
-_FIRST = ("test_mavlink_mission.py", "test_autopilot.py", "test_autopilot_mavsdk.py", "test_mavlink_driver.py",
-          "test_runtime.py", "test_faults.py")
+_FIRST = ("test_mavlink_mission.py", "test_autopilot.py", "test_autopilot_gcs.py", "test_autopilot_mavsdk.py",
+          "test_mavlink_driver.py", "test_mavproxy.py", "test_runtime.py", "test_faults.py")
 
 
 def pytest_collection_modifyitems(items):

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+from swarm.config import MAPS, PLUMES
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -89,7 +91,7 @@ def test_the_wheel_lists_the_scenarios_and_explains_its_agent(installed):
     r = _installed_run(installed, "swarm", "scenarios", "list")
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()[1:]
-    assert len(lines) == 25 and all(line.rstrip().endswith(" ok") for line in lines)
+    assert len(lines) == len(MAPS) * len(PLUMES) and all(line.rstrip().endswith(" ok") for line in lines)
     r = _installed_run(installed, "swarm", "agent", "--help")
     assert r.returncode == 0, r.stderr
     assert "usage: swarm agent" in r.stdout and "--mavlink" in r.stdout
@@ -116,8 +118,8 @@ from agents.launch import make_agent
 from swarm import protocol
 from swarm.build import build
 from swarm.bus import Bus, open_session, zenoh_config
-from swarm.config import load_sim_config
-setup = build(load_sim_config("configs/missions/mavlink_pair.yaml", ["swarm.ugvs=2", "swarm.uavs=2"]))
+from swarm.config import load_mission_config
+setup = build(load_mission_config("configs/missions/mavlink_pair.yaml", ["swarm.ugvs=2", "swarm.uavs=2"]))
 async def main():
     session = open_session(zenoh_config("peer"))
     bus = Bus(session, asyncio.get_running_loop())
