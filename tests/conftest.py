@@ -56,10 +56,11 @@ def pytest_collection_modifyitems(items):
 # (the runtime's wall milliseconds per beam count times the speedup), a detection within 2 s,
 # a rate. On 2 cores, parallel workers busy with CPU-bound tests would stretch them. So, where
 # the niceness can be lowered back (root, as in CI), every xdist worker runs 10 nicer than it
-# started and a wall_clock test at the niceness it started with: the kernel gives it the CPU
-# when it wants it, and the CPU-bound tests take the rest. Niceness is per thread on Linux:
-# every thread of the worker is set (Zenoh's runtime threads live across tests); processes a
-# test starts inherit it.
+# started, and a wall_clock test at the niceness it started with plus the marker's ``nice``
+# (0 for a mission time against the fast simulator, 5 for timers and rates with seconds to
+# spare): the kernel gives it the CPU when it wants it, and the CPU-bound tests take the rest.
+# Niceness is per thread on Linux: every thread of the worker is set (Zenoh's runtime threads
+# live across tests); processes a test starts inherit it.
 _BASE_NICE = os.getpriority(os.PRIO_PROCESS, 0)
 _BACKGROUND_NICE = min(_BASE_NICE + 10, 19)
 
@@ -88,10 +89,11 @@ def pytest_configure(config):
 
 @pytest.fixture(autouse=True)
 def _wall_clock_priority(request):
-    if not _RENICED or request.node.get_closest_marker("wall_clock") is None:
+    mark = request.node.get_closest_marker("wall_clock")
+    if not _RENICED or mark is None:
         yield
         return
-    _set_niceness(_BASE_NICE)
+    _set_niceness(min(_BASE_NICE + mark.kwargs.get("nice", 0), _BACKGROUND_NICE))
     try:
         yield
     finally:

@@ -17,7 +17,7 @@ from swarm.autopilot_modes import MAIN_AUTO, MAIN_OFFBOARD, SUB_LOITER, px4_mode
 
 # MAVLink UDP ports 14540+i / 14580+i: one worker runs every such test, one at a time; they
 # wait for autopilot timers and rates on the wall clock
-pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock]
+pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock(nice=5)]
 
 
 class Gcs(asyncio.DatagramProtocol):

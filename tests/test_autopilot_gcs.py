@@ -21,7 +21,7 @@ from sim.px4_params import PARAMS  # noqa: E402
 
 # MAVLink UDP ports 14540+i / 14580+i: one worker runs every such test, one at a time; they
 # wait for autopilot timers and rates on the wall clock
-pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock]
+pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock(nice=5)]
 
 M = mavlink
 NAN = float("nan")

@@ -97,7 +97,7 @@ def test_a_killed_drone_agent_loses_its_tasks_restarts_and_rejoins(tmp_path):
     assert summary["beams"] == summary["readings"] == valid_logged(out)
 
 
-@pytest.mark.wall_clock
+@pytest.mark.wall_clock(nice=5)
 @pytest.mark.xdist_group("agent-processes")  # one burst of agent start-ups at a time
 def test_a_frozen_rover_agent_is_detected_within_two_seconds_and_its_tasks_reassigned(tmp_path):
     out = tmp_path / "run"
@@ -123,7 +123,7 @@ def test_a_frozen_rover_agent_is_detected_within_two_seconds_and_its_tasks_reass
     assert summary["beams"] == summary["readings"] == valid_logged(out)
 
 
-@pytest.mark.wall_clock
+@pytest.mark.wall_clock(nice=5)
 @pytest.mark.xdist_group("agent-processes")  # one burst of agent start-ups at a time
 def test_a_short_soak_loses_no_reading_and_detects_every_fault(tmp_path):
     """bench/soak.py at a small scale: 3 pairs, 12 simulated minutes at x40, a fault every 2

@@ -14,7 +14,7 @@ from swarm.autopilot_modes import MAIN_AUTO, SUB_LAND, px4_mode_of
 
 # MAVLink UDP ports 14540+i / 14580+i: one worker runs every such test, one at a time; they
 # wait for autopilot timers and rates on the wall clock
-pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock]
+pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock(nice=5)]
 
 
 async def test_drone_connects_takes_off_goes_to_enu_goals_and_lands():

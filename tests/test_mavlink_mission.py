@@ -11,11 +11,12 @@ from swarm.config import load_mission_config
 
 # MAVLink UDP ports 14540+i / 14580+i: one worker runs every such test, one at a time; they
 # wait for autopilot timers and rates on the wall clock
-pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock]
+pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock(nice=5)]
 
 REPO = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.wall_clock  # its mission time against the kinematic fast simulation's
 async def test_a_20_beam_mission_completes_over_udp_mavlink(tmp_path):
     setup = build(load_mission_config(REPO / "configs/missions/mavlink_pair.yaml"))
     out = tmp_path / "run"

@@ -15,7 +15,7 @@ from sim.autopilot import Px4Emulator
 
 # MAVLink UDP ports 14540+i / 14580+i: one worker runs every such test, one at a time; they
 # wait for autopilot timers and rates on the wall clock
-pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock]
+pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock(nice=5)]
 
 MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
 

@@ -79,7 +79,7 @@ async def test_runtime_and_fast_sim_agree(tmp_path):
     assert abs(run["plume_error"] - sim["plume_error"]) <= 0.05
 
 
-@pytest.mark.wall_clock
+@pytest.mark.wall_clock(nice=5)
 def test_clean_shutdown_leaves_no_threads(tmp_path):
     """As swarm run does it: asyncio.run; afterwards no Zenoh, executor or agent thread."""
     before = {t.ident for t in threading.enumerate()}
@@ -182,7 +182,7 @@ def test_duplicate_agent_on_the_bus_via_the_cli(tmp_path):
         router.wait(10)
 
 
-@pytest.mark.wall_clock
+@pytest.mark.wall_clock(nice=5)
 @pytest.mark.parametrize("mode_args", [["-e"], ["--mode", "peer", "-e"]])
 def test_unreachable_endpoint_is_a_clear_error_within_5_s(mode_args):
     port = _free_port()

@@ -82,7 +82,7 @@ def test_a_client_with_a_certificate_from_another_ca_is_refused(pki):
         _client(d, "other", "uav0", endpoint)
 
 
-@pytest.mark.wall_clock
+@pytest.mark.wall_clock(nice=5)
 def test_a_drone_may_publish_only_its_own_keys(pki):
     d, endpoint = pki
     keys = protocol.Keys("pairs2")
