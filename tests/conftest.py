@@ -1,3 +1,6 @@
+import os
+import sys
+
 import numpy as np
 import pytest
 
@@ -33,6 +36,118 @@ def interrupt_when(proc, ready, timeout_s: float = 60.0):
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)
     return proc.returncode, stderr
+
+
+
+# Under pytest-xdist (make test), work is handed out in collection order. The modules whose
+# tests wait longest on the wall clock (missions at a fixed speedup, MAVLink autopilots) go
+# first, so the run ends with the short CPU-bound tests filling the gaps, not with a long wait
+# that started last. The rest keep pytest's order.
+_FIRST = ("test_mavlink_mission.py", "test_autopilot.py", "test_autopilot_gcs.py", "test_autopilot_mavsdk.py",
+          "test_mavlink_driver.py", "test_mavproxy.py", "test_runtime.py", "test_faults.py")
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(_FIRST)))
+
+
+# Tests marked wall_clock assert on durations: a mission's time against the fast simulator's
+# (the runtime's wall milliseconds per beam count times the speedup), a detection within 2 s,
+# a rate. On 2 cores, parallel workers busy with CPU-bound tests would stretch them. So, where
+# the niceness can be lowered back (root, as in CI), every xdist worker runs 10 nicer than it
+# started, and a wall_clock test at the niceness it started with plus the marker's ``nice``
+# (0 for a mission time against the fast simulator, 5 for timers and rates with seconds to
+# spare): the kernel gives it the CPU when it wants it, and the CPU-bound tests take the rest.
+# Niceness is per thread on Linux: every thread of the worker is set (Zenoh's runtime threads
+# live across tests); processes a test starts inherit it.
+_BASE_NICE = os.getpriority(os.PRIO_PROCESS, 0)
+_BACKGROUND_NICE = min(_BASE_NICE + 10, 19)
+
+
+def _can_lower_niceness() -> bool:
+    import resource
+
+    return os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_NICE)[0] >= 20 - _BASE_NICE
+
+
+def _set_niceness(value: int) -> None:
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.setpriority(os.PRIO_PROCESS, int(tid), value)
+        except ProcessLookupError:  # a thread that just ended
+            pass
+
+
+_RENICED = bool(os.environ.get("PYTEST_XDIST_WORKER")) and sys.platform == "linux" and _can_lower_niceness()
+
+
+def pytest_configure(config):
+    if _RENICED:
+        _set_niceness(_BACKGROUND_NICE)
+
+
+@pytest.fixture(autouse=True)
+def _wall_clock_priority(request):
+    mark = request.node.get_closest_marker("wall_clock")
+    if not _RENICED or mark is None:
+        yield
+        return
+    _set_niceness(min(_BASE_NICE + mark.kwargs.get("nice", 0), _BACKGROUND_NICE))
+    try:
+        yield
+    finally:
+        _set_niceness(_BACKGROUND_NICE)
+
+
+# A test that ends its worker (pytest-timeout's thread method does, at a hang) is run again by
+# xdist's group scheduling on another worker, up to its restart limit: each time a full
+# timeout. Workers mark the test they run in a folder the controller gives them; a test still
+# marked was running when a worker died, and fails at once instead of running again.
+@pytest.hookimpl(optionalhook=True)
+def pytest_configure_node(node):
+    import tempfile
+
+    config = node.config
+    if not hasattr(config, "_running_dir"):
+        config._running_dir = tempfile.mkdtemp(prefix="pytest-running-")
+    node.workerinput["running_dir"] = config._running_dir
+
+
+def pytest_unconfigure(config):
+    import shutil
+
+    if hasattr(config, "_running_dir"):
+        shutil.rmtree(config._running_dir, ignore_errors=True)
+
+
+def _running_mark(config, nodeid: str):
+    import hashlib
+    from pathlib import Path
+
+    folder = getattr(config, "workerinput", {}).get("running_dir")
+    return Path(folder) / hashlib.sha1(nodeid.encode()).hexdigest() if folder else None
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    mark = _running_mark(item.config, item.nodeid)
+    if mark is None:
+        return
+    if mark.exists():
+        pytest.fail("this test ended its worker earlier in this run (a timeout or a crash: see its first report); "
+                    "not run again", pytrace=False)
+    mark.touch()
+
+
+@pytest.hookimpl(wrapper=True, trylast=True)
+def pytest_runtest_teardown(item, nextitem):
+    try:
+        return (yield)
+    finally:
+        mark = _running_mark(item.config, item.nodeid)
+        if mark is not None:
+            mark.unlink(missing_ok=True)
 
 
 THESIS = ["strategy.kind=pattern", "strategy.patterns=[hourglass_9_4_4]", "reconstruction.method=tikhonov"]

@@ -47,6 +47,7 @@ def test_the_field_mission_builds_for_real_autopilots():
     assert list(setup.ugvs) == ["ugv0"] and list(setup.uavs) == ["uav0"]
 
 
+@pytest.mark.xdist_group("mavlink")  # PX4 emulators on MAVLink UDP 14540+i / 14580+i
 async def test_the_four_field_agents_start_with_no_plume_file_anywhere(tmp_path, monkeypatch):
     """field_pair.yaml names no plume: its allocator, rover, drone and sensor agents start as
     on the vehicles (Zenoh clients of a router, MAVLink to an autopilot each; emulated here),
