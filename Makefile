@@ -16,7 +16,7 @@ demo: $(STAMP)
 	$(BIN)/swarm run configs/missions/pairs2.yaml
 
 sim-demo: $(STAMP)
-	$(BIN)/swarm sim configs/sim/hourglass_9_4_4.yaml
+	$(BIN)/swarm sim configs/sim/info.yaml --set max_mission_time_s=1200
 
 # The suite waits more than it computes (missions at a fixed speedup, autopilot timers), so
 # it runs on more workers than the machine has cores (docs/benchmarks.md has the timings).

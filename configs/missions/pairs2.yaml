@@ -3,7 +3,7 @@
 # plan is conditioned on the other's.
 name: pairs2
 seed: 1
-beams: 300
+beams: 360
 scenario: {map: M0-0, plume: centred}
 swarm: {mode: pairs, ugvs: 2, uavs: 2}
 runtime: {speedup: 20}
