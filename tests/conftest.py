@@ -39,6 +39,12 @@ def interrupt_when(proc, ready, timeout_s: float = 60.0):
 
 
 
+# MAVLink: PX4 instance i binds UDP 14580+i and sends to 14540+i, where its companion binds.
+# Instances i and i+40 share a port, so the tests that start autopilots draw their instances
+# from blocks whose ports do not meet: 0-39 (ports 14540-14619: test_mavlink_mission, whose
+# missions use instances 0-3), 80-119 (14620-14699) and 160-199 (14700-14779); each block is
+# one xdist group, so its tests run one at a time and the three blocks side by side.
+
 # Under pytest-xdist (make test), work is handed out in collection order. The modules whose
 # tests wait longest on the wall clock (missions at a fixed speedup, MAVLink autopilots) go
 # first, so the run ends with the short CPU-bound tests filling the gaps, not with a long wait

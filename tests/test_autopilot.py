@@ -15,9 +15,9 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from sim.autopilot import Px4Emulator  # noqa: E402
 from swarm.autopilot_modes import MAIN_AUTO, MAIN_OFFBOARD, SUB_LOITER, px4_mode_of  # noqa: E402
 
-# MAVLink UDP ports 14540+i / 14580+i: one worker runs every such test, one at a time; they
-# wait for autopilot timers and rates on the wall clock
-pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock(nice=5)]
+# autopilot instances 160-199 (MAVLink UDP 14700-14779): one worker runs the tests in this block
+# of instances, one at a time (tests/conftest.py); they wait for autopilot timers and rates
+pytestmark = [pytest.mark.xdist_group("mavlink-160-199"), pytest.mark.wall_clock(nice=5)]
 
 
 class Gcs(asyncio.DatagramProtocol):
@@ -65,7 +65,7 @@ class Gcs(asyncio.DatagramProtocol):
         return bool(self.heartbeats[-1].base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
 
 
-INSTANCE = random.randint(20, 80)
+INSTANCE = random.randint(160, 199)
 
 
 @contextlib.asynccontextmanager

@@ -19,9 +19,9 @@ from sim.autopilot import HOME_ALT_M, Px4Emulator  # noqa: E402
 from swarm.autopilot_modes import MAIN_AUTO, MAIN_OFFBOARD, SUB_LAND, SUB_LOITER, px4_mode_of  # noqa: E402
 from sim.px4_params import PARAMS  # noqa: E402
 
-# MAVLink UDP ports 14540+i / 14580+i: one worker runs every such test, one at a time; they
-# wait for autopilot timers and rates on the wall clock
-pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock(nice=5)]
+# autopilot instances 80-119 (MAVLink UDP 14620-14699): one worker runs the tests in this block
+# of instances, one at a time (tests/conftest.py); they wait for autopilot timers and rates
+pytestmark = [pytest.mark.xdist_group("mavlink-80-119"), pytest.mark.wall_clock(nice=5)]
 
 M = mavlink
 NAN = float("nan")

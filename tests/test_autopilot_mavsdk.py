@@ -13,16 +13,16 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from sim.autopilot import Px4Emulator
 
-# MAVLink UDP ports 14540+i / 14580+i: one worker runs every such test, one at a time; they
-# wait for autopilot timers and rates on the wall clock
-pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock(nice=5)]
+# autopilot instances 80-119 (MAVLink UDP 14620-14699): one worker runs the tests in this block
+# of instances, one at a time (tests/conftest.py); they wait for autopilot timers and rates
+pytestmark = [pytest.mark.xdist_group("mavlink-80-119"), pytest.mark.wall_clock(nice=5)]
 
 # MAVSDK's FlightMode enum values
 HOLD, LAND, OFFBOARD = 3, 6, 7
 
 
 async def test_mavsdk_connects_arms_flies_offboard_and_lands():
-    instance = random.randint(100, 200)
+    instance = random.randint(100, 119)
     emu = await Px4Emulator(instance).start()
     try:
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
@@ -81,7 +81,7 @@ async def _until(probe, ok, tries=150, period_s=0.1):
 
 
 async def test_mavsdk_flies_two_sorties_in_a_row_with_a_disarm_on_the_pad_between():
-    instance = random.randint(100, 200)
+    instance = random.randint(100, 119)
     emu = await Px4Emulator(instance, speedup=4).start()
     try:
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
@@ -118,7 +118,7 @@ async def test_mavsdk_flies_two_sorties_in_a_row_with_a_disarm_on_the_pad_betwee
 
 
 async def test_mavsdk_gets_and_sets_parameters_and_a_set_take_off_altitude_is_flown():
-    instance = random.randint(100, 200)
+    instance = random.randint(100, 119)
     emu = await Px4Emulator(instance, speedup=4, gcs_port=None).start()
     try:
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)

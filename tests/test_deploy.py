@@ -47,7 +47,7 @@ def test_the_field_mission_builds_for_real_autopilots():
     assert list(setup.ugvs) == ["ugv0"] and list(setup.uavs) == ["uav0"]
 
 
-@pytest.mark.xdist_group("mavlink")  # PX4 emulators on MAVLink UDP 14540+i / 14580+i
+@pytest.mark.xdist_group("mavlink-160-199")  # PX4 emulators, instances 160-199 (tests/conftest.py)
 async def test_the_four_field_agents_start_with_no_plume_file_anywhere(tmp_path, monkeypatch):
     """field_pair.yaml names no plume: its allocator, rover, drone and sensor agents start as
     on the vehicles (Zenoh clients of a router, MAVLink to an autopilot each; emulated here),
@@ -75,7 +75,7 @@ async def test_the_four_field_agents_start_with_no_plume_file_anywhere(tmp_path,
     setup = build(cfg)
     assert cfg.scenario.plume is None and load_truth(setup) is None
 
-    base = 100 + os.getpid() % 100  # autopilot instances away from other tests' (14540 + 0, 1, ...)
+    base = 160 + os.getpid() % 38  # autopilot instances base, base + 1 in 160-199 (tests/conftest.py)
     specs = emulator_specs(setup, 10.0)
     links = {}
     for spec in specs:

@@ -12,13 +12,13 @@ from agents.drivers.mavlink import MavlinkDriver, MavlinkError
 from sim.autopilot import Px4Emulator
 from swarm.autopilot_modes import MAIN_AUTO, SUB_LAND, px4_mode_of
 
-# MAVLink UDP ports 14540+i / 14580+i: one worker runs every such test, one at a time; they
-# wait for autopilot timers and rates on the wall clock
-pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock(nice=5)]
+# autopilot instances 160-199 (MAVLink UDP 14700-14779): one worker runs the tests in this block
+# of instances, one at a time (tests/conftest.py); they wait for autopilot timers and rates
+pytestmark = [pytest.mark.xdist_group("mavlink-160-199"), pytest.mark.wall_clock(nice=5)]
 
 
 async def test_drone_connects_takes_off_goes_to_enu_goals_and_lands():
-    i = random.randint(201, 220)
+    i = random.randint(160, 199)
     emu = await Px4Emulator(i).start()
     home = (1.5, 1.5, 0.0)
     d = MavlinkDriver(14540 + i, home, hover_m=1.5)
@@ -41,7 +41,7 @@ async def test_drone_connects_takes_off_goes_to_enu_goals_and_lands():
 
 
 async def test_two_sorties_in_a_row_as_a_drone_that_lands_to_swap_its_battery_flies_them():
-    i = random.randint(201, 220)
+    i = random.randint(160, 199)
     emu = await Px4Emulator(i, speedup=4).start()
     home = (1.5, 1.5, 0.0)
     d = MavlinkDriver(14540 + i, home, hover_m=1.5)
@@ -61,7 +61,7 @@ async def test_two_sorties_in_a_row_as_a_drone_that_lands_to_swap_its_battery_fl
 
 
 async def test_setpoint_stream_keeps_10_hz_while_the_loop_is_busy():
-    i = random.randint(221, 240)
+    i = random.randint(160, 199)
     emu = await Px4Emulator(i).start()
     d = MavlinkDriver(14540 + i, (0.0, 0.0, 0.0))
     try:
@@ -79,7 +79,7 @@ async def test_setpoint_stream_keeps_10_hz_while_the_loop_is_busy():
 
 
 async def test_a_silent_autopilot_is_a_clear_error():
-    i = random.randint(241, 254)
+    i = random.randint(160, 199)
     d = MavlinkDriver(14540 + i, (0.0, 0.0, 0.0), timeout_s=1.0)
     try:
         with pytest.raises(MavlinkError, match="no autopilot HEARTBEAT"):
@@ -89,7 +89,7 @@ async def test_a_silent_autopilot_is_a_clear_error():
 
 
 async def test_battery_drains_in_flight_px4s_failsafe_lands_it_and_the_ground_crew_swaps_it():
-    i = random.randint(180, 199)
+    i = random.randint(160, 199)
     emu = await Px4Emulator(i, speedup=20, flight_time_s=60, swap_s=10).start()
     d = MavlinkDriver(14540 + i, (0.0, 0.0, 0.0), hover_m=1.5, flight_time_s=60, swap_timeout_s=10)
     try:
@@ -118,7 +118,7 @@ async def test_battery_drains_in_flight_px4s_failsafe_lands_it_and_the_ground_cr
 
 
 async def test_a_refused_offboard_switch_is_retried_with_backoff_until_accepted():
-    i = random.randint(160, 179)
+    i = random.randint(160, 199)
     emu = await Px4Emulator(i, reject_offboard=2).start()
     d = MavlinkDriver(14540 + i, (0.0, 0.0, 0.0), hover_m=1.5)
     try:
@@ -163,7 +163,7 @@ class _PtyBridge(asyncio.DatagramProtocol):
 
 
 async def test_the_driver_flies_over_a_serial_line():
-    i = random.randint(140, 159)
+    i = random.randint(160, 199)
     emu = await Px4Emulator(i, speedup=5).start()
     bridge = _PtyBridge(i)
     await asyncio.get_running_loop().create_datagram_endpoint(lambda: bridge, local_addr=("127.0.0.1", 14540 + i))

@@ -9,9 +9,9 @@ from agents.launch import run_local
 from swarm.build import build
 from swarm.config import load_mission_config
 
-# MAVLink UDP ports 14540+i / 14580+i: one worker runs every such test, one at a time; they
-# wait for autopilot timers and rates on the wall clock
-pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock(nice=5)]
+# autopilot instances 0-39 (MAVLink UDP 14540-14619): one worker runs the tests in this block
+# of instances, one at a time (tests/conftest.py); they wait for autopilot timers and rates
+pytestmark = [pytest.mark.xdist_group("mavlink-0-39"), pytest.mark.wall_clock(nice=5)]
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -13,9 +13,9 @@ import pytest
 
 from sim.autopilot import Px4Emulator
 
-# MAVLink UDP ports 14540+i / 14580+i: one worker runs every such test, one at a time; they
-# wait for autopilot timers and rates on the wall clock
-pytestmark = [pytest.mark.xdist_group("mavlink"), pytest.mark.wall_clock(nice=5)]
+# autopilot instances 80-119 (MAVLink UDP 14620-14699): one worker runs the tests in this block
+# of instances, one at a time (tests/conftest.py); they wait for autopilot timers and rates
+pytestmark = [pytest.mark.xdist_group("mavlink-80-119"), pytest.mark.wall_clock(nice=5)]
 
 MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
 
