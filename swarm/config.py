@@ -78,6 +78,13 @@ class WorldConfig(_Strict):
 
 
 class ReconstructionConfig(_Strict):
+    method: Literal["tikhonov", "smooth"] = "smooth"
+    """tikhonov: the thesis' r I regularised least squares (LSQR); smooth: non-negative,
+    smoothness prior, lambda by marginal likelihood (swarm.estimate.SmoothReconstruction)."""
+    weighted: bool = True
+    """smooth: scale the prior by a first estimate (two-pass amplitude-weighted prior)."""
+    length_m: PosFloat = 4.0
+    """smooth: prior correlation length, metres."""
     r: PosFloat = 1.0
     traversal: Literal["bresenham", "exact"] = "bresenham"
     atol: PosFloat = 1e-6
@@ -104,10 +111,11 @@ class CostConfig(_Strict):
 
 
 class StrategyConfig(_Strict):
-    kind: Literal["random", "pattern", "best_beam", "n_best"] = "pattern"
+    kind: Literal["random", "pattern", "best_beam", "n_best", "info"] = "info"
     patterns: list[str] = ["hourglass_9_4_4"]
-    n: PosInt = 10
-    """Beams per decision for n_best."""
+    n: PosInt = 4
+    """Beams per decision for info and n_best (the thesis' n-best: 10, pinned in
+    configs/sim/n_best.yaml)."""
     layer: int | None = None
     """Drone layer for best_beam / n_best; default the top layer."""
     ordering: Literal["pair", "ugv", "uav"] = "pair"
@@ -192,9 +200,6 @@ class RuntimeConfig(_Strict):
     autopilot instance j, rover i instance uavs + i, listening on 14540 + instance)."""
     emulate: bool = True
     """With driver mavlink: `swarm run` starts one PX4 emulator (sim/autopilot) per vehicle."""
-    max_mission_s: PosFloat | None = None
-    """End the mission (not as interrupted) once the mission clock passes this, even with
-    beams left: an operation's time budget, and how soak tests run for a set time."""
     link_timeout_s: PosFloat = 3.0
     """With driver mavlink: wall seconds without an autopilot HEARTBEAT after which the
     vehicle is reported unavailable and its tasks are reassigned (MAVSDK's default is 3 s)."""
@@ -207,6 +212,10 @@ class MissionConfig(_Strict):
     name: str = "sim"
     seed: int = 1
     beams: PosInt = 6000
+    max_mission_time_s: PosFloat | None = None
+    """End the mission once the mission clock passes this, s, even with beams left (not as
+    interrupted): crews plan by battery cycles. Whichever of it and ``beams`` comes first
+    ends the run."""
     scenario: ScenarioConfig = ScenarioConfig()
     world: WorldConfig = WorldConfig()
     reconstruction: ReconstructionConfig = ReconstructionConfig()

@@ -154,3 +154,8 @@ def pytest_runtest_teardown(item, nextitem):
         mark = _running_mark(item.config, item.nodeid)
         if mark is not None:
             mark.unlink(missing_ok=True)
+
+
+THESIS = ["strategy.kind=pattern", "strategy.patterns=[hourglass_9_4_4]", "reconstruction.method=tikhonov"]
+"""Overrides that give the thesis' method (the defaults before smooth + info), for tests of
+the mission core's bookkeeping that were written against it and pin its behaviour."""
