@@ -39,18 +39,15 @@ from swarm.build import build  # noqa: E402
 from swarm.config import load_mission_config  # noqa: E402
 
 
-def _rows(out: Path) -> int:
+def _mission_epoch(out: Path) -> float | None:
+    """The wall time the mission clock started at: the allocator logs its start right after
+    setting it, 0.05 s ahead of that moment (agents/allocator.py); None before that."""
     try:
-        with open(out / "beams.csv") as f:
-            return max(0, sum(1 for _ in f) - 1)
+        log = (out / "agents" / "allocator.log").read_text()
     except FileNotFoundError:
-        return 0
-
-
-def _first_beam_time_s(out: Path) -> float:
-    """The mission time of the first row of beams.csv (there is one)."""
-    with open(out / "beams.csv") as f:
-        return float(next(csv.DictReader(f))["time_s"])
+        return None
+    line = next((ln for ln in log.splitlines() if "mission started at x" in ln), None)
+    return _log_time(line) + 0.05 if line else None
 
 
 def _log_time(line: str) -> float:
@@ -70,14 +67,12 @@ class Injector(threading.Thread):
         self.stop = threading.Event()
 
     def run(self) -> None:
-        while _rows(self.out) < 1 and not self.stop.is_set():  # the mission has begun
-            time.sleep(0.05)
-        if self.stop.is_set():
-            return
-        # faults come every `every_min` minutes of the mission clock from the mission's start:
-        # back-dated by the first beam's mission time, which otherwise shifts the schedule
-        # later (and its last fault past the mission's end) the longer the machine takes to it
-        t0 = time.time() - _first_beam_time_s(self.out) / self.speedup
+        # faults come every `every_min` minutes of the mission clock from the mission's start
+        # (its epoch), not from when a first beam shows: on a busy machine that comes seconds
+        # later, and the last fault would fall past the mission's end
+        while (t0 := _mission_epoch(self.out)) is None:
+            if self.stop.wait(0.05):
+                return
         n = int(self.minutes // self.every_min)
         kill_at = {round((k + 1) * n / (self.allocator_kills + 1)) for k in range(self.allocator_kills)}
         for k in range(1, n):
