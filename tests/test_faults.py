@@ -17,6 +17,7 @@ from agents.launch import run_processes
 from swarm import protocol
 from swarm.build import build
 from swarm.config import load_mission_config
+from tests.conftest import THESIS
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -66,7 +67,7 @@ def test_a_killed_allocator_restarts_rebuilds_from_the_sensor_logs_and_loses_not
             os.kill(procs[("allocator", "allocator")].pid, signal.SIGKILL)
         after_beams(out, 20, kill)
 
-    summary = run_processes(setup_of("pairs2", "name=killalloc", "beams=60"), out, speedup=50, on_start=on_start)
+    summary = run_processes(setup_of("pairs2", *THESIS, "name=killalloc", "beams=60"), out, speedup=50, on_start=on_start)
     assert killed["rows"] >= 20 and summary["restarts"] == {"allocator allocator": 1}
     assert not summary["interrupted"] and summary["beams"] >= 60
     assert summary["readings_replayed"] >= 20
@@ -112,7 +113,7 @@ def test_a_frozen_rover_agent_is_detected_within_two_seconds_and_its_tasks_reass
             os.kill(pid, signal.SIGCONT)
         after_beams(out, 10, freeze)
 
-    summary = run_processes(setup_of("pairs2", "name=freeze", "beams=60"), out, speedup=50, on_start=on_start)
+    summary = run_processes(setup_of("pairs2", *THESIS, "name=freeze", "beams=60"), out, speedup=50, on_start=on_start)
     assert not summary["interrupted"] and summary["beams"] >= 60
     lost = [line for line in (out / "agents" / "allocator.log").read_text().splitlines() if "ugv1 lost" in line]
     assert lost, "the frozen rover was never taken out of the plan"

@@ -83,12 +83,12 @@ def test_conditioning_removes_the_information_a_beam_bought(setup):
     assert np.linalg.eigvalsh(sub).min() > -1e-9
 
 
-def test_info_reaches_0_37_within_20_minutes_of_one_pair_where_best_beam_does_not():
-    """M0-0 / centred, one pair, 20 minutes of mission time (kinematic model): the default
+def test_info_reaches_0_37_within_15_minutes_of_one_pair_where_best_beam_does_not():
+    """M0-0 / centred, one pair, 15 minutes of mission time (kinematic model): the default
     method gets below 0.37; the thesis' best beam with c = 30 stays far above it."""
     from sim.fastsim import FastSim
 
-    base = ["max_mission_time_s=1200", "beams=6000"]
+    base = ["max_mission_time_s=900", "beams=6000"]
     info = FastSim(build(load_mission_config(None, base))).run()
     thesis = FastSim(build(load_mission_config(None, base + [
         "strategy.kind=best_beam", "reconstruction.method=tikhonov", "cost.c=30"]))).run()
