@@ -123,7 +123,6 @@ def test_std_shrinks_where_beams_cross(small_world):
     s1 = rec.std()
     for k, row in enumerate(_random_beams(small_world, rng, 40)):
         rec.add(row, float((row @ truth)[0]))
-    rec._dirty = True
     s2 = rec.std()
     assert np.all(s1 > 0) and np.all(np.isfinite(s2))
     assert s2.mean() < s1.mean()

@@ -128,7 +128,7 @@ class InfoPlanner:
         d = np.asarray(recon.weights, float)
         lam, sigma = recon.lam, recon.sigma
         if not (np.isfinite(lam) and np.isfinite(sigma)):
-            # no gas seen yet: a unit prior and a noise of 1 % of a prior beam's spread
+            # no gas seen yet: a unit prior and a noise of a tenth of one voxel's prior std
             lam, sigma = 1.0, 0.1 * float(np.sqrt(np.median(np.diag(a_inv))))
         rows = [recon.matrix()] if recon.n_beams else []
         rows += [b.row for b in state.pending if b.row is not None]
