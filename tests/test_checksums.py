@@ -5,6 +5,11 @@ Each case runs ``swarm sim CONFIG --set beams=N [--set ...]`` (in this process, 
 this file. beams.csv holds no wall-clock figure (summary.json's ``wall_time_s`` is the only
 one), so the whole file is hashed.
 
+The last bits of a float depend on the CPU: numpy's vectorised transcendental functions
+(AVX-512 against AVX2 code paths) round differently, and one flipped comparison changes a
+whole plan. So each case keeps one checksum per numeric platform (:func:`numeric_platform`),
+and a platform with no recorded checksums skips, saying how to record them.
+
 The cases are every config in ``configs/sim/`` and ``configs/missions/``, the field example
 (run with a plume, which the field mission itself does not name), and a few variants that
 reach what the shipped configs do not: sections, battery swaps (planned, early, and the
@@ -17,7 +22,8 @@ Re-record after a change that is meant to change results (a new default method, 
     .venv/bin/python tests/test_checksums.py --add configs/sim/new.yaml --beams 60
 
 ``--record`` prints which checksums changed; commit ``tests/checksums.json`` with the change
-that explains them.
+that explains them. It records this machine's platform; a changed checksum drops the other
+platforms' (they are stale), a first one on this platform keeps them.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ import contextlib
 import hashlib
 import io
 import json
+import platform
 import sys
 import tempfile
 from pathlib import Path
@@ -40,6 +47,14 @@ SHIPPED = ("configs/sim", "configs/missions")
 
 def _cases() -> dict:
     return json.loads(CHECKSUMS.read_text())
+
+
+def numeric_platform() -> str:
+    """The CPU family and vector unit that decide how numpy rounds, e.g. ``x86_64-avx2``."""
+    from numpy._core._multiarray_umath import __cpu_features__ as cpu
+
+    simd = "avx512" if cpu.get("AVX512_SKX") else "avx2" if cpu.get("AVX2") else "base"
+    return f"{platform.machine()}-{simd}"
 
 
 def beams_sha256(case: dict) -> str:
@@ -69,10 +84,15 @@ def test_every_shipped_config_has_a_checksum():
 @pytest.mark.parametrize("name", sorted(_cases()))
 def test_beams_csv_is_unchanged(name):
     case = _cases()[name]
-    assert beams_sha256(case) == case["sha256"], (
+    here = numeric_platform()
+    if here not in case["sha256"]:
+        pytest.skip(f"no checksum recorded on {here} (recorded: {', '.join(case['sha256'])}); "
+                    f"record one: python tests/test_checksums.py --record {name}")
+    assert beams_sha256(case) == case["sha256"][here], (
         f"{name}: beams.csv differs from the recorded one (swarm sim {case['config']} "
         f"--set beams={case['beams']} {' '.join('--set ' + s for s in case.get('set', []))}); "
-        f"if the change is meant, re-record: python tests/test_checksums.py --record {name}")
+        f"on {here}; if the change is meant, re-record: python tests/test_checksums.py "
+        f"--record {name} (on each platform recorded)")
 
 
 def _main(argv=None) -> int:
@@ -87,18 +107,23 @@ def _main(argv=None) -> int:
     cases = _cases() if CHECKSUMS.exists() else {}
     if args.add:
         name = args.name or f"{Path(args.add).parent.name}/{Path(args.add).stem}"
-        cases[name] = {"config": args.add, "beams": args.beams, "set": args.set, "sha256": ""}
+        cases[name] = {"config": args.add, "beams": args.beams, "set": args.set, "sha256": {}}
         todo = [name]
     elif args.record is not None:
         todo = args.record or sorted(cases)
     else:
         ap.error("expected --record [NAME ...] or --add CONFIG")
+    here = numeric_platform()
     for name in todo:
         if name not in cases:
             ap.error(f"no case {name!r}; cases: {', '.join(sorted(cases))}")
-        old = cases[name]["sha256"]
-        cases[name]["sha256"] = new = beams_sha256(cases[name])
-        print(f"{name}: {'unchanged' if new == old else 'CHANGED ' + old[:12] + ' -> ' + new[:12]}")
+        sums = cases[name]["sha256"]
+        old, new = sums.get(here, ""), beams_sha256(cases[name])
+        if old and new != old:
+            sums.clear()        # a meant change: the other platforms' sums are stale too
+        sums[here] = new
+        said = "unchanged" if new == old else f"CHANGED {old[:12]} -> {new[:12]}" if old else "recorded"
+        print(f"{name} on {here}: {said}")
     CHECKSUMS.write_text(json.dumps(dict(sorted(cases.items())), indent=2) + "\n")
     return 0
 
