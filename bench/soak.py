@@ -81,13 +81,15 @@ class Injector(threading.Thread):
             if k in kill_at:
                 self._fault(("allocator", "allocator"), "kill")
                 continue
-            key = self.rng.choice(sorted(k for k in self.procs if k[0] != "allocator"))
-            self._fault(key, self.rng.choice(("kill", "freeze")))
+            # among the running agents: one killed a moment ago may not be restarted yet
+            alive = sorted(k for k, p in self.procs.items() if k[0] != "allocator" and p.is_alive())
+            self._fault(self.rng.choice(alive), self.rng.choice(("kill", "freeze")))
 
     def _fault(self, key, kind: str) -> None:
-        p = self.procs[key]
-        if not p.is_alive():
-            return
+        deadline = time.time() + 10.0
+        while not (p := self.procs[key]).is_alive():     # being restarted by run_processes
+            if self.stop.wait(0.05) or time.time() > deadline:
+                return
         at = time.time()
         if kind == "kill":
             os.kill(p.pid, signal.SIGKILL)
