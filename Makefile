@@ -22,8 +22,9 @@ sim-demo: $(STAMP)
 # it runs on more workers than the machine has cores (docs/benchmarks.md has the timings).
 TEST_WORKERS ?= 6
 
+# One BLAS thread per worker: more workers than cores, and OpenBLAS' idle threads spin.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/python -m pytest -q -n $(TEST_WORKERS)
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_core.py

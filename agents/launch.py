@@ -32,6 +32,7 @@ from swarm.bus import LEASE_MS, Bus, open_session, zenoh_config
 from swarm.config import MissionConfig, dump, validate
 from swarm.errors import InputError
 from swarm.runlog import RunFolder
+from swarm.threads import child_blas_threads
 
 ROLES = ("allocator", "ugv", "uav", "sensor")
 SIMULATED_SENSORS = "swarm run (its sensors are simulated)"
@@ -328,7 +329,8 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_
         p = ctx.Process(target=_agent_process, args=(role, aid, data, endpoint, str(out_dir), speedup, resume,
                                                      None if certs is None else str(certs)),
                         name=f"swarm-{role}-{aid}")
-        p.start()
+        with child_blas_threads():  # the agents share the machine: no BLAS thread per core each
+            p.start()
         return p
 
     restarts = {}
@@ -336,7 +338,8 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_
         if cfg.runtime.driver == "mavlink" and cfg.runtime.emulate:
             for spec in emulator_specs(setup, speedup or cfg.runtime.speedup):
                 p = ctx.Process(target=_emulator_process, args=(spec,), name=f"px4-emulator-{spec['instance']}")
-                p.start()
+                with child_blas_threads():
+                    p.start()
                 emulators.append(p)
         for role, aid in agent_list(setup):
             procs[(role, aid)] = spawn(role, aid)

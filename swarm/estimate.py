@@ -305,8 +305,9 @@ class SmoothReconstruction:
     Price, Fischer, Gadgil & Sextro, Atmos. Environ. 35, 2001) with non-negativity
     (Casaballe et al., Earth and Space Science 4, 2017).
 
-    ``D`` is the identity for ``weighted=False``. With ``weighted=True`` the estimate is
-    computed twice: first with ``D = I``, then with the prior scaled by that first estimate,
+    ``D`` is the identity for ``weighted=False``. With ``weighted=True``, and once the
+    first pass finds gas (:attr:`detected`), the estimate is computed twice: first with
+    ``D = I``, then with the prior scaled by that first estimate,
     ``D = diag(x1_+ + 0.05 max x1)``, so that the prior expects gas where the data put it
     and little elsewhere (a two-pass amplitude-weighted prior; see docs/results.md).
 
@@ -328,6 +329,8 @@ class SmoothReconstruction:
         Solver tolerance on the projected gradient.
     """
 
+    DETECT = 3.0
+    """A fitted reading above this many sigma is gas; the first pass decides."""
     FLOOR = 0.05
     """Amplitude weights' floor, as a fraction of the first estimate's maximum."""
     NOISE_FLOOR = 0.01
@@ -336,7 +339,7 @@ class SmoothReconstruction:
     TDLAS is specified to a few per cent (THESIS.md §1, ±10 %)."""
 
     def __init__(self, world, noise_std: float = 0.0, length_m: float = 4.0,
-                 weighted: bool = True, rtol: float = 1e-7, ml_beams: int = 600,
+                 weighted: bool = True, rtol: float = 1e-5, ml_beams: int = 600,
                  seed: int = 0):
         self.world = world
         self.n_state = world.n_state
@@ -360,7 +363,12 @@ class SmoothReconstruction:
         self._hyper: list[tuple[float, float] | None] = [None, None]
         self._hyper_beams = [0, 0]
         self.weights = np.ones(self.n_state)
-        """``D`` of the last weighted pass (n_state,)."""
+        """``D`` of the pass that gave the estimate (n_state,): ones unless weighted."""
+        self.detected = False
+        """Whether the first pass explains some reading with more than ``DETECT`` sigma:
+        gas, not noise. Without it the estimate stays unweighted (weights from noise
+        would steer the prior to noise) and the planner explores (swarm.plan.info)."""
+        self._used = 0
 
     # the growing system: the same row buffers as Reconstruction
     n_beams = Reconstruction.n_beams
@@ -371,13 +379,13 @@ class SmoothReconstruction:
     @property
     def lam(self) -> float:
         """The prior weight lambda of the pass that gave the estimate."""
-        h = self._hyper[1 if self.weighted else 0]
+        h = self._hyper[self._used]
         return h[0] if h else float("nan")
 
     @property
     def sigma(self) -> float:
         """The noise level sigma of the pass that gave the estimate, concentration x m."""
-        h = self._hyper[1 if self.weighted else 0]
+        h = self._hyper[self._used]
         return h[1] if h else float("nan")
 
     def solve(self) -> np.ndarray:
@@ -386,10 +394,15 @@ class SmoothReconstruction:
             return self.x
         m, y = self.matrix(), self.values()
         x = self._pass(0, m, y, np.ones(self.n_state))
-        if self.weighted and x.max() > 0:
+        h = self._hyper[0]
+        self.detected = h is not None and float(np.max(m @ x)) > self.DETECT * h[1]
+        self._used = 0
+        self.weights = np.ones(self.n_state)
+        if self.weighted and self.detected:
             d = np.maximum(x, 0.0) + self.FLOOR * float(x.max())
             self.weights = d
             x = self._pass(1, m, y, d)
+            self._used = 1
         self.x = x
         self._dirty = False
         return self.x
@@ -454,8 +467,7 @@ class SmoothReconstruction:
         ``K = sigma^2 I + M P M^T``. Non-negativity is left out of it.
         """
         self.solve()
-        k = 1 if self.weighted else 0
-        d = self.weights if self.weighted else np.ones(self.n_state)
+        k, d = self._used, self.weights
         if self._hyper[k] is None:
             return np.full(self.n_state, np.nan)
         lam, sigma = self._hyper[k]

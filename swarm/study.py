@@ -19,6 +19,7 @@ complete is skipped, so a study resumes where it stopped. Results: ``results.csv
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import itertools
 import json
@@ -33,6 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from swarm.config import config_path, load_mission_config, load_yaml, validate
 from swarm.errors import InputError
+from swarm.threads import child_blas_threads
 from swarm.report import write_table
 
 RESULT_COLUMNS = ("run", "plume_error", "time_to_0.5_s", "time_to_0.37_s", "time_to_0.3_s",
@@ -130,7 +132,8 @@ def run_study(path: Path, out: Path, simulate, jobs: int = 1, on_progress=None) 
     if on_progress:
         on_progress(len(results), len(runs), skipped=len(results))
     if todo:
-        with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=get_context("spawn")) as pool:
+        with child_blas_threads(1) if jobs > 1 else contextlib.nullcontext(), \
+                ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=get_context("spawn")) as pool:
             futures = {pool.submit(_run_one, str(base), o, str(out / "runs" / rid), simulate): rid
                        for rid, o in todo}
             for fut in as_completed(futures):

@@ -143,3 +143,20 @@ def test_map_prior_estimate_beats_tikhonov_on_random_beams():
             r.add(m[k], float((m[k] @ truth)[0]))
     tik, plain, weighted = (plume_error(r.solve(), truth) for r in recs)
     assert plain < 0.75 * tik and weighted < 0.75 * tik
+
+
+def test_readings_within_the_noise_find_no_gas_and_leave_the_prior_unweighted(small_world):
+    """Pure noise (no gas on any beam): the first pass finds nothing above DETECT sigma, so
+    the estimate is not weighted by its own noise; a plume on the same beams is found."""
+    rng = np.random.default_rng(7)
+    m = _random_beams(small_world, rng, 80)
+    noise = rng.normal(0.0, 0.05, m.shape[0])
+    empty = SmoothReconstruction(small_world, noise_std=0.05, weighted=True)
+    gas = SmoothReconstruction(small_world, noise_std=0.05, weighted=True)
+    truth = _blob(small_world, (2.0, 2.0, 1.5), 3.0)
+    for k in range(m.shape[0]):
+        empty.add(m[k], noise[k])
+        gas.add(m[k], float((m[k] @ truth)[0]) + noise[k])
+    empty.solve(), gas.solve()
+    assert not empty.detected and np.all(empty.weights == 1.0)
+    assert gas.detected and gas.weights.min() < gas.weights.max()

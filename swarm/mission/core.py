@@ -24,6 +24,12 @@ from swarm.plan.strategies import PlannedBeam, PlanState
 
 MAX_CONSECUTIVE_FAILURES = 200
 _REPLANS = 3
+REFRESH_GROWTH = 0.02
+"""For planners that do not read the estimate at every decision (``reads_estimate``
+False): the estimate is refreshed when the beams since the last refresh reach this
+fraction of all beams (and at least ``REFRESH_BEAMS``), so that a mission of n beams costs
+O(log n) solves, not O(n), and the reported error lags by at most 2 % of the beams."""
+REFRESH_BEAMS = 4
 
 
 class Mission:
@@ -56,6 +62,10 @@ class Mission:
         self._lookahead = max(getattr(p, "lookahead", 0) for p in setup.planners.values())
         """Tasks a rover may still have when its next batch is planned (planners that set
         ``lookahead`` plan while the vehicles work, so that they need not wait for it)."""
+        self._solve_to_plan = any(getattr(p, "reads_estimate", True) for p in setup.planners.values())
+        """Whether a planner reads the estimate at every decision (the thesis' do); if none
+        does, the estimate is refreshed on the :data:`REFRESH_GROWTH` schedule instead."""
+        self._refreshed_at = 0
         self.allocation = ALLOCATIONS[cfg.swarm.mode](self.fleet, setup.planners, setup.pairs, setup.travel,
                                                      cfg.time.dwell_s, self.battery)
         self.failures = 0
@@ -221,6 +231,10 @@ class Mission:
         if valid:
             self.recon.add(rows.rows, m.value)
             self._consecutive_failures = 0
+            n = self.recon.n_beams
+            if not self._solve_to_plan and n - self._refreshed_at >= max(REFRESH_BEAMS, REFRESH_GROWTH * n):
+                self.recon.solve()
+                self._refreshed_at = n
         return Recorded(self.measured if valid else 0, valid, int(rows.n_voxels[0]),
                         float(rows.length_m[0]))
 
@@ -277,7 +291,8 @@ class Mission:
     def _plan(self, planner, ugv_m, uav_m) -> list[PlannedBeam]:
         """A batch from the current estimate; beams planned and not yet measured count as
         crossings (M_i), so vehicles do not duplicate each other."""
-        self.recon.solve()
+        if self._solve_to_plan:
+            self.recon.solve()
         variance = self.recon.variance() if self.use_variance else None
         pending = tuple(t.beam for t in self.fleet.tasks.values())
         state = PlanState(self.recon.x, self.recon.crossings + self.fleet.pending, ugv_m, uav_m,

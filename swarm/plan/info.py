@@ -46,6 +46,15 @@ _REBUILD_GROWTH = 1.5
 """Sigma is rebuilt under the current estimate's prior when the beams have grown by this."""
 
 
+def _gather_rows(indptr, cols, vals, take):
+    """Rows ``take`` of a CSR matrix given by its arrays: (row lengths, columns, values)."""
+    starts = indptr[take]
+    lens = indptr[take + 1] - starts
+    ends = np.cumsum(lens)
+    at = np.repeat(starts - (ends - lens), lens) + np.arange(int(ends[-1]) if len(ends) else 0)
+    return lens, cols[at], vals[at]
+
+
 def move_s(distance_m: np.ndarray, speed_mps: float, accel_mps2: float) -> np.ndarray:
     """Rest-to-rest travel time over ``distance_m`` with a trapezoidal speed profile, s."""
     d = np.asarray(distance_m, float)
@@ -84,6 +93,9 @@ class InfoPlanner:
     lookahead = 1
     """The mission core plans a rover's next batch when one task is left, so that in the
     runtime the vehicles work while the planner computes."""
+    reads_estimate = False
+    """The estimate enters only when Sigma is rebuilt (:meth:`_rebuild` solves it then), so
+    the mission core need not solve it before every decision."""
 
     def __init__(self, world: World, travel: Travel, traversal: str, max_range_m: float,
                  speeds: dict, length_m: float, batch: int = 4, rover_radius_m: float = 3.0,
@@ -124,11 +136,15 @@ class InfoPlanner:
         ``Sigma = D (A^-1 - W^T W) D / lambda`` with ``W = L^-1 M D A^-1`` and
         ``L L^T = lambda sigma^2 I + M D A^-1 D M^T`` (Woodbury, in beam space)."""
         recon = state.recon
+        recon.solve()
         a_inv = recon.prior.a_inv
         d = np.asarray(recon.weights, float)
         lam, sigma = recon.lam, recon.sigma
-        if not (np.isfinite(lam) and np.isfinite(sigma)):
-            # no gas seen yet: a unit prior and a noise of a tenth of one voxel's prior std
+        if not recon.detected:
+            # no gas seen yet (none, or readings within the noise): plan to explore, under a
+            # unit prior and a noise of a tenth of one voxel's prior std. Under the prior the
+            # noise-only data fit, every beam would buy almost nothing and the cheapest one,
+            # a repeat, would win again and again
             lam, sigma = 1.0, 0.1 * float(np.sqrt(np.median(np.diag(a_inv))))
         rows = [recon.matrix()] if recon.n_beams else []
         rows += [b.row for b in state.pending if b.row is not None]
@@ -191,30 +207,34 @@ class InfoPlanner:
         return np.unique(np.r_[near, far])
 
     def _rows_from(self, gi: int):
-        """Beams from ground cell ``gi`` to every drone voxel with line of sight (cached)."""
+        """Beams from ground cell ``gi`` to every drone voxel with line of sight (cached):
+        the drone voxels' indices and the rows as CSR arrays (indptr, indices, data)."""
         hit = self._rows_cache.get(gi)
         if hit is None:
             g = np.repeat(self.ground[gi][None], len(self.air), axis=0)
             rows = beam_rows(self.world, g, self.air, self.traversal, self.max_range_m)
             keep = np.flatnonzero(rows.valid)
-            hit = (keep, rows.rows[keep].tocsr())
-            self._rows_nnz += hit[1].nnz
+            r = rows.rows[keep].tocsr()
+            hit = (keep, r.indptr.astype(np.int64), r.indices, r.data)
+            self._rows_nnz += r.nnz
             while self._rows_nnz > _CACHE_NNZ and self._rows_cache:
-                self._rows_nnz -= self._rows_cache.pop(next(iter(self._rows_cache)))[1].nnz
+                self._rows_nnz -= len(self._rows_cache.pop(next(iter(self._rows_cache)))[2])
             self._rows_cache[gi] = hit
         return hit
 
-    def _seconds(self, ugv_m, uav_m, g_pos, a_pos) -> np.ndarray:
+    def _seconds(self, ugv_m, uav_m, g_idx, a_idx) -> np.ndarray:
         """Estimated time to measure, from the rover at ``ugv_m`` and the drone at
-        ``uav_m``, the beams from rover cells ``g_pos`` (K, 3) to drone voxels ``a_pos``
-        (K, 3), s."""
+        ``uav_m``, the beams from rover cells ``ground[g_idx]`` to drone voxels
+        ``air[a_idx]`` (K,), s."""
         s = self.sp
-        dg = self.travel.distance_m(True, ugv_m[None], g_pos)[0]
+        cells, at = np.unique(g_idx, return_inverse=True)
+        dg = self.travel.distance_m(True, ugv_m[None], self.ground[cells])[0]
         t_g = move_s(dg, s["ugv_speed_mps"], s["ugv_accel_mps2"])
-        t_g = t_g + np.where(dg > 0, 90.0 / s["ugv_turn_dps"], 0.0)  # turn there, roughly
-        da = self.travel.distance_m(False, uav_m[None], a_pos)[0]
+        t_g = (t_g + np.where(dg > 0, 90.0 / s["ugv_turn_dps"], 0.0))[at]  # turn there, roughly
+        da = self.travel.distance_m(False, uav_m[None], self.air)[0][a_idx]
         t_a = move_s(da, s["uav_speed_mps"], s["uav_accel_mps2"])
         # yaw to face the rover: bearing change from the old to the new line of sight
+        g_pos, a_pos = self.ground[g_idx], self.air[a_idx]
         b0 = np.arctan2(ugv_m[1] - uav_m[1], ugv_m[0] - uav_m[0])
         b1 = np.arctan2(g_pos[:, 1] - a_pos[:, 1], g_pos[:, 0] - a_pos[:, 0])
         dyaw = np.degrees(np.abs(np.angle(np.exp(1j * (b1 - b0)))))
@@ -226,20 +246,29 @@ class InfoPlanner:
         :meth:`_rover_options`, each with the drone voxels near the drone and a random
         sample of the others."""
         near = np.linalg.norm(self.air - uav_m[None], axis=1) <= self.drone_radius_m
-        g_idx, a_idx, rows = [], [], []
+        g_idx, a_idx, parts = [], [], []
         for gi in self._rover_options(ugv_m):
-            keep, r = self._rows_from(int(gi))
+            keep, indptr, cols, vals = self._rows_from(int(gi))
             if not len(keep):
                 continue
-            take = np.flatnonzero(near[keep])
-            take = np.union1d(take, self._rng.choice(len(keep), min(self.drone_sample, len(keep)),
-                                                     replace=False))
+            if len(keep) > self.drone_sample:
+                mask = near[keep]
+                mask[self._rng.integers(0, len(keep), self.drone_sample)] = True
+                take = np.flatnonzero(mask)
+            else:
+                take = np.arange(len(keep))
             g_idx.append(np.full(len(take), gi))
             a_idx.append(keep[take])
-            rows.append(r[take])
-        if not rows:
+            parts.append(_gather_rows(indptr, cols, vals, take))
+        if not parts:
             return None
-        return np.concatenate(g_idx), np.concatenate(a_idx), sp.vstack(rows, format="csr")
+        lens = np.concatenate([p[0] for p in parts])
+        indptr = np.zeros(len(lens) + 1, np.int64)
+        np.cumsum(lens, out=indptr[1:])
+        rows = sp.csr_matrix((np.concatenate([p[2] for p in parts]),
+                              np.concatenate([p[1] for p in parts]), indptr),
+                             shape=(len(lens), self.world.n_state))
+        return np.concatenate(g_idx), np.concatenate(a_idx), rows
 
     def _quadratic(self, rows: sp.csr_matrix) -> np.ndarray:
         """Exact ``a^T Sigma a`` of every row (K,), from Sigma's entries among its voxels."""
@@ -265,7 +294,7 @@ class InfoPlanner:
             return None
         g_idx, a_idx, rows = cand
         numer = np.mean((rows @ self._zs.T) ** 2, axis=1)        # ~ ||Sigma a||^2
-        secs = self._seconds(ugv_m, uav_m, self.ground[g_idx], self.air[a_idx])
+        secs = self._seconds(ugv_m, uav_m, g_idx, a_idx)
         screen = np.argsort(numer / secs)[-self.screen:]
         delta = self._quadratic(rows[screen]) + self._noise_var
         top = screen[np.argsort(numer[screen] / delta / secs[screen])[-self.shortlist:]]
