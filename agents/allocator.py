@@ -111,8 +111,12 @@ class AllocatorAgent(Agent):
                 self.log.info("all %d agents alive; mission started at x%.1f", len(self.expected), self.speedup)
             else:
                 await self._replay()
-                await self._lose_the_missing()
-                await self._place_vehicles()
+                # losing a vehicle re-plans and dispatches the others' tasks, and a vehicle
+                # can only be placed while it has none: place first, then lose
+                missing = await self._missing()
+                await self._place_vehicles(skip=missing)
+                for vid, why in missing.items():
+                    self._lose(vid, why)
                 self.log.warning("resumed the mission in progress at t=%.1f s: %d readings replayed from "
                                  "the sensors' logs, %d beams in the estimate", self.clock.now_s(),
                                  self.replayed, self.mission.measured)
@@ -344,19 +348,21 @@ class AllocatorAgent(Agent):
         self.replayed = len(logged)
         self.mission.skip_task_ids(1 + max((m.task_id for m in logged), default=-1))
 
-    async def _lose_the_missing(self) -> None:
-        """At a takeover: agents that died while no allocator was watching are lost now."""
+    async def _missing(self) -> dict[str, str]:
+        """At a takeover: the vehicles whose agent (or rover's sensor agent) died while no
+        allocator was watching, each with why."""
         alive = set(await self.bus.alive(self.keys.alive_all()))
+        missing = {}
         for role, aid in self.expected:
-            if self.keys.alive(role, aid) not in alive:
-                vid = self._vehicle_of(role, aid)
-                if vid in self.views:
-                    self._lose(vid, f"{role} agent {aid} not on the bus at the takeover")
+            vid = self._vehicle_of(role, aid)
+            if self.keys.alive(role, aid) not in alive and vid in self.views and vid not in missing:
+                missing[vid] = f"{role} agent {aid} not on the bus at the takeover"
+        return missing
 
-    async def _place_vehicles(self) -> None:
+    async def _place_vehicles(self, skip=()) -> None:
         """At a takeover: plan from where the vehicles are and what batteries they have
-        (their states, queried at once), not from their start."""
-        vids = [v for v in self.views if v not in self.mission.lost]
+        (their states, queried at once), not from their start; ``skip`` those not there."""
+        vids = [v for v in self.views if v not in self.mission.lost and v not in skip]
         keys = [self.keys.state("ugv" if v in self.setup.ugvs else "uav", v) for v in vids]
         replies = await asyncio.gather(*(self.bus.get(key, timeout_s=1.0) for key in keys))
         for vid, key, payloads in zip(vids, keys, replies):

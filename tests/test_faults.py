@@ -2,6 +2,7 @@
 agents killed (SIGKILL) or frozen (SIGSTOP), the allocator killed, no reading lost."""
 
 import csv
+import json
 import os
 import re
 import signal
@@ -200,3 +201,64 @@ async def test_a_drone_takes_over_a_task_in_the_runtime_and_its_sensor_measures_
         j.close()
     assert {t: measured_by.get(t) for t in taker} == taker  # each with the drone that took it over
     assert summary["mission_time_s"] == pytest.approx(fast["mission_time_s"], rel=0.15)
+
+
+async def test_a_restarted_allocator_that_finds_an_agent_gone_places_the_others_and_goes_on(tmp_path):
+    """An allocator that resumes a mission while an agent is away (under load, one that is
+    itself restarting): the missing drone is lost at the takeover, which already dispatches
+    the others' first tasks, and the vehicles that answer are still placed where they are."""
+    import asyncio
+    import multiprocessing
+
+    from agents.launch import _agent_process, agent_list, free_port, make_agent, run_agent
+    from swarm.build import load_truth
+    from swarm.bus import Bus, open_session, zenoh_config
+    from swarm.config import dump
+    from swarm.runlog import RunFolder
+
+    setup = setup_of("pairs2", *THESIS, "name=resume_missing", "beams=30")
+    cfg, out = setup.cfg, tmp_path / "run"
+    RunFolder.prepare(out, dump(cfg))
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    # Zenoh's default lease in this process: its sessions share the GIL with the planner
+    router = open_session(zenoh_config("router", listen=[endpoint]))
+    session = open_session(zenoh_config("client", connect=[endpoint]))
+    bus, keys, truth = Bus(session, asyncio.get_running_loop()), protocol.Keys(cfg.name), load_truth(setup)
+    # every agent but the allocator here, each with its own stop; the first allocator is a
+    # process of its own, to be killed as a crash would (a stopped one would stop the mission)
+    others = [(role, aid) for role, aid in agent_list(setup) if role != "allocator"]
+    stops = {aid: asyncio.Event() for _, aid in others}
+    runs = {aid: asyncio.create_task(make_agent(role, aid, setup, bus, keys, out / "agents",
+                                                truth=truth if role == "sensor" else None).run(stops[aid]))
+            for role, aid in others}
+    first = multiprocessing.get_context("spawn").Process(
+        target=_agent_process, args=("allocator", "allocator", cfg.model_dump(mode="json"), endpoint, str(out), 50))
+    first.start()
+    try:
+        deadline = time.monotonic() + 90
+        while len(rows_of(out)) < 10 and time.monotonic() < deadline and first.is_alive():
+            await asyncio.sleep(0.05)
+        assert len(rows_of(out)) >= 10
+        os.kill(first.pid, signal.SIGKILL)
+        first.join()
+        stops["uav1"].set()  # uav1's agent ends: its token leaves the bus with it
+        await asyncio.wait_for(runs.pop("uav1"), 10)
+        code = await asyncio.wait_for(run_agent("allocator", "allocator", cfg, zenoh_config(
+            "client", connect=[endpoint]), out, speedup=50, own_folder=False, resume=True), 120)
+        assert code == 0
+        await asyncio.wait_for(asyncio.gather(*runs.values()), 10)  # the mission's stop ended them
+    finally:
+        if first.is_alive():
+            first.kill()
+        for aid in stops:
+            stops[aid].set()
+        await asyncio.gather(*runs.values(), return_exceptions=True)
+        bus.close()
+        session.close()
+        router.close()
+    summary = json.loads((out / "summary.json").read_text())
+    assert not summary["interrupted"] and summary["beams"] == 30
+    assert summary["vehicles_lost"] == 1 and summary["readings_replayed"] >= 10
+    assert summary["beams"] == summary["readings"] == valid_logged(out)
+    rows = rows_of(out)
+    assert len(rows) == 30 and {r["uav_id"] for r in rows[-10:]} == {"uav0"}  # uav1 gone, uav0 flies on
