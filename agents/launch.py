@@ -69,9 +69,37 @@ async def start_emulators(setup: Setup, speedup: float) -> list:
     return [await Px4Emulator(**spec).start() for spec in emulator_specs(setup, speedup)]
 
 
-def _emulator_process(spec: dict) -> None:
-    """Entry point of one spawned emulator process (stops on SIGINT or SIGTERM; exits 1 if
-    the emulator crashes, its traceback logged to stderr)."""
+def end_with_launcher(launcher_pid: int) -> None:
+    """Have this process sent SIGTERM when its launcher (process ``launcher_pid``) dies,
+    however it dies (SIGKILL, a test's timeout), so that no agent lives on as an orphan.
+
+    Linux: the kernel sends it (``prctl(PR_SET_PDEATHSIG)``; strictly, when the launcher's
+    thread that started this process ends, and ``run_processes`` starts them all from the
+    thread it runs in). Elsewhere a daemon thread polls the parent's pid twice a second.
+    SIGTERM, not SIGKILL: the agent stops as on Ctrl-C, its run folder completed."""
+    if sys.platform == "linux":
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        if ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG)")
+    else:
+        import threading
+
+        def watch():
+            while os.getppid() == launcher_pid:
+                time.sleep(0.5)
+            os.kill(os.getpid(), signal.SIGTERM)
+
+        threading.Thread(target=watch, name="launcher watch", daemon=True).start()
+    if os.getppid() != launcher_pid:  # it died before the signal was asked for
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+def _emulator_process(spec: dict, launcher_pid: int) -> None:
+    """Entry point of one spawned emulator process (stops on SIGINT or SIGTERM, and when
+    its launcher dies; exits 1 if the emulator crashes, its traceback logged to stderr)."""
+    end_with_launcher(launcher_pid)
     from sim.autopilot import Px4Emulator
     from swarm.background import TaskCrashed
 
@@ -227,9 +255,12 @@ def free_port() -> int:
 
 
 def _agent_process(role: str, aid: str, cfg_data: dict, endpoint: str, out_dir: str,
-                   speedup: float | None, resume: bool = False, certs: str | None = None) -> None:
+                   speedup: float | None, resume: bool = False, certs: str | None = None,
+                   launcher_pid: int | None = None) -> None:
     """Entry point of one spawned agent process (``certs``: a mutual-TLS client with its
-    own certificate from that folder)."""
+    own certificate from that folder; ``launcher_pid``: it ends when that process dies)."""
+    if launcher_pid is not None:
+        end_with_launcher(launcher_pid)
     from swarm.security import tls_settings
 
     cfg = validate(MissionConfig, cfg_data, "config")
@@ -326,7 +357,7 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_
     def spawn(role: str, aid: str, resume: bool = False):
         started[(role, aid)] = time.monotonic()
         p = ctx.Process(target=_agent_process, args=(role, aid, data, endpoint, str(out_dir), speedup, resume,
-                                                     None if certs is None else str(certs)),
+                                                     None if certs is None else str(certs), os.getpid()),
                         name=f"swarm-{role}-{aid}")
         p.start()
         return p
@@ -335,7 +366,7 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_
     try:
         if cfg.runtime.driver == "mavlink" and cfg.runtime.emulate:
             for spec in emulator_specs(setup, speedup or cfg.runtime.speedup):
-                p = ctx.Process(target=_emulator_process, args=(spec,), name=f"px4-emulator-{spec['instance']}")
+                p = ctx.Process(target=_emulator_process, args=(spec, os.getpid()), name=f"px4-emulator-{spec['instance']}")
                 p.start()
                 emulators.append(p)
         for role, aid in agent_list(setup):

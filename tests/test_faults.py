@@ -232,7 +232,8 @@ async def test_a_restarted_allocator_that_finds_an_agent_gone_places_the_others_
                                                 truth=truth if role == "sensor" else None).run(stops[aid]))
             for role, aid in others}
     first = multiprocessing.get_context("spawn").Process(
-        target=_agent_process, args=("allocator", "allocator", cfg.model_dump(mode="json"), endpoint, str(out), 50))
+        target=_agent_process, args=("allocator", "allocator", cfg.model_dump(mode="json"), endpoint, str(out), 50,
+                                     False, None, os.getpid()))
     first.start()
     try:
         deadline = time.monotonic() + 90
@@ -262,3 +263,57 @@ async def test_a_restarted_allocator_that_finds_an_agent_gone_places_the_others_
     assert summary["beams"] == summary["readings"] == valid_logged(out)
     rows = rows_of(out)
     assert len(rows) == 30 and {r["uav_id"] for r in rows[-10:]} == {"uav0"}  # uav1 gone, uav0 flies on
+
+
+def _children(pid: int) -> list[int]:
+    """The live processes whose parent is ``pid`` (Linux /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):  # ended while read
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _running(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads processes from /proc")
+@pytest.mark.xdist_group("agent-processes")  # one burst of agent start-ups at a time
+def test_agent_processes_end_when_their_launcher_is_killed(tmp_path):
+    """A launcher killed outright (a test's timeout, the OOM killer) takes its agent
+    processes with it: none lives on as an orphan, and the allocator completes the run
+    folder as after Ctrl-C."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    launcher = subprocess.Popen([sys.executable, "-m", "swarm.cli", "run", REPO / "configs/missions/pair.yaml",
+                                 "--processes", "--out", out, "--set", "name=orphans", "--set", "beams=1000"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 90
+        while len(rows_of(out)) < 2 and time.monotonic() < deadline and launcher.poll() is None:
+            time.sleep(0.05)
+        assert len(rows_of(out)) >= 2, "the mission did not get going"
+        agents = _children(launcher.pid)
+        assert len(agents) >= 4  # allocator, rover, drone, sensor (and multiprocessing's helpers)
+    finally:
+        launcher.kill()
+        launcher.wait()
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and any(map(_running, agents)):
+        time.sleep(0.05)
+    left = [pid for pid in agents if _running(pid)]
+    for pid in left:  # do not leave them to load the machine
+        os.kill(pid, signal.SIGKILL)
+    assert left == []
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] and summary["beams"] >= 2
