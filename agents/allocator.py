@@ -62,6 +62,8 @@ class AllocatorAgent(Agent):
         self._swaps: dict[int, float] = {}
         """Battery swaps ordered and not yet reported done: id -> mission time sent."""
         self.tally = RunTally(setup, mission, truth, run)
+        if run is not None:  # the mission's events go to the run folder, for the crew
+            self.events = run.events
         self.interrupted = False
         self.wall_s = 0.0
         self.sensor_ugv = sensor_ugv or {}
@@ -109,6 +111,7 @@ class AllocatorAgent(Agent):
             self.publish(self.keys.control(), self.started)
             if running is None:
                 self.log.info("all %d agents alive; mission started at x%.1f", len(self.expected), self.speedup)
+                self.event("started", 0.0, agents=len(self.expected), speedup=self.speedup)
             else:
                 await self._replay()
                 # losing a vehicle re-plans and dispatches the others' tasks, and a vehicle
@@ -120,6 +123,8 @@ class AllocatorAgent(Agent):
                 self.log.warning("resumed the mission in progress at t=%.1f s: %d readings replayed from "
                                  "the sensors' logs, %d beams in the estimate", self.clock.now_s(),
                                  self.replayed, self.mission.measured)
+                self.event("resumed", self.clock.now_s(), readings_replayed=self.replayed,
+                           beams=self.mission.measured)
             self._dispatch(self.mission.start())
             bg = self.background
             bg.start(self._pump(meas, self._on_measurement, done), "measurement pump")
@@ -183,18 +188,21 @@ class AllocatorAgent(Agent):
             now = self.clock.now_s()
             if budget is not None and now >= budget:
                 self.log.info("mission time budget of %.0f s used up with %d beams", budget, self.mission.measured)
+                self.event("time_limited", now, beams=self.mission.measured)
                 self.time_limited = True
                 done.set()
                 return
             for task_id, t0 in list(self._dispatched.items()):
                 if now - t0 > limit:
                     self.log.warning("task %d timed out after %.0f s", task_id, now - t0)
+                    self.event("task_timed_out", now, task_id=task_id)
                     self._dispatched.pop(task_id, None)
                     self._dispatch(self.mission.on_failed(task_id, now, "timeout"))
             for swap_id, t0 in list(self._swaps.items()):
                 if now - t0 > limit:
                     self.log.warning("battery swap %d not reported after %.0f s: planning as if done",
                                      swap_id, now - t0)
+                    self.event("swap_timed_out", now, task_id=swap_id)
                     self._swapped(swap_id, now, None)
             if self.mission.done:
                 done.set()
@@ -202,6 +210,7 @@ class AllocatorAgent(Agent):
                 self._stall_logged = True
                 self.log.error("no rover-drone combination is available (lost: %s); waiting for "
                                "vehicles to come back", ", ".join(sorted(self.mission.lost)))
+                self.event("stalled", now, lost=sorted(self.mission.lost))
 
     # -- vehicles lost and back ---------------------------------------------------------
     def _lose(self, vid: str, why: str) -> None:
@@ -215,6 +224,7 @@ class AllocatorAgent(Agent):
             self._swaps.pop(task_id, None)
         self.log.warning("%s lost at t=%.1f s (%s): %d task(s) taken from it, %d reassigned so far",
                          vid, now, why, len(void), self.mission.reassigned)
+        self.event("lost", now, vehicle=vid, why=why, tasks_voided=len(void))
         self._dispatch(new)
 
     def _back(self, vid: str, why: str) -> None:
@@ -222,6 +232,7 @@ class AllocatorAgent(Agent):
             return
         self._stall_logged = False
         self.log.info("%s back at t=%.1f s (%s)", vid, self.clock.now_s(), why)
+        self.event("back", self.clock.now_s(), vehicle=vid, why=why)
         self._dispatch(self.mission.vehicle_back(vid, self.views[vid].pos_m, self.clock.now_s()))
 
     def _vehicle_of(self, role: str, aid: str) -> str | None:
@@ -246,6 +257,7 @@ class AllocatorAgent(Agent):
             if d.is_swap:
                 self._swaps[t.task_id] = now
                 self.log.info("%s: home for a battery swap (%d)", d.vehicle_id, t.task_id)
+                self.event("swap_ordered", now, vehicle=d.vehicle_id, task_id=t.task_id)
                 self.publish(self.keys.goal("uav", d.vehicle_id), protocol.Goal(t.task_id, d.goal_m, None, now, True))
                 continue
             if self._sent_tasks.get(t.task_id) != t:
@@ -253,6 +265,7 @@ class AllocatorAgent(Agent):
                     self._dispatched[t.task_id] = now
                 else:
                     self.log.info("task %d taken over by %s", t.task_id, t.uav_id)
+                    self.event("taken_over", now, task_id=t.task_id, uav_id=t.uav_id)
                 self._sent_tasks[t.task_id] = t
                 self.publish(self.keys.task(t.ugv_id),
                              protocol.Task(t.task_id, t.batch_id, t.ugv_id, t.uav_id, t.ugv_goal_m,
@@ -276,6 +289,7 @@ class AllocatorAgent(Agent):
             self.tally.odometer(msg.id, msg.distance_m)
             if msg.event == "swapped":
                 self.tally.swapped()  # ordered or by the drone's own rule (task_id None)
+                self.event("swapped", msg.time_s, vehicle=msg.id, task_id=msg.task_id, reason=msg.reason)
         if msg and msg.id in self.views and msg.event in ("unavailable", "available"):
             self.views[msg.id].pos_m = np.array(msg.pos_m)
             if msg.event == "unavailable":
@@ -285,9 +299,11 @@ class AllocatorAgent(Agent):
         elif msg and msg.task_id in self._swaps and msg.event in ("swapped", "failed"):
             if msg.event == "failed":
                 self.log.warning("battery swap %d of %s failed: %s", msg.task_id, msg.id, msg.reason)
+                self.event("swap_failed", msg.time_s, vehicle=msg.id, task_id=msg.task_id, reason=msg.reason)
             self._swapped(msg.task_id, msg.time_s, self.views[msg.id].battery_s)
         elif msg and msg.event == "failed" and msg.task_id in self._dispatched:
             self.log.warning("task %d failed at %s: %s", msg.task_id, msg.id, msg.reason)
+            self.event("task_failed", msg.time_s, task_id=msg.task_id, vehicle=msg.id, reason=msg.reason)
             self._dispatched.pop(msg.task_id, None)
             self._dispatch(self.mission.on_failed(msg.task_id, msg.time_s, msg.reason))
 
@@ -376,6 +392,7 @@ class AllocatorAgent(Agent):
             self.mission.place(vid, s.pos_m, s.battery_s)
             battery = "" if s.battery_s is None else f", {s.battery_s:.0f} s of battery"
             self.log.info("%s at (%.1f, %.1f, %.1f) m%s", vid, *s.pos_m, battery)
+            self.event("placed", self.clock.now_s(), vehicle=vid, pos_m=list(s.pos_m), battery_s=s.battery_s)
 
     async def _logged(self) -> list[protocol.Measurement]:
         """Every reading in the sensors' durable logs, in time order."""

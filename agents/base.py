@@ -11,6 +11,7 @@ from swarm import protocol
 from swarm.background import Background
 from swarm.bus import Bus
 from swarm.errors import InputError
+from swarm.runlog import EventLog
 
 
 class MissionClock:
@@ -58,7 +59,8 @@ class Agent:
     bus : Bus
     keys : protocol.Keys
     log_dir : Path or None
-        Where ``<aid>.log`` goes (the run folder's agents/).
+        Where ``<aid>.log`` goes (the run folder's agents/), and ``<aid>.events.jsonl``
+        (:meth:`event`) if the agent has any.
     """
 
     def __init__(self, role: str, aid: str, bus: Bus, keys: protocol.Keys, log_dir: Path | None = None):
@@ -73,6 +75,8 @@ class Agent:
             self._handler = logging.FileHandler(log_dir / f"{aid}.log")
             self._handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
             self.log.addHandler(self._handler)
+        self.events = EventLog(log_dir / f"{aid}.events.jsonl") if log_dir is not None else None
+        """Where :meth:`event` writes (the allocator's: the run folder's events.jsonl)."""
         self.rejected = 0
         self._rejected_from: set[str] = set()
         self._token = None
@@ -123,6 +127,11 @@ class Agent:
                                  "counted, not logged)", cls.__name__, key, exc, sender)
             return None
 
+    def event(self, event: str, time_s: float, **fields) -> None:
+        """Record what happened for the crew and for tests (the log says it in words)."""
+        if self.events is not None:
+            self.events.write(event, time_s, **fields)
+
     def publish(self, key: str, msg) -> None:
         self.bus.put(key, protocol.encode(msg))
 
@@ -132,6 +141,8 @@ class Agent:
         if self._token is not None:
             self.bus.undeclare(self._token)
             self._token = None
+        if self.events is not None:
+            self.events.close()
         if self._handler is not None:
             self.log.removeHandler(self._handler)
             self._handler.close()

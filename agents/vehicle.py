@@ -80,6 +80,7 @@ class VehicleAgent(Agent):
                 self.clock.start(running.epoch_s, running.speedup)
                 self.started = running
                 self.log.info("joined the mission in progress at t=%.1f s", self.clock.now_s())
+                self.event("joined", self.clock.now_s())
             else:
                 starter = self.background.start(self._wait_start(control, stop), "wait for the start")
                 await self.background.until(stop, starter)
@@ -151,6 +152,7 @@ class VehicleAgent(Agent):
             if why:
                 self.goals_refused += 1
                 self.log.warning("refused goal of task %d: %s", latest.task_id, why)
+                self.event("goal_refused", self.clock.now_s(), task_id=latest.task_id, why=why)
                 self._status(latest.task_id, "failed", f"geofence: {why}")
                 continue
             if self._move is not None:
@@ -174,11 +176,13 @@ class VehicleAgent(Agent):
             if not self.driver.linked() and self.mode != "unavailable":
                 self._halt()
                 self.log.warning("autopilot link lost (task %s): vehicle unavailable", self.task_id)
+                self.event("link_lost", self.clock.now_s(), task_id=self.task_id)
                 self.mode = "unavailable"
                 self._status(self.task_id, "unavailable", "autopilot link lost")
                 self.task_id = None
             elif self.driver.linked() and self.mode == "unavailable":
                 self.log.info("autopilot link back: vehicle available")
+                self.event("link_back", self.clock.now_s())
                 self.mode = "idle"
                 self._status(None, "available")
 
@@ -192,6 +196,7 @@ class VehicleAgent(Agent):
                     if self.mode != "unavailable":
                         self.mode = "idle"
                     self.log.warning("allocator gone from the bus (task %s): holding for new goals", self.task_id)
+                    self.event("allocator_gone", self.clock.now_s(), task_id=self.task_id)
                 else:
                     self.log.info("allocator on the bus")
 
@@ -222,6 +227,7 @@ class VehicleAgent(Agent):
             raise
         except Exception as exc:  # DriverError, Unreachable, ...: the task fails, the agent goes on
             self.log.warning("task %d failed: %s", goal.task_id, exc)
+            self.event("task_failed", self.clock.now_s(), task_id=goal.task_id, reason=str(exc)[:120])
             self.mode = "idle"
             self._status(goal.task_id, "failed", f"{type(exc).__name__}: {exc}"[:120])
             return
@@ -249,6 +255,7 @@ class VehicleAgent(Agent):
         if self.kind != "uav":
             raise DriverError("only a drone swaps batteries")
         self.log.info("battery %.0f s left: home for a swap (%s)", d.battery_s(), why)
+        self.event("swap_home", self.clock.now_s(), battery_s=d.battery_s(), why=why)
         if d.airborne:
             self.mode = "returning"
             await d.return_home()
@@ -256,3 +263,4 @@ class VehicleAgent(Agent):
         self.mode = "landed"
         await d.swap_battery()
         self.log.info("battery swapped at t=%.1f s", self.clock.now_s())
+        self.event("swapped", self.clock.now_s(), battery_s=d.battery_s())

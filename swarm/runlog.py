@@ -6,6 +6,10 @@
   the run tally, ``swarm.tally``, the same for the fast simulator and the runtime);
 * ``summary.json``: final figures, written atomically at the end (also after Ctrl-C,
   with ``"interrupted": true``);
+* ``events.jsonl``: what happened to a runtime mission as it happened (the allocator's
+  :class:`EventLog`: started, resumed, vehicles lost and back, swaps, take-overs, failed
+  tasks); a restarted allocator appends to its predecessor's. Each agent's own events, if
+  it had any, are in ``agents/<id>.events.jsonl``;
 * ``recording.rrd``: the rerun recording (see ``swarm.recording``);
 * ``estimate.npy``, ``truth.npy``: the final reconstruction and the ground truth as
   [z, y, x] grids (NaN in occupied voxels), for ``swarm report``.
@@ -25,6 +29,39 @@ from swarm.errors import InputError, require
 BEAM_COLUMNS = ("beam", "time_s", "ugv_distance_m", "uav_distance_m", "value", "n_voxels",
                 "beam_length_m", "plume_error", "pattern", "ugv_x", "ugv_y", "ugv_z",
                 "uav_x", "uav_y", "uav_z", "ugv_id", "uav_id")
+
+
+class EventLog:
+    """Events, one JSON object a line: ``wall_s`` (Unix time, s), ``time_s`` (mission
+    clock, s), ``event`` and its fields. Each line is flushed as written, so a crash keeps
+    every event before it; the file is created at the first event and appended to after.
+    """
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self._file = None
+
+    def write(self, event: str, time_s: float, **fields) -> None:
+        if self._file is None:
+            self._file = open(self.path, "a")
+        self._file.write(json.dumps({"wall_s": round(time.time(), 3), "time_s": round(float(time_s), 3),
+                                     "event": event, **fields}) + "\n")
+        self._file.flush()
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+def read_events(path: Path, event: str | None = None) -> list[dict]:
+    """The events in ``path`` (all, or those named ``event``), oldest first; none if the
+    file does not exist."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    events = [json.loads(line) for line in path.read_text().splitlines() if line]
+    return [e for e in events if event is None or e["event"] == event]
 
 
 def default_run_dir(name: str, root: Path = Path("runs")) -> Path:
@@ -64,6 +101,7 @@ class RunFolder:
             self._csv.writeheader()
         self._rows = len(self.rows_before)
         self.resumed = resume
+        self.events = EventLog(path / "events.jsonl")
 
     recorder = None
 
@@ -122,6 +160,7 @@ class RunFolder:
     def finish(self, summary: dict) -> None:
         """Write summary.json atomically and close the files."""
         self._csv_file.close()
+        self.events.close()
         tmp = self.path / "summary.json.tmp"
         tmp.write_text(json.dumps(summary, indent=2) + "\n")
         os.replace(tmp, self.path / "summary.json")

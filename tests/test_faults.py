@@ -4,11 +4,9 @@ agents killed (SIGKILL) or frozen (SIGSTOP), the allocator killed, no reading lo
 import csv
 import json
 import os
-import re
 import signal
 import threading
 import time
-from datetime import datetime
 from pathlib import Path
 
 import pytest
@@ -18,6 +16,7 @@ from agents.launch import run_processes
 from swarm import protocol
 from swarm.build import build
 from swarm.config import load_mission_config
+from swarm.runlog import read_events
 from tests.conftest import THESIS
 
 REPO = Path(__file__).resolve().parents[1]
@@ -54,8 +53,9 @@ def valid_logged(out) -> int:
     return n
 
 
-def log_time(line: str) -> float:
-    return datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
+def events(out, agent=None, event=None) -> list[dict]:
+    """The run's events (the allocator's), or an agent's own."""
+    return read_events(out / "events.jsonl" if agent is None else out / "agents" / f"{agent}.events.jsonl", event)
 
 
 def test_a_killed_allocator_restarts_rebuilds_from_the_sensor_logs_and_loses_nothing(tmp_path):
@@ -77,9 +77,10 @@ def test_a_killed_allocator_restarts_rebuilds_from_the_sensor_logs_and_loses_not
     rows = rows_of(out)
     assert len(rows) == summary["beams"]
     assert len({(r["ugv_id"], r["uav_id"], r["time_s"]) for r in rows}) == len(rows)
-    log = (out / "agents" / "allocator.log").read_text()
-    assert "resumed the mission in progress" in log
-    assert re.search(r"uav1 at \(.*\) m, \d+ s of battery", log)  # planned from the drones' states
+    # one run, two allocators: the second wrote on into the first's events
+    assert [e["event"] for e in events(out) if e["event"] in ("started", "resumed")] == ["started", "resumed"]
+    placed = {e["vehicle"]: e for e in events(out, event="placed")}  # planned from the drones' states
+    assert "uav1" in placed and placed["uav1"]["battery_s"] is not None and len(placed["uav1"]["pos_m"]) == 3
 
 
 def test_a_killed_drone_agent_loses_its_tasks_restarts_and_rejoins(tmp_path):
@@ -92,10 +93,11 @@ def test_a_killed_drone_agent_loses_its_tasks_restarts_and_rejoins(tmp_path):
                             on_start=on_start)
     assert not summary["interrupted"] and summary["beams"] >= 50
     assert summary["vehicles_lost"] >= 1 and summary["restarts"] == {"uav uav1": 1}
-    log = (out / "agents" / "allocator.log").read_text()
-    assert re.search(r"uav1 lost .*uav agent uav1 gone from the bus", log)
-    assert "uav1 back" in log
-    assert "joined the mission in progress" in (out / "agents" / "uav1.log").read_text()
+    lost = [e for e in events(out, event="lost") if e["vehicle"] == "uav1"]
+    assert lost and lost[0]["why"] == "uav agent uav1 gone from the bus"
+    back = [e for e in events(out, event="back") if e["vehicle"] == "uav1"]
+    assert back and back[0]["wall_s"] >= lost[0]["wall_s"]
+    assert len(events(out, "uav1", "joined")) == 1  # the restarted agent, on the mission's clock
     assert summary["beams"] == summary["readings"] == valid_logged(out)
 
 
@@ -116,12 +118,12 @@ def test_a_frozen_rover_agent_is_detected_within_two_seconds_and_its_tasks_reass
 
     summary = run_processes(setup_of("pairs2", *THESIS, "name=freeze", "beams=60"), out, speedup=50, on_start=on_start)
     assert not summary["interrupted"] and summary["beams"] >= 60
-    lost = [line for line in (out / "agents" / "allocator.log").read_text().splitlines() if "ugv1 lost" in line]
+    lost = [e for e in events(out, event="lost") if e["vehicle"] == "ugv1"]
     assert lost, "the frozen rover was never taken out of the plan"
-    detection_s = log_time(lost[0]) - frozen["at"]
+    detection_s = lost[0]["wall_s"] - frozen["at"]
     assert 0 < detection_s <= 2.0, detection_s
     # thawed, it found itself cut off from the allocator and held instead of flying on
-    assert "allocator gone from the bus" in (out / "agents" / "ugv1.log").read_text()
+    assert events(out, "ugv1", "allocator_gone")
     assert summary["beams"] == summary["readings"] == valid_logged(out)
 
 
@@ -151,9 +153,8 @@ async def test_a_drone_at_its_battery_reserve_goes_home_swaps_and_comes_back(tmp
     summary = await run_local(setup_of("pair", "name=battery", "beams=40", "uav.flight_time_s=150",
                                        "uav.reserve_s=60", "uav.swap_s=30"), out, speedup=100)
     assert summary["beams"] == 40 and not summary["interrupted"]
-    log = (out / "agents" / "uav0.log").read_text()
-    swaps = log.count("battery swapped")
-    assert swaps >= 2 and log.count("home for a swap") == swaps  # and it came back: all 40 beams
+    swaps = len(events(out, "uav0", "swapped"))
+    assert swaps >= 2 and len(events(out, "uav0", "swap_home")) == swaps  # and it came back: all 40 beams
     assert summary["battery_swaps"] == swaps  # the drone's own swaps, reported to the allocator
 
 
@@ -168,11 +169,12 @@ async def test_a_free_swarm_sends_an_idle_drone_low_on_battery_for_a_swap(tmp_pa
     out = tmp_path / "run"
     summary = await run_local(setup_of("pair", *args), out, speedup=20)
     assert summary["beams"] == 60 and not summary["interrupted"]
-    ordered = (out / "agents" / "allocator.log").read_text().count("home for a battery swap")
-    done = sum((out / "agents" / f"uav{j}.log").read_text().count("home for a swap (swap") for j in (0, 1))
-    assert ordered >= 1 and done == ordered
-    logs = [(out / "agents" / f"uav{j}.log").read_text() for j in (0, 1)]
-    assert summary["battery_swaps"] == sum(log.count("battery swapped") for log in logs)  # ordered and own
+    ordered = sorted((e["vehicle"], e["task_id"]) for e in events(out, event="swap_ordered"))
+    done = sorted((f"uav{j}", int(e["why"].split()[1])) for j in (0, 1)  # the drones flew each one home
+                  for e in events(out, f"uav{j}", "swap_home") if e["why"].startswith("swap "))
+    assert ordered and done == ordered
+    own_and_ordered = sum(len(events(out, f"uav{j}", "swapped")) for j in (0, 1))
+    assert summary["battery_swaps"] == own_and_ordered
     # the runtime and the fast simulator drive the same core: same mission time within 15 %
     assert summary["mission_time_s"] == pytest.approx(fast["mission_time_s"], rel=0.15)
 
@@ -191,7 +193,7 @@ async def test_a_drone_takes_over_a_task_in_the_runtime_and_its_sensor_measures_
     # times the speedup on its clock: hence a low one
     summary = await run_local(setup_of("pair", *args), out, speedup=5)
     assert summary["beams"] == 60 and not summary["interrupted"]
-    taker = dict(re.findall(r"task (\d+) taken over by (\w+)", (out / "agents" / "allocator.log").read_text()))
+    taker = {str(e["task_id"]): e["uav_id"] for e in events(out, event="taken_over")}
     assert taker
     measured_by = {}
     for path in (out / "measurements").glob("*.mlog"):
@@ -263,6 +265,10 @@ async def test_a_restarted_allocator_that_finds_an_agent_gone_places_the_others_
     assert summary["beams"] == summary["readings"] == valid_logged(out)
     rows = rows_of(out)
     assert len(rows) == 30 and {r["uav_id"] for r in rows[-10:]} == {"uav0"}  # uav1 gone, uav0 flies on
+    lost = events(out, event="lost")
+    assert [(e["vehicle"], e["why"]) for e in lost] == [("uav1", "uav agent uav1 not on the bus at the takeover")]
+    placed = [e["vehicle"] for e in events(out, event="placed")]
+    assert "ugv0" in placed and "uav1" not in placed
 
 
 def _children(pid: int) -> list[int]:

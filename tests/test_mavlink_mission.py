@@ -8,6 +8,7 @@ import pytest
 from agents.launch import run_local
 from swarm.build import build
 from swarm.config import load_mission_config
+from swarm.runlog import read_events
 
 # autopilot instances 0-39 (MAVLink UDP 14540-14619): one worker runs the tests in this block
 # of instances, one at a time (tests/conftest.py); they wait for autopilot timers and rates
@@ -92,9 +93,9 @@ async def test_a_drone_whose_heartbeat_stops_is_unavailable_and_its_tasks_are_re
     # a few beams of uav1 may have been in flight when it went silent; then only uav0 measures
     late = rows[-6:]
     assert all(r["uav_id"] == "uav0" for r in late)
-    log = (out / "agents" / "uav1.log").read_text()
-    assert "autopilot link lost" in log
-    assert "uav1 lost" in (out / "agents" / "allocator.log").read_text()
+    assert len(read_events(out / "agents" / "uav1.events.jsonl", "link_lost")) == 1
+    lost = read_events(out / "events.jsonl", "lost")  # taken out for the reason its agent gave
+    assert [(e["vehicle"], e["why"]) for e in lost] == [("uav1", "autopilot link lost")]
 
 
 async def test_an_offboard_switch_refused_every_time_is_reported_as_a_failed_task(tmp_path):
