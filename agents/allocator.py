@@ -111,7 +111,7 @@ class AllocatorAgent(Agent):
             self.publish(self.keys.control(), self.started)
             if running is None:
                 self.log.info("all %d agents alive; mission started at x%.1f", len(self.expected), self.speedup)
-                self.event("started", 0.0, agents=len(self.expected), speedup=self.speedup)
+                self.event("started", 0.0, agents=len(self.expected), speedup=self.speedup, epoch_s=epoch)
             else:
                 await self._replay()
                 # losing a vehicle re-plans and dispatches the others' tasks, and a vehicle
@@ -124,7 +124,7 @@ class AllocatorAgent(Agent):
                                  "the sensors' logs, %d beams in the estimate", self.clock.now_s(),
                                  self.replayed, self.mission.measured)
                 self.event("resumed", self.clock.now_s(), readings_replayed=self.replayed,
-                           beams=self.mission.measured)
+                           beams=self.mission.measured, epoch_s=epoch)
             self._dispatch(self.mission.start())
             bg = self.background
             bg.start(self._pump(meas, self._on_measurement, done), "measurement pump")

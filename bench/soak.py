@@ -20,12 +20,10 @@ import csv
 import json
 import os
 import random
-import re
 import signal
 import sys
 import threading
 import time
-from datetime import datetime
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -37,21 +35,14 @@ from swarm.bus import LEASE_MS  # noqa: E402
 from swarm import protocol  # noqa: E402
 from swarm.build import build  # noqa: E402
 from swarm.config import load_mission_config  # noqa: E402
+from swarm.runlog import read_events  # noqa: E402
 
 
 def _mission_epoch(out: Path) -> float | None:
-    """The wall time the mission clock started at: the allocator logs its start right after
-    setting it, 0.05 s ahead of that moment (agents/allocator.py); None before that."""
-    try:
-        log = (out / "agents" / "allocator.log").read_text()
-    except FileNotFoundError:
-        return None
-    line = next((ln for ln in log.splitlines() if "mission started at x" in ln), None)
-    return _log_time(line) + 0.05 if line else None
-
-
-def _log_time(line: str) -> float:
-    return datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
+    """The wall time the mission clock started at (the allocator's ``started`` event); None
+    before that."""
+    started = read_events(out / "events.jsonl", "started")
+    return started[0]["epoch_s"] if started else None
 
 
 class Injector(threading.Thread):
@@ -138,9 +129,8 @@ def soak(pairs: int = 8, minutes: float = 60.0, speedup: float = 20.0, every_min
         j = Journal(path)
         published += sum(protocol.decode(protocol.Measurement, r).valid for r in j.records)
         j.close()
-    log = (out / "agents" / "allocator.log").read_text().splitlines()
-    lost = [(ln, _log_time(ln)) for ln in log if " lost at t=" in ln]
-    taken = sum(int(m.group(1)) for ln, _ in lost if (m := re.search(r": (\d+) task\(s\) taken", ln)))
+    lost = read_events(out / "events.jsonl", "lost")
+    taken = sum(e["tasks_voided"] for e in lost)
     detections, missed, ridden_out = [], 0, 0
     for f in inj.faults:
         vid = _vehicle_of(f["agent"])
@@ -148,7 +138,7 @@ def soak(pairs: int = 8, minutes: float = 60.0, speedup: float = 20.0, every_min
             continue
         # a detection belongs to this fault if it comes within the freeze and a lease after it
         window = f.get("held_s", 0.0) + LEASE_MS / 1000 + 1.0
-        hits = [t for ln, t in lost if f" {vid} lost at" in ln and f["at"] - 0.05 <= t <= f["at"] + window]
+        hits = [e["wall_s"] for e in lost if e["vehicle"] == vid and f["at"] - 0.05 <= e["wall_s"] <= f["at"] + window]
         f["detected_after_s"] = hits[0] - f["at"] if hits else None
         if hits:
             detections.append(hits[0] - f["at"])
@@ -156,7 +146,7 @@ def soak(pairs: int = 8, minutes: float = 60.0, speedup: float = 20.0, every_min
             ridden_out += 1  # back before its lease ran out: nothing to reassign
         else:
             missed += 1
-    resumes = [_log_time(ln) for ln in log if "resumed the mission in progress" in ln]
+    resumes = [e["wall_s"] for e in read_events(out / "events.jsonl", "resumed")]
     kills = [f["at"] for f in inj.faults if f["agent"][0] == "allocator"]
     takeovers = [min(t for t in resumes if t > k) - k for k in kills if any(t > k for t in resumes)]
     with open(out / "beams.csv") as f:
