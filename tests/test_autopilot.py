@@ -13,56 +13,35 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from sim.autopilot import Px4Emulator  # noqa: E402
-from swarm.autopilot_modes import MAIN_AUTO, MAIN_OFFBOARD, SUB_LOITER, px4_mode_of  # noqa: E402
+from swarm.autopilot_modes import MAIN_AUTO, MAIN_OFFBOARD, SUB_LOITER  # noqa: E402
+from tests.mavlink_peer import Client, wait_for  # noqa: E402
 
 # autopilot instances 160-199 (MAVLink UDP 14700-14779): one worker runs the tests in this block
 # of instances, one at a time (tests/conftest.py); they wait for autopilot timers and rates
 pytestmark = [pytest.mark.xdist_group("mavlink-160-199"), pytest.mark.wall_clock(nice=5)]
 
 
-class Gcs(asyncio.DatagramProtocol):
-    """A minimal companion: binds 14540+i as PX4's peer does, and keeps what it hears."""
+class Gcs(Client):
+    """A minimal companion: binds 14540+i as PX4's peer does; its commands and setpoints go
+    to instance i's system."""
 
     def __init__(self, instance):
-        self.remote = ("127.0.0.1", 14580 + instance)
-        self.mav = mavlink.MAVLink(self, srcSystem=255, srcComponent=190)
-        self.heartbeats, self.acks, self.positions = [], [], []
+        super().__init__(("127.0.0.1", 14580 + instance))
+        self.sysid = 1 + instance
 
-    def write(self, buf):
-        self.transport.sendto(buf, self.remote)
+    @property
+    def heartbeats(self):
+        return self.got["HEARTBEAT"]
 
-    def connection_made(self, transport):
-        self.transport = transport
-
-    def datagram_received(self, data, addr):
-        for m in self.mav.parse_buffer(data) or []:
-            kind = m.get_type()
-            if kind == "HEARTBEAT":
-                self.heartbeats.append(m)
-            elif kind == "COMMAND_ACK":
-                self.acks.append(m)
-            elif kind == "LOCAL_POSITION_NED":
-                self.positions.append(m)
+    @property
+    def positions(self):
+        return self.got["LOCAL_POSITION_NED"]
 
     async def command(self, cmd, *params):
-        p = list(params) + [0.0] * (7 - len(params))
-        n = len(self.acks)
-        self.mav.send(self.mav.command_long_encode(1 + INSTANCE, 1, cmd, 0, *p))
-        for _ in range(100):
-            if len(self.acks) > n:
-                return self.acks[-1].result
-            await asyncio.sleep(0.02)
-        raise TimeoutError(f"no ACK for command {cmd}")
+        return await super().command(self.sysid, cmd, *params)
 
     def setpoint(self, x, y, z):
-        self.mav.send(self.mav.set_position_target_local_ned_encode(0, 1 + INSTANCE, 1, mavlink.MAV_FRAME_LOCAL_NED,
-                                                                    3576, x, y, z, 0, 0, 0, 0, 0, 0, 0, 0))
-
-    def mode(self):
-        return px4_mode_of(self.heartbeats[-1].custom_mode)
-
-    def armed(self):
-        return bool(self.heartbeats[-1].base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        super().setpoint(self.sysid, x, y, z)
 
 
 INSTANCE = random.randint(160, 199)
@@ -89,14 +68,6 @@ async def connected(**emulator_args):
 async def pair():
     async with connected() as (emu, gcs):
         yield emu, gcs
-
-
-async def wait_for(pred, timeout_s=10.0):
-    for _ in range(int(timeout_s / 0.05)):
-        if pred():
-            return True
-        await asyncio.sleep(0.05)
-    return False
 
 
 async def test_boots_in_hold_as_px4(pair):
