@@ -145,23 +145,27 @@ def _free_port():
     return free_port()
 
 
-async def test_duplicate_agent_ids_are_refused(tmp_path):
-    setup = setup_of("pair")
+@pytest.fixture
+async def pair_bus():
+    """pair.yaml's Setup, a Bus on a peer session of its own, and the mission's keys."""
     session = open_session(zenoh_config("peer"))
-    bus = Bus(session, asyncio.get_running_loop())
-    keys = protocol.Keys("pair")
     try:
-        first = make_agent("uav", "uav0", setup, bus, keys, None)
-        await first.claim()
-        second = make_agent("uav", "uav0", setup, bus, keys, None)
-        with pytest.raises(protocol.InputError, match="uav uav0: another agent with this id is alive"):
-            await second.claim()
-        first.close()
-        await asyncio.sleep(0.05)
-        await second.claim()  # free again once the first is gone
-        second.close()
+        yield setup_of("pair"), Bus(session, asyncio.get_running_loop()), protocol.Keys("pair")
     finally:
         session.close()
+
+
+async def test_duplicate_agent_ids_are_refused(pair_bus):
+    setup, bus, keys = pair_bus
+    first = make_agent("uav", "uav0", setup, bus, keys, None)
+    await first.claim()
+    second = make_agent("uav", "uav0", setup, bus, keys, None)
+    with pytest.raises(protocol.InputError, match="uav uav0: another agent with this id is alive"):
+        await second.claim()
+    first.close()
+    await asyncio.sleep(0.05)
+    await second.claim()  # free again once the first is gone
+    second.close()
 
 
 def test_duplicate_agent_on_the_bus_via_the_cli(tmp_path):
@@ -217,20 +221,14 @@ def test_more_vehicles_than_the_map_can_place(tmp_path):
     assert not (tmp_path / "r").exists()
 
 
-async def test_vehicle_refuses_goals_outside_its_geofence(tmp_path):
-    setup = setup_of("pair")
-    session = open_session(zenoh_config("peer"))
-    bus = Bus(session, asyncio.get_running_loop())
-    keys = protocol.Keys("pair")
-    try:
-        agent = make_agent("uav", "uav0", setup, bus, keys, None)
-        for pos, words in (((30.0, 5.0, 5.0), "outside the area"), ((5.5, 5.5, 0.5), "below the safe altitude")):
-            assert words in agent.refuse(protocol.Goal(1, pos, None, 0.0))
-        assert agent.refuse(protocol.Goal(1, (5.5, 5.5, 9.5), None, 0.0)) is None
-        rover = make_agent("ugv", "ugv0", setup, bus, keys, None)
-        assert "not a free ground cell" in rover.refuse(protocol.Goal(1, (0.5, 0.5, 0.5), None, 0.0))
-    finally:
-        session.close()
+async def test_vehicle_refuses_goals_outside_its_geofence(pair_bus):
+    setup, bus, keys = pair_bus
+    agent = make_agent("uav", "uav0", setup, bus, keys, None)
+    for pos, words in (((30.0, 5.0, 5.0), "outside the area"), ((5.5, 5.5, 0.5), "below the safe altitude")):
+        assert words in agent.refuse(protocol.Goal(1, pos, None, 0.0))
+    assert agent.refuse(protocol.Goal(1, (5.5, 5.5, 9.5), None, 0.0)) is None
+    rover = make_agent("ugv", "ugv0", setup, bus, keys, None)
+    assert "not a free ground cell" in rover.refuse(protocol.Goal(1, (0.5, 0.5, 0.5), None, 0.0))
 
 
 @pytest.mark.parametrize("extra", [[], ["--processes"]], ids=["one-process", "processes"])
