@@ -128,6 +128,12 @@ def load_truth(setup: Setup, need: str | None = None) -> np.ndarray | None:
     return truth
 
 
+def vehicle_ids(cfg: MissionConfig) -> tuple[list[str], list[str]]:
+    """The ids of a mission's rovers and drones (``ugv0``, ..., ``uav0``, ...), without building
+    anything: what :func:`build` names them, and all that ``swarm acl`` needs."""
+    return [f"ugv{i}" for i in range(cfg.swarm.ugvs)], [f"uav{j}" for j in range(cfg.swarm.uavs)]
+
+
 def build(cfg: MissionConfig) -> Setup:
     """Load the map and build every core object the config names (not the truth)."""
     world = load_world(cfg)
@@ -143,9 +149,10 @@ def build(cfg: MissionConfig) -> Setup:
     ugv_graph = GridGraph(ugv_free, world.voxel_m)
     uav_graph = GridGraph(uav_free, world.voxel_m)
     sw = cfg.swarm
-    ugvs = {f"ugv{i}": world.centre_m([cells[i][0], cells[i][1], 0]) for i in range(sw.ugvs)}
-    uavs = {f"uav{j}": world.centre_m([cells[j][0], cells[j][1], layer]) for j in range(sw.uavs)}
-    pairs = [] if sw.mode == "free" else [(f"ugv{i}", f"uav{i}") for i in range(sw.ugvs)]
+    ugv_ids, uav_ids = vehicle_ids(cfg)
+    ugvs = {u: world.centre_m([cells[i][0], cells[i][1], 0]) for i, u in enumerate(ugv_ids)}
+    uavs = {a: world.centre_m([cells[j][0], cells[j][1], layer]) for j, a in enumerate(uav_ids)}
+    pairs = [] if sw.mode == "free" else list(zip(ugv_ids, uav_ids))
     travel = Travel(world, ugv_graph, uav_graph, cfg.ugv.speed_mps, cfg.uav.speed_mps)
     sections, planners = {}, {}
     if sw.mode == "sections":

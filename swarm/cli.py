@@ -353,12 +353,13 @@ def _cmd_certs(args) -> int:
 
 def _cmd_acl(args) -> int:
     from swarm import protocol, security
-    from swarm.build import build
+    from swarm.build import vehicle_ids
     from swarm.config import load_mission_config
 
-    setup = build(load_mission_config(Path(args.config), args.set or []))
-    acl = security.acl_policy(protocol.Keys(setup.cfg.name), list(setup.ugvs), list(setup.uavs),
-                              {protocol.sensor_id(u): u for u in setup.ugvs})
+    # the policy names agents only: no world or planner is built for it
+    cfg = load_mission_config(Path(args.config), args.set or [])
+    ugvs, uavs = vehicle_ids(cfg)
+    acl = security.acl_policy(protocol.Keys(cfg.name), ugvs, uavs, {protocol.sensor_id(u): u for u in ugvs})
     router = {"mode": "router", "listen": {"endpoints": [args.listen]},
               "scouting": {"multicast": {"enabled": False}},
               "transport": {"link": security.tls_settings(Path(args.certs), security.ROUTER_ID, router=True)},
