@@ -12,6 +12,10 @@ from sim.scenarios import AREA_M, map_heights, plume
 from swarm.config import MAPS
 from swarm.world import build_world
 
+# one worker runs this module: computing the three leak plumes (the module's fixture) takes
+# seconds of CPU, which every worker that ran a test of it would spend again
+pytestmark = pytest.mark.xdist_group("leaks")
+
 SHAPE = (10, 20, 20)
 Z, Y, X = np.meshgrid(*[np.arange(n) + 0.5 for n in SHAPE], indexing="ij")  # 1 m cell centres
 
