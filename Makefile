@@ -6,10 +6,13 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo sim-demo test bench soak scenarios clean
 
+# --no-compile: pip would byte-compile every installed file (opencv, vtk and the rest of the
+# test extra), most of which the suite never imports; Python compiles what it imports on first
+# use (docs/benchmarks.md: the install step took 80-85 s with, 35-46 s without, here)
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[test]'
+	$(BIN)/python -m pip install -q --no-compile -e '.[test]'
 	touch $(STAMP)
 
 demo: $(STAMP)
