@@ -62,6 +62,8 @@ class AllocatorAgent(Agent):
         self._swaps: dict[int, float] = {}
         """Battery swaps ordered and not yet reported done: id -> mission time sent."""
         self.tally = RunTally(setup, mission, truth, run)
+        if run is not None:  # the mission's events go to the run folder, for the crew
+            self.events = run.events
         self.interrupted = False
         self.wall_s = 0.0
         self.sensor_ugv = sensor_ugv or {}
@@ -109,13 +111,20 @@ class AllocatorAgent(Agent):
             self.publish(self.keys.control(), self.started)
             if running is None:
                 self.log.info("all %d agents alive; mission started at x%.1f", len(self.expected), self.speedup)
+                self.event("started", 0.0, agents=len(self.expected), speedup=self.speedup, epoch_s=epoch)
             else:
                 await self._replay()
-                await self._lose_the_missing()
-                await self._place_vehicles()
+                # losing a vehicle re-plans and dispatches the others' tasks, and a vehicle
+                # can only be placed while it has none: place first, then lose
+                missing = await self._missing()
+                await self._place_vehicles(skip=missing)
+                for vid, why in missing.items():
+                    self._lose(vid, why)
                 self.log.warning("resumed the mission in progress at t=%.1f s: %d readings replayed from "
                                  "the sensors' logs, %d beams in the estimate", self.clock.now_s(),
                                  self.replayed, self.mission.measured)
+                self.event("resumed", self.clock.now_s(), readings_replayed=self.replayed,
+                           beams=self.mission.measured, epoch_s=epoch)
             self._dispatch(self.mission.start())
             bg = self.background
             bg.start(self._pump(meas, self._on_measurement, done), "measurement pump")
@@ -179,18 +188,21 @@ class AllocatorAgent(Agent):
             now = self.clock.now_s()
             if budget is not None and now >= budget:
                 self.log.info("mission time budget of %.0f s used up with %d beams", budget, self.mission.measured)
+                self.event("time_limited", now, beams=self.mission.measured)
                 self.time_limited = True
                 done.set()
                 return
             for task_id, t0 in list(self._dispatched.items()):
                 if now - t0 > limit:
                     self.log.warning("task %d timed out after %.0f s", task_id, now - t0)
+                    self.event("task_timed_out", now, task_id=task_id)
                     self._dispatched.pop(task_id, None)
                     self._dispatch(self.mission.on_failed(task_id, now, "timeout"))
             for swap_id, t0 in list(self._swaps.items()):
                 if now - t0 > limit:
                     self.log.warning("battery swap %d not reported after %.0f s: planning as if done",
                                      swap_id, now - t0)
+                    self.event("swap_timed_out", now, task_id=swap_id)
                     self._swapped(swap_id, now, None)
             if self.mission.done:
                 done.set()
@@ -198,6 +210,7 @@ class AllocatorAgent(Agent):
                 self._stall_logged = True
                 self.log.error("no rover-drone combination is available (lost: %s); waiting for "
                                "vehicles to come back", ", ".join(sorted(self.mission.lost)))
+                self.event("stalled", now, lost=sorted(self.mission.lost))
 
     # -- vehicles lost and back ---------------------------------------------------------
     def _lose(self, vid: str, why: str) -> None:
@@ -211,6 +224,7 @@ class AllocatorAgent(Agent):
             self._swaps.pop(task_id, None)
         self.log.warning("%s lost at t=%.1f s (%s): %d task(s) taken from it, %d reassigned so far",
                          vid, now, why, len(void), self.mission.reassigned)
+        self.event("lost", now, vehicle=vid, why=why, tasks_voided=len(void))
         self._dispatch(new)
 
     def _back(self, vid: str, why: str) -> None:
@@ -218,6 +232,7 @@ class AllocatorAgent(Agent):
             return
         self._stall_logged = False
         self.log.info("%s back at t=%.1f s (%s)", vid, self.clock.now_s(), why)
+        self.event("back", self.clock.now_s(), vehicle=vid, why=why)
         self._dispatch(self.mission.vehicle_back(vid, self.views[vid].pos_m, self.clock.now_s()))
 
     def _vehicle_of(self, role: str, aid: str) -> str | None:
@@ -242,6 +257,7 @@ class AllocatorAgent(Agent):
             if d.is_swap:
                 self._swaps[t.task_id] = now
                 self.log.info("%s: home for a battery swap (%d)", d.vehicle_id, t.task_id)
+                self.event("swap_ordered", now, vehicle=d.vehicle_id, task_id=t.task_id)
                 self.publish(self.keys.goal("uav", d.vehicle_id), protocol.Goal(t.task_id, d.goal_m, None, now, True))
                 continue
             if self._sent_tasks.get(t.task_id) != t:
@@ -249,6 +265,7 @@ class AllocatorAgent(Agent):
                     self._dispatched[t.task_id] = now
                 else:
                     self.log.info("task %d taken over by %s", t.task_id, t.uav_id)
+                    self.event("taken_over", now, task_id=t.task_id, uav_id=t.uav_id)
                 self._sent_tasks[t.task_id] = t
                 self.publish(self.keys.task(t.ugv_id),
                              protocol.Task(t.task_id, t.batch_id, t.ugv_id, t.uav_id, t.ugv_goal_m,
@@ -272,6 +289,7 @@ class AllocatorAgent(Agent):
             self.tally.odometer(msg.id, msg.distance_m)
             if msg.event == "swapped":
                 self.tally.swapped()  # ordered or by the drone's own rule (task_id None)
+                self.event("swapped", msg.time_s, vehicle=msg.id, task_id=msg.task_id, reason=msg.reason)
         if msg and msg.id in self.views and msg.event in ("unavailable", "available"):
             self.views[msg.id].pos_m = np.array(msg.pos_m)
             if msg.event == "unavailable":
@@ -281,9 +299,11 @@ class AllocatorAgent(Agent):
         elif msg and msg.task_id in self._swaps and msg.event in ("swapped", "failed"):
             if msg.event == "failed":
                 self.log.warning("battery swap %d of %s failed: %s", msg.task_id, msg.id, msg.reason)
+                self.event("swap_failed", msg.time_s, vehicle=msg.id, task_id=msg.task_id, reason=msg.reason)
             self._swapped(msg.task_id, msg.time_s, self.views[msg.id].battery_s)
         elif msg and msg.event == "failed" and msg.task_id in self._dispatched:
             self.log.warning("task %d failed at %s: %s", msg.task_id, msg.id, msg.reason)
+            self.event("task_failed", msg.time_s, task_id=msg.task_id, vehicle=msg.id, reason=msg.reason)
             self._dispatched.pop(msg.task_id, None)
             self._dispatch(self.mission.on_failed(msg.task_id, msg.time_s, msg.reason))
 
@@ -344,19 +364,21 @@ class AllocatorAgent(Agent):
         self.replayed = len(logged)
         self.mission.skip_task_ids(1 + max((m.task_id for m in logged), default=-1))
 
-    async def _lose_the_missing(self) -> None:
-        """At a takeover: agents that died while no allocator was watching are lost now."""
+    async def _missing(self) -> dict[str, str]:
+        """At a takeover: the vehicles whose agent (or rover's sensor agent) died while no
+        allocator was watching, each with why."""
         alive = set(await self.bus.alive(self.keys.alive_all()))
+        missing = {}
         for role, aid in self.expected:
-            if self.keys.alive(role, aid) not in alive:
-                vid = self._vehicle_of(role, aid)
-                if vid in self.views:
-                    self._lose(vid, f"{role} agent {aid} not on the bus at the takeover")
+            vid = self._vehicle_of(role, aid)
+            if self.keys.alive(role, aid) not in alive and vid in self.views and vid not in missing:
+                missing[vid] = f"{role} agent {aid} not on the bus at the takeover"
+        return missing
 
-    async def _place_vehicles(self) -> None:
+    async def _place_vehicles(self, skip=()) -> None:
         """At a takeover: plan from where the vehicles are and what batteries they have
-        (their states, queried at once), not from their start."""
-        vids = [v for v in self.views if v not in self.mission.lost]
+        (their states, queried at once), not from their start; ``skip`` those not there."""
+        vids = [v for v in self.views if v not in self.mission.lost and v not in skip]
         keys = [self.keys.state("ugv" if v in self.setup.ugvs else "uav", v) for v in vids]
         replies = await asyncio.gather(*(self.bus.get(key, timeout_s=1.0) for key in keys))
         for vid, key, payloads in zip(vids, keys, replies):
@@ -370,6 +392,7 @@ class AllocatorAgent(Agent):
             self.mission.place(vid, s.pos_m, s.battery_s)
             battery = "" if s.battery_s is None else f", {s.battery_s:.0f} s of battery"
             self.log.info("%s at (%.1f, %.1f, %.1f) m%s", vid, *s.pos_m, battery)
+            self.event("placed", self.clock.now_s(), vehicle=vid, pos_m=list(s.pos_m), battery_s=s.battery_s)
 
     async def _logged(self) -> list[protocol.Measurement]:
         """Every reading in the sensors' durable logs, in time order."""
