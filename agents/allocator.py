@@ -387,7 +387,7 @@ class AllocatorAgent(Agent):
             self._record_untasked(m, write_row=True)
         if late:
             self.log.info("%d late reading(s) taken from the sensors' logs at the end", len(late))
-            self.mission.recon.solve()
+            self.mission.solve()
 
     def _row(self, msg: protocol.Measurement, reading: Reading, pattern: str, rec) -> None:
         t = msg.time_s

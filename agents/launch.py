@@ -136,8 +136,8 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
         index = list(ugvs).index(aid)
         rng = sensor_rngs(cfg.seed, len(ugvs))[index]
         tdlas = None if truth is None else SimTDLAS(
-            setup.world, truth, cfg.reconstruction.traversal, cfg.sensor.model, cfg.sensor.max_range_m,
-            cfg.sensor.noise_std, rng)
+            setup.world, truth, cfg.reconstruction.traversal, cfg.sensor.model, cfg.sensor.beam_range_m,
+            cfg.sensor.noise_std, rng, cfg.sensor.spec, cfg.sensor.background_ppm, cfg.time.dwell_s)
         return SensorAgent(aid, ugvs[aid], bus, keys, tdlas, cfg.time.dwell_s, clock, log_dir)
     if role == "allocator":
         mission = make_mission(setup)

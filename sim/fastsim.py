@@ -90,8 +90,8 @@ class FastSim:
         plan_rng, sensor_rng = seeded_rngs(cfg.seed, 2)
         self.mission = make_mission(setup, plan_rng)
         self.sensor = SimTDLAS(setup.world, self.truth, cfg.reconstruction.traversal,
-                               cfg.sensor.model, cfg.sensor.max_range_m, cfg.sensor.noise_std,
-                               sensor_rng)
+                               cfg.sensor.model, cfg.sensor.beam_range_m, cfg.sensor.noise_std,
+                               sensor_rng, cfg.sensor.spec, cfg.sensor.background_ppm, cfg.time.dwell_s)
         model = cfg.time.model
         self.ugv_motion = Motion(setup.world, setup.ugv_graph, model, cfg.ugv.speed_mps,
                                  cfg.ugv.accel_mps2, cfg.ugv.turn_rate_dps, ground=True)
@@ -226,12 +226,14 @@ class FastSim:
         ugv, uav = self.ugvs[task.ugv_id], self.uavs[task.uav_id]
         ugv.pos_m, ugv.heading_rad = ugv.pose_at(t)
         uav.pos_m, uav.heading_rad = uav.pose_at(t)
-        value = self.sensor.measure(ugv.pos_m, uav.pos_m) if ev.reached else None
+        value, cause = self.sensor.read(ugv.pos_m, uav.pos_m) if ev.reached else (None, None)
         if ev.reached:
             uav.battery.drain(t - uav.mark_s)  # flying the rest, hovering, measuring
             uav.mark_s = t
         if value is None:
-            new = self.mission.on_failed(ev.task_id, t, "no line of sight" if ev.reached else "unreachable")
+            if cause is not None:
+                self.tally.invalid(cause)
+            new = self.mission.on_failed(ev.task_id, t, cause or "unreachable")
         else:
             m = Reading(ev.task_id, tuple(ugv.pos_m), tuple(uav.pos_m), value, t, uav.battery.remaining_s)
             rec, new = self.mission.on_measurement(m)

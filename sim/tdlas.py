@@ -1,17 +1,44 @@
 """The simulated TDLAS sensor: line integrals of the ground-truth plume (simulation).
 
 A reading is the integral of the true concentration along the beam between the rover's and
-the drone's actual positions (concentration x m), or nothing without line of sight or
-beyond the range. ``model="matched"`` integrates with the reconstruction's own beam model,
-as the thesis' simulation did; ``model="exact"`` uses exact chord lengths, so a Bresenham
-reconstruction then faces a realistic model error. Optional additive Gaussian noise.
+the drone's actual positions, plus the ambient background over the beam's length, in ppm·m
+(Beer-Lambert: a real TDLAS sees every methane molecule on the path), or an invalid
+reading with its cause (:data:`swarm.sensors.INVALID_CAUSES`). ``model="matched"``
+integrates with the reconstruction's own beam model, as the thesis' simulation did;
+``model="exact"`` uses exact chord lengths, so a Bresenham reconstruction then faces a
+realistic model error.
+
+The device's errors follow its specification (``swarm.sensors.SPECS``, from the datasheets
+of THESIS.md's market study), in this order:
+
+1. the beam's distance outside the device's range: ``out_of_range``;
+2. one device reading per response time over the dwell (:func:`swarm.sensors.samples_per_reading`),
+   each of ``gain * column + noise``: a gain error drawn once per sensor and mission,
+   uniform within ±accuracy, and a Gaussian noise floor (one display step, our assumption:
+   the datasheets state none);
+3. each device reading quantised to the display step; above the range ``saturated``,
+   below it ``below_range``: one such reading makes the beam reading invalid (a saturated
+   reading has no value to average);
+4. missed returns: a retro-reflector's return falls as 1 / R^2 and fluctuates as fully
+   developed speckle (exponentially distributed power; Goodman, Speckle Phenomena in
+   Optics, 2007, ch. 3). With the device's maximum distance as the range at which the mean
+   return equals the detection threshold, a device reading is lost with probability
+   ``1 - exp(-(R / R_max)^2)``. Lost readings are left out of the average; all lost:
+   ``no_return``;
+5. the beam reading is the mean of the remaining device readings.
+
+``spec="ideal"`` is none of this: one exact reading, plus ``noise_std`` if given (and the
+random stream is drawn from as before: no gain draw, one normal per reading).
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from swarm.beams import beam_rows
+from swarm.sensors import SPECS, samples_per_reading
 from swarm.world import World
 
 
@@ -22,29 +49,85 @@ class SimTDLAS:
     ----------
     world : World
     truth : (n_state,) float
-        True concentration of each state voxel.
+        True concentration of each state voxel, ppm above the background.
     traversal : str
         The reconstruction's beam model, used when ``model == "matched"``.
     model : {"matched", "exact"}
     max_range_m : float
+        The mission's beam range (``sensor.max_range_m``), m.
     noise_std : float
-        Standard deviation of additive noise, concentration x m.
+        Standard deviation of additive noise, ppm·m (on top of the specification's).
     rng : numpy.random.Generator
+    spec : str
+        ``sensor.spec`` (``swarm.sensors.SPECS``).
+    background_ppm : float
+        Ambient concentration, ppm: adds ``background_ppm * length`` to every column.
+    dwell_s : float
+        Time the reading averages over, s.
     """
 
     def __init__(self, world: World, truth: np.ndarray, traversal: str, model: str,
-                 max_range_m: float, noise_std: float, rng: np.random.Generator):
+                 max_range_m: float, noise_std: float, rng: np.random.Generator,
+                 spec: str = "ideal", background_ppm: float = 0.0, dwell_s: float = 1.0):
         self.world, self.truth = world, truth
         self.traversal = traversal if model == "matched" else "exact"
         self.max_range_m, self.noise_std, self.rng = max_range_m, noise_std, rng
+        self.spec = SPECS[spec]
+        self.background_ppm = float(background_ppm)
+        self.samples = samples_per_reading(self.spec, dwell_s)
+        self.gain = 1.0
+        """This sensor's gain error for the mission (1 + uniform on ±accuracy)."""
+        if self.spec.accuracy > 0:
+            self.gain = 1.0 + float(rng.uniform(-self.spec.accuracy, self.spec.accuracy))
 
-    def measure(self, ugv_m, uav_m) -> float | None:
-        """One reading between two positions (metres), or None without line of sight."""
+    def column(self, ugv_m, uav_m) -> tuple[float | None, float]:
+        """The true column between two positions, ppm·m, background included (None without
+        line of sight or beyond the mission's range), and the beam's length, m."""
         rows = beam_rows(self.world, np.asarray(ugv_m, float)[None], np.asarray(uav_m, float)[None],
                          self.traversal, self.max_range_m)
+        length = float(rows.length_m[0])
         if not rows.valid[0]:
-            return None
+            return None, length
         value = float((rows.rows @ self.truth)[0])
-        if self.noise_std > 0:
-            value += float(self.rng.normal(0.0, self.noise_std))
-        return value
+        if self.background_ppm:
+            value += self.background_ppm * length
+        return value, length
+
+    def read(self, ugv_m, uav_m) -> tuple[float | None, str | None]:
+        """One beam reading between two positions (metres): (value in ppm·m, None), or
+        (None, cause) for an invalid one (module docstring)."""
+        value, length = self.column(ugv_m, uav_m)
+        if value is None:
+            return None, "no_line_of_sight"
+        spec = self.spec
+        if spec.name == "ideal":
+            if self.noise_std > 0:
+                value += float(self.rng.normal(0.0, self.noise_std))
+            return value, None
+        if not spec.min_range_m <= length <= spec.max_range_m:
+            return None, "out_of_range"
+        n = self.samples
+        noise = math.hypot(spec.noise_ppm_m, self.noise_std)
+        samples = self.gain * value + self.rng.normal(0.0, noise, n)
+        if spec.step_ppm_m > 0:
+            samples = np.round(samples / spec.step_ppm_m) * spec.step_ppm_m
+        if np.any(samples > spec.max_ppm_m):
+            return None, "saturated"
+        if np.any(samples < spec.min_ppm_m):
+            return None, "below_range"
+        kept = self.rng.random(n) >= return_lost_probability(length, spec.max_range_m)
+        if not kept.any():
+            return None, "no_return"
+        return float(samples[kept].mean()), None
+
+    def measure(self, ugv_m, uav_m) -> float | None:
+        """One reading (ppm·m), or None if it is invalid (:meth:`read` says why)."""
+        return self.read(ugv_m, uav_m)[0]
+
+
+def return_lost_probability(range_m: float, max_range_m: float) -> float:
+    """Probability that one device reading's return is lost at ``range_m`` (module: 1/R^2
+    return, speckle-distributed power, mean at the threshold at ``max_range_m``)."""
+    if not math.isfinite(max_range_m):
+        return 0.0
+    return 1.0 - math.exp(-(range_m / max_range_m) ** 2)

@@ -18,6 +18,7 @@ from swarm.errors import InputError
 from swarm.estimate import Reconstruction, SmoothReconstruction
 from swarm.mission import BatteryBudget, Mission
 from swarm.plan.cost import CostWeights
+from swarm.sensors import SPECS, noise_std_ppm_m
 from swarm.plan.paths import GridGraph
 from swarm.plan.patterns import PatternSpec
 from swarm.plan.strategies import BeamPlanner, Orderer, PatternPlanner, RandomPlanner, Travel
@@ -112,7 +113,8 @@ def load_world(cfg: MissionConfig) -> World:
 
 
 def load_truth(setup: Setup, need: str | None = None) -> np.ndarray | None:
-    """The true plume on the state vector, (n_state,); None when the config names none
+    """The true plume on the state vector, (n_state,), ppm above the background: the stored
+    plume (peak 1) times ``scenario.peak_ppm``; None when the config names none
     (``scenario.plume: null``, a field mission). ``need``: what cannot do without it (the
     error then names it)."""
     cfg = setup.cfg
@@ -122,7 +124,7 @@ def load_truth(setup: Setup, need: str | None = None) -> np.ndarray | None:
                              f"a plume name ({', '.join(PLUMES)}) or a .npy path")
         return None
     world = setup.world
-    truth = world.truth_state(load_plume_npy(cfg.scenario.plume_path(), world.shape))
+    truth = cfg.scenario.peak_ppm * world.truth_state(load_plume_npy(cfg.scenario.plume_path(), world.shape))
     if not np.any(truth > 0):
         raise InputError(f"plume {cfg.scenario.plume_path()}: no gas in any free voxel")
     return truth
@@ -162,7 +164,7 @@ def build(cfg: MissionConfig) -> Setup:
 
 def make_planner(cfg: MissionConfig, world: World, travel: Travel, where: str = ""):
     s, rc = cfg.strategy, cfg.reconstruction
-    weights = CostWeights(cfg.cost.c, cfg.cost.d, cfg.cost.m, cfg.cost.v)
+    weights = CostWeights(cfg.cost.c, cfg.cost.d, cfg.cost.m, cfg.cost.v, cfg.cost.concentration_ppm)
     orderer = Orderer(travel, s.ordering)
     try:
         if s.kind == "info":
@@ -176,10 +178,10 @@ def make_planner(cfg: MissionConfig, world: World, travel: Travel, where: str = 
             if rc.method != "smooth":
                 raise InputError("strategy.kind: info plans with the smooth reconstruction's "
                                  "posterior, expected reconstruction.method: smooth")
-            return InfoPlanner(world, travel, rc.traversal, cfg.sensor.max_range_m, speeds,
+            return InfoPlanner(world, travel, rc.traversal, cfg.sensor.beam_range_m, speeds,
                                rc.length_m, batch=s.n, seed=cfg.seed)
         if s.kind == "random":
-            return RandomPlanner(world, rc.traversal, cfg.sensor.max_range_m)
+            return RandomPlanner(world, rc.traversal, cfg.sensor.beam_range_m)
         if s.kind == "pattern":
             specs = [PatternSpec.parse(n) for n in s.patterns]
             nz, ny, nx = world.shape
@@ -188,13 +190,13 @@ def make_planner(cfg: MissionConfig, world: World, travel: Travel, where: str = 
                     raise InputError(
                         f"strategy.patterns: {spec.name} does not fit the area: expected height "
                         f"< {nz} and radii with 2r+1 <= {nx} (x) / {ny} (y) voxels")
-            return PatternPlanner(world, specs, weights, orderer, rc.traversal, cfg.sensor.max_range_m)
+            return PatternPlanner(world, specs, weights, orderer, rc.traversal, cfg.sensor.beam_range_m)
         layer = s.layer
         if layer is not None and not (cfg.world.uav_min_layer <= layer < world.shape[0]):
             raise InputError(f"strategy.layer: {layer}, expected {cfg.world.uav_min_layer} .. "
                              f"{world.shape[0] - 1}")
         n = 1 if s.kind == "best_beam" else s.n
-        return BeamPlanner(world, weights, orderer, rc.traversal, cfg.sensor.max_range_m, n, layer)
+        return BeamPlanner(world, weights, orderer, rc.traversal, cfg.sensor.beam_range_m, n, layer)
     except InputError:
         raise
     except ValueError as exc:
@@ -231,7 +233,9 @@ def make_reconstruction(setup: Setup) -> Reconstruction | SmoothReconstruction:
     cfg = setup.cfg
     rc = cfg.reconstruction
     if rc.method == "smooth":
-        return SmoothReconstruction(setup.world, cfg.sensor.noise_std, rc.length_m, rc.weighted,
+        # the noise level the sensor's specification implies: the user does not tune it
+        noise = noise_std_ppm_m(SPECS[cfg.sensor.spec], cfg.time.dwell_s, cfg.sensor.noise_std)
+        return SmoothReconstruction(setup.world, noise, rc.length_m, rc.weighted,
                                     seed=cfg.seed)
     return Reconstruction(setup.world.n_state, rc.r, rc.atol, rc.btol, rc.iter_lim)
 

@@ -43,6 +43,9 @@ class ScenarioConfig(_Strict):
     need one)."""
     dir: str | None = None
     """Folder holding maps/ and plumes/; default: the shipped configs/scenarios."""
+    peak_ppm: PosFloat = 1000.0
+    """Concentration of the stored plume's peak, ppm above the ambient background: the
+    stored plumes are unitless with peak 1 (THESIS.md §2); the truth is this times them."""
 
     @field_validator("map")
     @classmethod
@@ -92,12 +95,33 @@ class ReconstructionConfig(_Strict):
     iter_lim: PosInt = 2000
 
 
+SENSOR_SPECS = ("ideal", "rlgd100", "ici", "u10")
+"""``sensor.spec`` names; the datasheet figures of each live in swarm.sensors.SPECS."""
+
+
 class SensorConfig(_Strict):
-    """The simulated TDLAS."""
+    """The TDLAS: the beam model, its specification (simulated) and the ambient background."""
 
     max_range_m: PosFloat = 100.0
     noise_std: NonNegFloat = 0.0
-    """Additive Gaussian noise on each reading (concentration x m)."""
+    """Additive Gaussian noise on each reading, ppm·m, on top of the specification's own
+    noise floor (spec ideal: the only noise)."""
+    spec: Literal["ideal", "rlgd100", "ici", "u10"] = "ideal"
+    """The device's datasheet (swarm.sensors.SPECS): ideal (no error but noise_std),
+    rlgd100, ici or u10. The reconstruction's noise level follows from it."""
+    background_ppm: NonNegFloat = 1.9
+    """Ambient methane, ppm (the atmosphere's, about 1.9): every reading carries
+    background x beam length, ppm·m."""
+    background: Literal["known", "estimate"] = "known"
+    """How the reconstruction removes the background: ``known`` subtracts background_ppm x
+    beam length; ``estimate`` treats the background as one more unknown."""
+
+    @property
+    def beam_range_m(self) -> float:
+        """The longest beam: ``max_range_m``, or the device's distance if that is shorter, m."""
+        from swarm.sensors import SPECS
+
+        return min(self.max_range_m, SPECS[self.spec].max_range_m)
     model: Literal["matched", "exact"] = "matched"
     """matched: readings use the reconstruction's own beam model (as the thesis simulated);
     exact: readings are exact chord-length integrals of the true plume."""
@@ -108,6 +132,9 @@ class CostConfig(_Strict):
     d: NonNegFloat = 0.2
     m: NonNegFloat = 2.0
     v: NonNegFloat = 0.0
+    concentration_ppm: PosFloat = 1000.0
+    """The heuristic's C_i is the estimate in units of this, ppm: the thesis tuned c, d, m
+    on plumes of peak 1; 1000 ppm is its spheres' peak at the default scenario.peak_ppm."""
 
 
 class StrategyConfig(_Strict):
@@ -203,6 +230,18 @@ class RuntimeConfig(_Strict):
     link_timeout_s: PosFloat = 3.0
     """With driver mavlink: wall seconds without an autopilot HEARTBEAT after which the
     vehicle is reported unavailable and its tasks are reassigned (MAVSDK's default is 3 s)."""
+    sensor: Literal["simulated", "device"] = "simulated"
+    """Each rover's TDLAS: simulated from the config's plume, or a device read over a link
+    (runtime.device_link; agents/drivers/tdlas.py)."""
+    device_link: str | None = None
+    """With sensor device: the link of rover i's TDLAS, ``{i}`` standing for i: a serial
+    device (``/dev/ttyUSB{i}`` or ``serial:/dev/ttyUSB0:115200``), ``tcp:HOST:PORT`` or
+    ``udp:HOST:PORT``; default ``tcp:127.0.0.1:{5760+i}`` (the emulator's, swarm tdlas)."""
+    device_emulate: bool = True
+    """With sensor device: ``swarm run`` starts one device emulator (swarm tdlas) per rover."""
+    device_timeout_s: PosFloat = 2.0
+    """With sensor device: wall seconds without a valid line after which the device counts
+    as silent: the sensor reports its rover unavailable and its tasks are reassigned."""
 
 
 class MissionConfig(_Strict):

@@ -80,6 +80,15 @@ class Reconstruction:
         """The measurement vector ``y`` (n_beams,)."""
         return np.asarray(self._y)
 
+    def set_values(self, y: np.ndarray) -> None:
+        """Replace the measurement vector (n_beams,) of the rows added so far (an estimated
+        background re-subtracted, swarm.ambient); the next solve warm-starts as usual."""
+        y = np.asarray(y, float)
+        if y.shape != (self.n_beams,):
+            raise ValueError(f"set_values: expected {self.n_beams} values, got shape {y.shape}")
+        self._y = [float(v) for v in y]
+        self._dirty = True
+
     def solve(self) -> np.ndarray:
         """Update and return the estimate (n_state,), warm-started from the last one."""
         if not self._dirty:
@@ -367,6 +376,7 @@ class SmoothReconstruction:
     add = Reconstruction.add
     matrix = Reconstruction.matrix
     values = Reconstruction.values
+    set_values = Reconstruction.set_values
 
     @property
     def lam(self) -> float:

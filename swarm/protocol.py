@@ -251,7 +251,7 @@ class Measurement:
     ugv_m: tuple[float, float, float]
     uav_m: tuple[float, float, float]
     value: float
-    """Path-integrated concentration, concentration x m."""
+    """The TDLAS reading: the methane column along the beam, ppm·m, ambient background included."""
     valid: bool
     time_s: float
 

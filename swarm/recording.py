@@ -10,7 +10,9 @@ Entities (mission frame, metres; timelines ``mission_time`` (s) and ``beam``):
   (together: every beam so far);
 * ``vehicles/<id>``: each vehicle's position at its beams; ``paths/<id>/<k>`` its path, in
   pieces;
-* ``metrics/plume_error``: the plume error as a time series on the mission clock.
+* ``metrics/plume_error``: the plume error as a time series on the mission clock;
+* ``units``: the units of it all (swarm.world.UNITS): concentrations in ppm above the
+  ambient background, beam values in ppm·m.
 
 Per-beam data is buffered and sent in columns (``send_columns``) at each update: logging
 row by row tripled the time of a 6000-beam fast-simulator run.
@@ -23,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm.errors import require
-from swarm.world import World
+from swarm.world import UNITS, World
 
 
 _LUT = None
@@ -135,6 +137,7 @@ class Recorder:
         self.rec.log("world/area", rr.Boxes3D(centers=[[sx / 2, sy / 2, sz / 2]],
                                               half_sizes=[[sx / 2, sy / 2, sz / 2]],
                                               colors=[200, 200, 200]), static=True)
+        self.rec.log("units", rr.TextDocument("\n".join(f"{k}: {v}" for k, v in UNITS.items())), static=True)
         if truth is not None:
             self._log_volume("plume/truth", truth, static=True)
 

@@ -24,6 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from swarm.errors import InputError, require
+from swarm.runlog import read_beams
+from swarm.world import CONCENTRATION_UNIT
 
 _ERROR_AXES = (("beam", "beams", "valid beams"), ("time_s", "time", "mission time (s)"),
                ("ugv_distance_m", "ugv_distance", "rover distance travelled (m)"))
@@ -36,8 +38,7 @@ def load_run(run_dir: Path) -> dict:
     if not beams.exists():
         raise InputError(f"run folder {run_dir}: no beams.csv (expected a folder written by "
                          f"swarm sim or swarm run)")
-    with open(beams, newline="") as f:
-        rows = list(csv.DictReader(f))
+    rows = read_beams(beams)
     cols = {}
     for key in ("beam", "time_s", "ugv_distance_m", "uav_distance_m", "plume_error"):
         # an empty plume error: the truth was not known (a field mission)
@@ -115,7 +116,7 @@ def _plot_volumes(plt, run, out) -> list[Path]:
             ax = axes[row, col]
             im = ax.imshow(cut(grid), origin="lower", cmap="viridis", vmin=0, vmax=vmax)
             ax.set(title=f"{what}, {axis} = {index}", xlabel=xl, ylabel=yl)
-    fig.colorbar(im, ax=axes, label="concentration (unitless)", shrink=0.8)
+    fig.colorbar(im, ax=axes, label=f"concentration ({CONCENTRATION_UNIT} above background)", shrink=0.8)
     fig.suptitle(f"{run['name']}: slices through the plume centre")
     written = [_save(fig, out / "slices.png")]
     fig = plt.figure(figsize=(12, 5.5))
@@ -126,7 +127,7 @@ def _plot_volumes(plt, run, out) -> list[Path]:
         sc = ax.scatter(x + 0.5, y + 0.5, z + 0.5, c=v, cmap="viridis", vmin=0, vmax=vmax, s=12, alpha=0.6)
         ax.set(title=f"{what} (voxels > {0.1 * vmax:.2g})", xlabel="x (m)", ylabel="y (m)", zlabel="z (m)",
                xlim=(0, nx), ylim=(0, ny), zlim=(0, nz))
-    fig.colorbar(sc, ax=fig.axes, label="concentration (unitless)", shrink=0.7)
+    fig.colorbar(sc, ax=fig.axes, label=f"concentration ({CONCENTRATION_UNIT} above background)", shrink=0.7)
     fig.suptitle(f"{run['name']}: estimate next to truth")
     written.append(_save(fig, out / "estimate_3d.png"))
     return written

@@ -22,9 +22,20 @@ from pathlib import Path
 
 from swarm.errors import InputError, require
 
+BEAMS_NOTE = ("# units: value ppm·m (the TDLAS reading, ambient background included); "
+              "plume_error unitless (NRMSE); time_s s (mission clock); distances, lengths and "
+              "positions m (mission frame, ENU)")
+"""beams.csv's first line (a ``#`` comment before the header): the units of its columns
+(swarm.world). Read beams.csv with :func:`read_beams`."""
 BEAM_COLUMNS = ("beam", "time_s", "ugv_distance_m", "uav_distance_m", "value", "n_voxels",
                 "beam_length_m", "plume_error", "pattern", "ugv_x", "ugv_y", "ugv_z",
                 "uav_x", "uav_y", "uav_z", "ugv_id", "uav_id")
+
+
+def read_beams(path: Path) -> list[dict]:
+    """The rows of a beams.csv (its ``#`` note skipped), as strings."""
+    with open(path, newline="") as f:
+        return list(csv.DictReader(line for line in f if not line.startswith("#")))
 
 
 def default_run_dir(name: str, root: Path = Path("runs")) -> Path:
@@ -48,8 +59,7 @@ class RunFolder:
         self.rows_before: list[dict] = []
         """Rows already in beams.csv when a restarted allocator resumed the run."""
         if resume and (path / "beams.csv").exists():
-            with open(path / "beams.csv", newline="") as f:
-                self.rows_before = list(csv.DictReader(f))
+            self.rows_before = read_beams(path / "beams.csv")
         self.path = path
         self.log = logging.getLogger(f"{logger_name}.{path.name}")
         self.log.setLevel(logging.INFO)
@@ -61,6 +71,7 @@ class RunFolder:
         self._csv_file = open(path / "beams.csv", "a" if appending else "w", newline="")
         self._csv = csv.DictWriter(self._csv_file, fieldnames=BEAM_COLUMNS)
         if not appending:
+            self._csv_file.write(BEAMS_NOTE + "\n")
             self._csv.writeheader()
         self._rows = len(self.rows_before)
         self.resumed = resume

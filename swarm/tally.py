@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from swarm.estimate import plume_error
+from swarm.world import UNITS
 
 ERROR_THRESHOLDS = (0.5, 0.37, 0.3, 0.2, 0.1)
 """Plume errors whose first crossing time summary.json reports (time_to_error_s)."""
@@ -50,6 +51,8 @@ class RunTally:
         """Mission time of the latest beam, s."""
         self.plume_error = self.error()
         self.time_to_error: dict[float, float | None] = {t: None for t in ERROR_THRESHOLDS}
+        self.readings_invalid: dict[str, int] = {}
+        """Cause -> readings that did not enter the estimate (swarm.sensors.INVALID_CAUSES)."""
 
     def error(self) -> float | None:
         """The plume error of the current estimate (None without the truth)."""
@@ -58,6 +61,10 @@ class RunTally:
     def odometer(self, vehicle_id: str, distance_m: float) -> None:
         """A vehicle reports its odometer (at arrival, or after a swap), m."""
         self.odometers[vehicle_id] = float(distance_m)
+
+    def invalid(self, cause: str) -> None:
+        """A reading was invalid (``cause``: one of swarm.sensors.INVALID_CAUSES)."""
+        self.readings_invalid[cause] = self.readings_invalid.get(cause, 0) + 1
 
     def swapped(self) -> None:
         """A drone's battery was swapped (ordered by the core, or by its own rule)."""
@@ -132,6 +139,10 @@ class RunTally:
             "wall_time_s": wall_s,
             "time_model": cfg.time.model,
             "coverage_2std": coverage,
+            "readings_invalid": dict(sorted(self.readings_invalid.items())),
+            "sensor_spec": cfg.sensor.spec,
+            "background_ppm": m.background.ppm,
+            "units": UNITS,
             **extra,
             "interrupted": interrupted,
         }

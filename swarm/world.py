@@ -12,6 +12,9 @@ Frames and units (the one home for these facts)
   metres, origin top-left with image rows pointing south. :func:`heights_from_image`
   flips the rows so that row 0 is the southern edge (y = 0).
 * MAVLink's NED frame is converted at the driver edge only.
+* **Concentration**: ppm (by volume) above the ambient background, the state vector and
+  every estimate, truth and plot of it. **Reading** (beam value): ppm·m, the column a
+  TDLAS reports, background included. **Background**: ppm (:data:`UNITS`).
 """
 
 from __future__ import annotations
@@ -27,6 +30,11 @@ MAP_PIXEL_M = 0.1
 """Edge of one map pixel, metres (thesis: 200 x 200 px for 20 m x 20 m)."""
 GRAY_PER_M = 10.0
 """Gray value per metre of obstacle height (thesis: gray / 10 = height in m)."""
+CONCENTRATION_UNIT = "ppm"
+COLUMN_UNIT = "ppm·m"
+UNITS = {"concentration": f"{CONCENTRATION_UNIT} above background", "value": f"{COLUMN_UNIT} (background included)",
+         "background": CONCENTRATION_UNIT, "position": "m (mission frame, ENU)", "time": "s (mission clock)"}
+"""The units of the run folder's figures (summary.json ``units``; beams.csv's note)."""
 
 
 def heights_from_image(gray: np.ndarray) -> np.ndarray:

@@ -1,6 +1,5 @@
 """swarm sim and swarm scenarios end to end, as a user runs them."""
 
-import csv
 import json
 import subprocess
 import sys
@@ -14,6 +13,7 @@ from swarm.cli import main
 from swarm.config import MAPS, PLUMES, SCENARIO_DIR
 from swarm.runlog import BEAM_COLUMNS
 from tests.conftest import interrupt_when
+from swarm.runlog import read_beams
 
 REPO = Path(__file__).resolve().parents[1]
 SIM_CONFIGS = ["random", "hourglass_9_4_4", "cross_9_4_4", "inverted_pyramid_9_8_8",
@@ -47,7 +47,7 @@ def test_sim_end_to_end_writes_the_thesis_run_folder(tmp_path):
     assert f"run folder: {out}" in p.stdout and "plume error:" in p.stdout
     assert sorted(f.name for f in out.iterdir()) == ["beams.csv", "config.yaml", "estimate.npy",
                                                      "messages.log", "recording.rrd", "summary.json", "truth.npy"]
-    rows = list(csv.DictReader(open(out / "beams.csv")))
+    rows = read_beams(out / "beams.csv")
     assert tuple(rows[0].keys()) == BEAM_COLUMNS
     assert len(rows) == 60 and [int(r["beam"]) for r in rows] == list(range(1, 61))
     times = [float(r["time_s"]) for r in rows]
@@ -124,7 +124,7 @@ def test_leak_plumes_run_with_every_map(plume, tmp_path):
         summary = json.loads((out / "summary.json").read_text())
         assert summary["scenario"] == f"{m}/{plume}" and 0 < summary["plume_error"] <= 1.0
         truth = np.load(out / "truth.npy")
-        assert np.nanmax(truth) == 1.0  # the leak's peak voxel is free in every map
+        assert np.nanmax(truth) == 1000.0  # ppm: the leak's peak voxel is free in every map (scenario.peak_ppm)
 
 
 def test_help_explains_the_commands():
@@ -142,7 +142,7 @@ def test_ctrl_c_leaves_a_complete_run_folder(tmp_path):
     assert code == 130, stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True and 600 <= summary["beams"] < 6000
-    rows = list(csv.DictReader(open(out / "beams.csv")))
+    rows = read_beams(out / "beams.csv")
     assert len(rows) == summary["beams"]
     assert not (out / "summary.json.tmp").exists()
 

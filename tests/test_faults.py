@@ -1,7 +1,6 @@
 """Faults survived, in multi-process mode on real Zenoh (router + spawned clients):
 agents killed (SIGKILL) or frozen (SIGSTOP), the allocator killed, no reading lost."""
 
-import csv
 import os
 import re
 import signal
@@ -18,6 +17,7 @@ from swarm import protocol
 from swarm.build import build
 from swarm.config import load_mission_config
 from tests.conftest import THESIS
+from swarm.runlog import read_beams
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -28,7 +28,7 @@ def setup_of(name, *overrides):
 
 def rows_of(out):
     path = out / "beams.csv"
-    return list(csv.DictReader(open(path))) if path.exists() else []
+    return read_beams(path) if path.exists() else []
 
 
 def after_beams(out, n, action, timeout_s=90):

@@ -1,6 +1,5 @@
 """A 20-beam mission whose vehicles are MAVLink autopilots (PX4 emulators) over real UDP."""
 
-import csv
 from pathlib import Path
 
 import pytest
@@ -8,6 +7,7 @@ import pytest
 from agents.launch import run_local
 from swarm.build import build
 from swarm.config import load_mission_config
+from swarm.runlog import read_beams
 
 # autopilot instances 0-39 (MAVLink UDP 14540-14619): one worker runs the tests in this block
 # of instances, one at a time (tests/conftest.py); they wait for autopilot timers and rates
@@ -24,7 +24,7 @@ async def test_a_20_beam_mission_completes_over_udp_mavlink(tmp_path):
 
     summary = await asyncio.wait_for(run_local(setup, out, speedup=10), 120)  # a stall fails, not hangs
     assert summary["beams"] == 20 and not summary["interrupted"] and summary["failed_beams"] == 0
-    rows = list(csv.DictReader(open(out / "beams.csv")))
+    rows = read_beams(out / "beams.csv")
     assert len(rows) == 20
     # the drone flew at its goals' height (top layer, 9.5 m) within the 1 m arrival tolerance
     assert all(abs(float(r["uav_z"]) - 9.5) <= 1.0 for r in rows)
@@ -54,7 +54,7 @@ async def test_a_mission_longer_than_a_battery_completes_with_the_drone_flying_a
     saved = json.loads((out / "summary.json").read_text())
     assert saved["beams"] == 20 and not saved["interrupted"] and saved["failed_beams"] == 0
     assert saved["battery_swaps"] >= len(setup.uavs) == 1  # every drone swapped
-    rows = list(csv.DictReader(open(out / "beams.csv")))
+    rows = read_beams(out / "beams.csv")
     assert len(rows) == 20
     assert all(abs(float(r["uav_z"]) - 9.5) <= 1.0 for r in rows)
     # the battery drains only in the air, and the drone moves at most speed_mps: the distance
@@ -88,7 +88,7 @@ async def test_a_drone_whose_heartbeat_stops_is_unavailable_and_its_tasks_are_re
             await emu.stop()
     assert summary["beams"] == 14 and not summary["interrupted"]
     assert summary["vehicles_lost"] == 1 and summary["tasks_reassigned"] >= 1
-    rows = list(csv.DictReader(open(out / "beams.csv")))
+    rows = read_beams(out / "beams.csv")
     # a few beams of uav1 may have been in flight when it went silent; then only uav0 measures
     late = rows[-6:]
     assert all(r["uav_id"] == "uav0" for r in late)

@@ -75,9 +75,10 @@ def test_the_exact_sensor_integrates_exact_chords_and_adds_its_noise():
     assert summary["beams"] == len(noisy) == 30
     world, truth = sim.setup.world, sim.truth
 
-    def integral(r, traversal):
+    def integral(r, traversal):  # ppm·m: the plume's column and the background's
         ends = [np.array([[r[f"{k}_x"], r[f"{k}_y"], r[f"{k}_z"]]]) for k in ("ugv", "uav")]
-        return float((beam_rows(world, *ends, traversal).rows @ truth)[0])
+        rows = beam_rows(world, *ends, traversal)
+        return float((rows.rows @ truth)[0] + sim.cfg.sensor.background_ppm * rows.length_m[0])
     assert max(abs(r["value"] - integral(r, "exact")) for r in clean) < 1e-5
     assert max(abs(r["value"] - integral(r, "bresenham")) for r in clean) > 0.1  # not the matched model
     # the first pattern is planned before any reading: same beams, readings apart by the noise

@@ -1,7 +1,6 @@
 """The distributed runtime on real Zenoh sessions over loopback (no mocks)."""
 
 import asyncio
-import csv
 import json
 import multiprocessing
 import subprocess
@@ -22,6 +21,7 @@ from swarm.build import build
 from swarm.bus import Bus, open_session, zenoh_config
 from swarm.config import load_mission_config
 from tests.conftest import interrupt_when
+from swarm.runlog import read_beams
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -31,7 +31,7 @@ def setup_of(name, *overrides):
 
 
 def rows_of(out):
-    return list(csv.DictReader(open(out / "beams.csv")))
+    return read_beams(out / "beams.csv")
 
 
 async def test_two_pairs_complete_a_100_beam_mission_and_both_measure(tmp_path):

@@ -1,7 +1,6 @@
 """One run tally (swarm/tally.py) for the fast simulator and the runtime."""
 
 import asyncio
-import csv
 from pathlib import Path
 
 import zenoh
@@ -12,6 +11,7 @@ from swarm import protocol
 from swarm.build import build
 from swarm.bus import zenoh_config
 from swarm.config import load_mission_config
+from swarm.runlog import read_beams
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -37,7 +37,7 @@ async def test_the_runtime_counts_the_odometers_vehicles_report_at_arrival(tmp_p
     finally:
         sub.undeclare()
         listener.close()
-    rows = list(csv.DictReader(open(out / "beams.csv")))
+    rows = read_beams(out / "beams.csv")
     assert summary["beams"] == len(rows) == 12
     reports = {vid: [s for s in arrivals if s.id == vid and s.event == "arrived"] for vid in ("ugv0", "uav0")}
     assert all(reports.values())

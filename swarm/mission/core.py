@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from swarm.ambient import make_background
 from swarm.beams import beam_rows
 from swarm.mission.allocation import ALLOCATIONS
 from swarm.mission.battery import battery_policy
@@ -48,7 +49,9 @@ class Mission:
         cfg = setup.cfg
         self.world, self.recon, self.rng = setup.world, reconstruction, rng
         self.target = cfg.beams
-        self.traversal, self.max_range_m = cfg.reconstruction.traversal, cfg.sensor.max_range_m
+        self.traversal, self.max_range_m = cfg.reconstruction.traversal, cfg.sensor.beam_range_m
+        self.background = make_background(cfg.sensor)
+        """Removes the ambient background from each reading (swarm.ambient)."""
         self.use_variance = cfg.cost.v > 0
         full_s = np.inf if setup.battery is None else setup.battery.flight_time_s
         self.fleet = Fleet(setup.ugvs, setup.uavs, full_s, setup.world.n_state, task_base)
@@ -86,6 +89,10 @@ class Mission:
         """Beams remain but no rover-drone combination is available to measure them."""
         return not self.done and not self.fleet.tasks and not self.allocation.combos()
 
+    def solve(self) -> np.ndarray:
+        """Bring the estimate up to date with every reading (the background removed), ppm."""
+        return self.background.solve(self.recon)
+
     def task(self, task_id: int) -> BeamTask:
         return self.fleet.tasks[task_id].task
 
@@ -113,7 +120,7 @@ class Mission:
         if not rec.valid:
             self._count_failure()
         if self.done:
-            self.recon.solve()
+            self.solve()
             return rec, []
         if not self._lookahead:
             self._refill()
@@ -219,7 +226,7 @@ class Mission:
                          self.traversal, self.max_range_m)
         valid = bool(rows.valid[0])
         if valid:
-            self.recon.add(rows.rows, m.value)
+            self.background.add(self.recon, rows.rows, m.value, float(rows.length_m[0]))
             self._consecutive_failures = 0
         return Recorded(self.measured if valid else 0, valid, int(rows.n_voxels[0]),
                         float(rows.length_m[0]))
@@ -277,7 +284,7 @@ class Mission:
     def _plan(self, planner, ugv_m, uav_m) -> list[PlannedBeam]:
         """A batch from the current estimate; beams planned and not yet measured count as
         crossings (M_i), so vehicles do not duplicate each other."""
-        self.recon.solve()
+        self.solve()
         variance = self.recon.variance() if self.use_variance else None
         pending = tuple(t.beam for t in self.fleet.tasks.values())
         state = PlanState(self.recon.x, self.recon.crossings + self.fleet.pending, ugv_m, uav_m,

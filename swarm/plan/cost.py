@@ -5,7 +5,10 @@ For a candidate (one beam, or a pattern of beams) crossing voxels i = 1..n in to
     K   = sum_i c / (C_i + 1) / n  +  d * D  +  sum_i m * M_i / n
     K_v = K + sum_i v / (V_i + 1) / n
 
-C_i is the current estimate (clipped at 0, since LSQR may return slightly negative values),
+C_i is the current estimate (clipped at 0, since LSQR may return slightly negative values)
+in units of ``concentration_ppm``: the thesis tuned its weights on plumes of peak 1, so the
+estimate in ppm is divided by the peak those weights were tuned for (``cost.concentration_ppm``,
+the thesis spheres' 1000 ppm at the default ``scenario.peak_ppm``),
 M_i the number of beams that crossed voxel i (measured or already planned), V_i the
 estimate's variance and D the rover's distance to the candidate's start (beam start or
 pattern centre). The lowest K wins.
@@ -27,12 +30,17 @@ class CostWeights:
     d: float = 0.2
     m: float = 2.0
     v: float = 0.0
+    concentration_ppm: float = 1.0
+    """The concentration C_i is counted in, ppm (module docstring)."""
 
 
 def voxel_weights(w: CostWeights, estimate: np.ndarray, crossings: np.ndarray,
                   variance: np.ndarray | None = None) -> np.ndarray:
     """Per-voxel summand of K (n_state,): ``c/(C+1) + m*M [+ v/(V+1)]``."""
-    out = w.c / (np.maximum(estimate, 0.0) + 1.0) + w.m * crossings
+    conc = np.maximum(estimate, 0.0)
+    if w.concentration_ppm != 1.0:
+        conc = conc / w.concentration_ppm
+    out = w.c / (conc + 1.0) + w.m * crossings
     if w.v and variance is not None:
         out = out + w.v / (variance + 1.0)
     return out

@@ -1,0 +1,103 @@
+"""TDLAS specifications: the datasheet figures of each device class, and what they imply.
+
+One home for the figures of ``sensor.spec``. The simulated device (``sim.tdlas``), the
+device emulator (``sim.tdlas_device``), the device driver (``agents.drivers.tdlas``) and
+the reconstruction's noise level (:func:`noise_std_ppm_m`) all read them from here.
+
+Figures, from THESIS.md §1 (the thesis' market study of TDLAS devices) as issue 13 names
+them per device:
+
+=========  ===================  =========  ========  ========  ===========
+spec       range, ppm·m         step       accuracy  response  distance, m
+=========  ===================  =========  ========  ========  ===========
+rlgd100    1 - 9 999            1          ±10 %     0.1 s     30
+ici        0 - 40 000           1          ±10 % *   0.5 s     0.5 - 50
+u10        0 - 50 000           1 *        ±10 % *   0.025 s   150
+=========  ===================  =========  ========  ========  ===========
+
+``*``: the market study states no figure for that device; we take its "typical spec"
+(resolution 1 ppm·m, accuracy ±10 %). Where a datasheet gives no lower distance, beams
+of any length are allowed.
+
+The datasheets give no noise figure. We take the additive noise floor to be one display
+step (standard deviation ``noise_ppm_m`` = ``step_ppm_m``): a device whose noise were much
+larger would not display 1 ppm·m steps, and one whose noise were much smaller would
+display finer ones. This is our assumption, marked as such wherever it is used.
+
+The accuracy band is taken as a gain error drawn uniformly within ±accuracy once per
+sensor and mission (a calibration offset, constant over a mission).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+INVALID_CAUSES = ("no_line_of_sight", "out_of_range", "saturated", "below_range", "no_return",
+                  "device_silent", "device_error")
+"""Why a reading is invalid (``summary.json``'s ``readings_invalid``): no line of sight
+between the poses; the beam longer (or shorter) than the device's distance range; the
+column above the device's range (reported as saturated, never as a value); below its
+range; the return lost (reflector too far or off the beam); the device silent; the
+device reported a fault or sent no valid line (checksum errors, garbage)."""
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """One device class's datasheet figures (module table). Columns in ppm·m."""
+
+    name: str
+    min_ppm_m: float
+    """Lowest reading the device reports as a value; below it: ``below_range``."""
+    max_ppm_m: float
+    """Highest reading; above it: ``saturated``."""
+    step_ppm_m: float
+    """Display resolution (quantisation step); 0: none."""
+    accuracy: float
+    """Gain error bound, fraction (0.1 = ±10 %)."""
+    response_s: float
+    """Response time: the device outputs one reading per response time."""
+    min_range_m: float
+    max_range_m: float
+    """Beam distance range (rover to reflector), m; inf: unlimited."""
+    noise_ppm_m: float
+    """Additive noise floor (std per reading, ppm·m): one step, our assumption (module)."""
+
+    @property
+    def rate_hz(self) -> float:
+        """Readings per second, 1 / response time."""
+        return 1.0 / self.response_s
+
+
+SPECS = {
+    "ideal": SensorSpec("ideal", -math.inf, math.inf, 0.0, 0.0, 0.1, 0.0, math.inf, 0.0),
+    "rlgd100": SensorSpec("rlgd100", 1.0, 9999.0, 1.0, 0.10, 0.1, 0.0, 30.0, 1.0),
+    "ici": SensorSpec("ici", 0.0, 40000.0, 1.0, 0.10, 0.5, 0.5, 50.0, 1.0),
+    "u10": SensorSpec("u10", 0.0, 50000.0, 1.0, 0.10, 0.025, 0.0, 150.0, 1.0),
+}
+"""``sensor.spec`` -> its figures. ``ideal``: no error of its own (today's simulated
+sensor: exact columns, only ``sensor.noise_std``), one reading per dwell."""
+
+
+def samples_per_reading(spec: SensorSpec, dwell_s: float) -> int:
+    """Device readings averaged into one beam reading: one per response time over the dwell
+    (at least one). ``ideal`` takes one."""
+    if spec.name == "ideal":
+        return 1
+    return max(1, int(math.floor(dwell_s / spec.response_s + 1e-9)))
+
+
+def noise_std_ppm_m(spec: SensorSpec, dwell_s: float, extra_std_ppm_m: float = 0.0) -> float:
+    """The additive noise of one beam reading (the average over the dwell), ppm·m.
+
+    The noise floor averaged over :func:`samples_per_reading` readings, the quantisation
+    (a uniform error of one step, std step / sqrt(12), not reduced by averaging: the
+    column hardly changes over a dwell, so the readings round alike) and ``extra_std_ppm_m``
+    (``sensor.noise_std``), added in quadrature. 0 for ``ideal`` without extra noise."""
+    n = samples_per_reading(spec, dwell_s)
+    return math.sqrt(spec.noise_ppm_m ** 2 / n + spec.step_ppm_m ** 2 / 12.0 + extra_std_ppm_m ** 2)
+
+
+def gain_std(spec: SensorSpec) -> float:
+    """Standard deviation of the gain error, fraction: uniform on ±accuracy, accuracy / sqrt(3)."""
+    return spec.accuracy / math.sqrt(3.0)
