@@ -33,26 +33,26 @@ class KnownBackground:
 
 
 class EstimatedBackground:
-    """The background as one more unknown, estimated jointly with the plume.
+    """The background as one more unknown, estimated from the readings per metre.
 
-    The joint problem ``min_x,b ||y - b L - M x||^2 / sigma^2 + prior(x)``, x >= 0, is
-    solved by block-coordinate descent (alternating exact minimisations, each of which
-    lowers the joint objective): for fixed ``b`` the reconstruction's own solve, for fixed
-    ``x`` the least-squares ``b = L^T (y - M x) / L^T L``. It starts from above, at the
-    lowest reading per metre, ``min y / L``: a beam that misses the plume reads ``b L``
-    and every other reads more, so it bounds ``b`` from above (up to noise). From above
-    the plume cannot absorb the excess (it would have to be negative where there is no
-    gas), so the descent walks ``b`` down to where the residual balances; from below a
-    smooth plume would absorb the deficit as a uniform offset and ``b`` would stall.
-    At most :attr:`STEPS` alternations per solve; the mission solves after every beam or
-    batch, so the estimate keeps converging as the beams come.
+    A beam that misses the plume reads ``b L`` (plus noise), every other one more, so the
+    readings per metre ``y / L`` are bounded below by ``b``; the estimate is their
+    :attr:`QUANTILE` quantile (robust to the noise of a single low reading), re-taken at
+    every solve, and the reconstruction is given ``y - b L``. It needs that fraction of
+    beams to miss the plume, which a survey of a plume smaller than its area gives.
+
+    Why not the joint least-squares fit: a beam's row sums to its length (``L = M 1``),
+    so ``b`` is exactly a uniform plume to the data, and only the prior separates them.
+    Block-coordinate descent on the joint objective did not: for a true 5 ppm over 120
+    random beams of the centred sphere it ran off to 52 ppm under Tikhonov (whose
+    ``r I`` penalises the uniform plume more than the free ``b``) and stalled at 0 under
+    the smooth prior (which does not penalise a uniform plume).
     """
 
-    STEPS = 5
-    TOL_PPM = 1e-6
+    QUANTILE = 0.05
 
-    def __init__(self, start_ppm: float | None = None):
-        self.ppm = start_ppm
+    def __init__(self):
+        self.ppm: float | None = None
         """The current estimate of the background, ppm (None before the first reading)."""
         self._y: list[float] = []
         self._len: list[float] = []
@@ -60,31 +60,16 @@ class EstimatedBackground:
     def add(self, recon, row, value_ppm_m: float, length_m: float) -> None:
         self._y.append(float(value_ppm_m))
         self._len.append(float(length_m))
-        per_m = value_ppm_m / length_m
-        if self.ppm is None or per_m < self.ppm:
-            self._reset(recon, per_m, pending=1)
-        recon.add(row, value_ppm_m - self.ppm * length_m)
-
-    def _reset(self, recon, ppm: float, pending: int = 0) -> None:
-        self.ppm = float(ppm)
-        n = len(self._y) - pending
-        if n > 0:
-            y, length = np.asarray(self._y[:n]), np.asarray(self._len[:n])
-            recon.set_values(y - self.ppm * length)
+        recon.add(row, value_ppm_m - (self.ppm or 0.0) * length_m)
 
     def solve(self, recon) -> np.ndarray:
-        x = recon.solve()
-        if not self._y:
-            return x
-        y, length = np.asarray(self._y), np.asarray(self._len)
-        for _ in range(self.STEPS):
-            resid = y - recon.matrix() @ x
-            ppm = max(float(length @ resid / (length @ length)), 0.0)
-            if abs(ppm - self.ppm) <= self.TOL_PPM:
-                break
-            self._reset(recon, ppm)
-            x = recon.solve()
-        return x
+        if self._y:
+            y, length = np.asarray(self._y), np.asarray(self._len)
+            ppm = max(float(np.quantile(y / length, self.QUANTILE)), 0.0)
+            if ppm != self.ppm or recon.n_beams != len(y):
+                self.ppm = ppm
+                recon.set_values(y - ppm * length)
+        return recon.solve()
 
 
 def make_background(sensor_cfg):

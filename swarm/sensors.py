@@ -88,14 +88,14 @@ def samples_per_reading(spec: SensorSpec, dwell_s: float) -> int:
 
 
 def noise_std_ppm_m(spec: SensorSpec, dwell_s: float, extra_std_ppm_m: float = 0.0) -> float:
-    """The additive noise of one beam reading (the average over the dwell), ppm·m.
+    """The additive noise of one beam reading (the mean over the dwell), ppm·m.
 
-    The noise floor averaged over :func:`samples_per_reading` readings, the quantisation
-    (a uniform error of one step, std step / sqrt(12), not reduced by averaging: the
-    column hardly changes over a dwell, so the readings round alike) and ``extra_std_ppm_m``
-    (``sensor.noise_std``), added in quadrature. 0 for ``ideal`` without extra noise."""
+    Each device reading carries the noise floor, ``extra_std_ppm_m`` (``sensor.noise_std``)
+    and its rounding to the step (std step / sqrt(12); independent from reading to reading
+    because the noise floor, one step, dithers it); the mean of :func:`samples_per_reading`
+    readings divides their variance by that number. 0 for ``ideal`` without extra noise."""
     n = samples_per_reading(spec, dwell_s)
-    return math.sqrt(spec.noise_ppm_m ** 2 / n + spec.step_ppm_m ** 2 / 12.0 + extra_std_ppm_m ** 2)
+    return math.sqrt((spec.noise_ppm_m ** 2 + extra_std_ppm_m ** 2 + spec.step_ppm_m ** 2 / 12.0) / n)
 
 
 def gain_std(spec: SensorSpec) -> float:
