@@ -106,19 +106,28 @@ class SimTDLAS:
             return value, None
         if not spec.min_range_m <= length <= spec.max_range_m:
             return None, "out_of_range"
-        n = self.samples
-        noise = math.hypot(spec.noise_ppm_m, self.noise_std)
-        samples = self.gain * value + self.rng.normal(0.0, noise, n)
-        if spec.step_ppm_m > 0:
-            samples = np.round(samples / spec.step_ppm_m) * spec.step_ppm_m
-        if np.any(samples > spec.max_ppm_m):
-            return None, "saturated"
-        if np.any(samples < spec.min_ppm_m):
-            return None, "below_range"
-        kept = self.rng.random(n) >= return_lost_probability(length, spec.max_range_m)
+        values, status = self.device_readings(value, length, self.samples)
+        for st, cause in (("SAT", "saturated"), ("LOW", "below_range")):
+            if np.any(status == st):
+                return None, cause
+        kept = status == "OK"
         if not kept.any():
             return None, "no_return"
-        return float(samples[kept].mean()), None
+        return float(values[kept].mean()), None
+
+    def device_readings(self, column_ppm_m: float, length_m: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``n`` device readings of a beam whose true column is ``column_ppm_m`` (background
+        included): values (n,) in ppm·m (NaN unless OK) and statuses (n,) of
+        ``swarm.tdlas_line.STATUSES`` (OK, SAT, LOW, NORET), as the device would report them."""
+        spec = self.spec
+        noise = math.hypot(spec.noise_ppm_m, self.noise_std)
+        values = self.gain * column_ppm_m + self.rng.normal(0.0, noise, n)
+        if spec.step_ppm_m > 0:
+            values = np.round(values / spec.step_ppm_m) * spec.step_ppm_m
+        lost = self.rng.random(n) < return_lost_probability(length_m, spec.max_range_m)
+        status = np.where(values > spec.max_ppm_m, "SAT", np.where(values < spec.min_ppm_m, "LOW",
+                                                                    np.where(lost, "NORET", "OK")))
+        return np.where(status == "OK", values, np.nan), status
 
     def measure(self, ugv_m, uav_m) -> float | None:
         """One reading (ppm·m), or None if it is invalid (:meth:`read` says why)."""
