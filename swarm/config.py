@@ -230,18 +230,6 @@ class RuntimeConfig(_Strict):
     link_timeout_s: PosFloat = 3.0
     """With driver mavlink: wall seconds without an autopilot HEARTBEAT after which the
     vehicle is reported unavailable and its tasks are reassigned (MAVSDK's default is 3 s)."""
-    sensor: Literal["simulated", "device"] = "simulated"
-    """Each rover's TDLAS: simulated from the config's plume, or a device read over a link
-    (runtime.device_link; agents/drivers/tdlas.py)."""
-    device_link: str | None = None
-    """With sensor device: the link of rover i's TDLAS, ``{i}`` standing for i: a serial
-    device (``/dev/ttyUSB{i}`` or ``serial:/dev/ttyUSB0:115200``), ``tcp:HOST:PORT`` or
-    ``udp:HOST:PORT``; default ``tcp:127.0.0.1:{5760+i}`` (the emulator's, swarm tdlas)."""
-    device_emulate: bool = True
-    """With sensor device: ``swarm run`` starts one device emulator (swarm tdlas) per rover."""
-    device_timeout_s: PosFloat = 2.0
-    """With sensor device: wall seconds without a valid line after which the device counts
-    as silent: the sensor reports its rover unavailable and its tasks are reassigned."""
 
 
 class MissionConfig(_Strict):
