@@ -16,7 +16,6 @@ whether the mission finished.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import random
@@ -35,7 +34,7 @@ from swarm.bus import LEASE_MS  # noqa: E402
 from swarm import protocol  # noqa: E402
 from swarm.build import build  # noqa: E402
 from swarm.config import load_mission_config  # noqa: E402
-from swarm.runlog import read_events  # noqa: E402
+from swarm.runlog import read_beams, read_events  # noqa: E402
 
 
 def _mission_epoch(out: Path) -> float | None:
@@ -149,8 +148,7 @@ def soak(pairs: int = 8, minutes: float = 60.0, speedup: float = 20.0, every_min
     resumes = [e["wall_s"] for e in read_events(out / "events.jsonl", "resumed")]
     kills = [f["at"] for f in inj.faults if f["agent"][0] == "allocator"]
     takeovers = [min(t for t in resumes if t > k) - k for k in kills if any(t > k for t in resumes)]
-    with open(out / "beams.csv") as f:
-        rows = list(csv.DictReader(f))
+    rows = read_beams(out / "beams.csv")
     report = {
         "pairs": pairs, "minutes": minutes, "speedup": speedup, "seed": seed,
         "faults": len(inj.faults),

@@ -43,8 +43,12 @@ async def test_two_pairs_complete_a_100_beam_mission_and_both_measure(tmp_path):
     assert Counter(r["ugv_id"] for r in rows).keys() == {"ugv0", "ugv1"}
     assert {(r["ugv_id"], r["uav_id"]) for r in rows} <= {("ugv0", "uav0"), ("ugv1", "uav1")}
     assert json.loads((out / "summary.json").read_text())["beams"] == 100
-    assert {p.name for p in (out / "agents").iterdir()} == {
+    files = {p.name for p in (out / "agents").iterdir()}
+    assert {f for f in files if f.endswith(".log")} == {
         "allocator.log", "ugv0.log", "ugv1.log", "uav0.log", "uav1.log", "tdlas_ugv0.log", "tdlas_ugv1.log"}
+    # a vehicle still up when the allocator leaves at the end records that it is gone
+    assert {f for f in files if not f.endswith(".log")} <= {
+        f"{v}.events.jsonl" for v in ("ugv0", "ugv1", "uav0", "uav1")}
 
 
 async def test_free_swarm_of_3_rovers_and_5_drones_uses_every_vehicle(tmp_path):
