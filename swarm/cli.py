@@ -231,19 +231,17 @@ def _cmd_router(args) -> int:
 
 def _cmd_view(args) -> int:
     import os
-    import shutil
+
+    from swarm.recording import NO_DISPLAY, has_display, viewer_command
 
     rrd = Path(args.run) / "recording.rrd" if Path(args.run).is_dir() else Path(args.run)
     if not rrd.exists():
         raise InputError(f"{args.run}: no recording.rrd (expected a run folder of swarm sim or swarm run)")
-    viewer = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
-    if not Path(viewer).exists():
-        raise InputError("the rerun viewer is not installed (pip install rerun-sdk)")
-    cmd = [viewer, str(rrd)]
-    if args.web:
-        cmd += ["--web-viewer", "--bind", "127.0.0.1"]
+    if not args.web and not has_display():
+        raise InputError(f"{NO_DISPLAY}; serve the web viewer instead: swarm view {args.run} --web")
+    cmd = viewer_command(rrd, web=args.web)
     print(" ".join(cmd), file=sys.stderr)
-    os.execv(viewer, cmd)
+    os.execv(cmd[0], cmd)
     return 0
 
 

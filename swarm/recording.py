@@ -14,10 +14,17 @@ Entities (mission frame, metres; timelines ``mission_time`` (s) and ``beam``):
 
 Per-beam data is buffered and sent in columns (``send_columns``) at each update: logging
 row by row tripled the time of a 6000-beam fast-simulator run.
+
+A recording is an observer of the mission: a sink that fails (a live viewer closed or
+crashed, a server that accepted and then died) costs one warning line, never the mission
+or its run folder.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -29,16 +36,53 @@ from swarm.world import World
 _LUT = None
 
 
+def rerun():
+    """The rerun module (InputError if it is not installed). Import it through here: its
+    log lines (several per failed gRPC attempt) would bury the one warning a lost viewer
+    costs, and rerun reads RUST_LOG once, at its first import (kept if the user set it)."""
+    os.environ.setdefault("RUST_LOG", "warn,re_grpc_client=off,re_sdk=off")
+    return require("rerun")
+
+
 DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"
+
+
+def has_display() -> bool:
+    """Whether a native (windowed) viewer can open here: an X or Wayland display is set."""
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _viewer_binary() -> str:
+    import shutil
+
+    from swarm.errors import InputError
+
+    viewer = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+    if not Path(viewer).exists():
+        raise InputError("the rerun viewer is not installed (pip install rerun-sdk)")
+    return viewer
+
+
+def viewer_command(rrd: Path | None, web: bool = False, port: int | None = None) -> list[str]:
+    """The ``rerun`` command line for a native viewer (of ``rrd``, or waiting for a live
+    stream on ``port``) or, with ``web``, the web viewer. Always bound to 127.0.0.1: rerun's
+    own default, 0.0.0.0, would offer the recording to the whole network."""
+    cmd = [_viewer_binary()] + ([str(rrd)] if rrd is not None else [])
+    if port is not None:
+        cmd += ["--port", str(port)]
+    if web:
+        cmd += ["--web-viewer"]
+    return cmd + ["--bind", "127.0.0.1"]
+
+
+NO_DISPLAY = "no display here for the native rerun viewer"
 
 
 def ensure_viewer(url: str = DEFAULT_VIEWER_URL) -> str:
     """A viewer listening at ``url``: the one already running, or a native viewer started
     here. Raises InputError (one line) when neither is possible."""
-    import shutil
     import socket
     import subprocess
-    import sys
     import time
     from urllib.parse import urlparse
 
@@ -54,11 +98,12 @@ def ensure_viewer(url: str = DEFAULT_VIEWER_URL) -> str:
 
     if listening():
         return url
-    viewer = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
-    if host not in ("127.0.0.1", "localhost") or not Path(viewer).exists():
+    if host not in ("127.0.0.1", "localhost"):
         raise InputError(f"--view: no rerun viewer at {url} and none can be started here")
-    proc = subprocess.Popen([viewer, "--port", str(port), "--bind", "127.0.0.1"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    if not has_display():  # it would listen for a moment and then die without a window
+        raise InputError(f"--view: {NO_DISPLAY}; start `rerun --serve-web --bind 127.0.0.1` and "
+                         f"pass --view-url {DEFAULT_VIEWER_URL}")
+    proc = subprocess.Popen(viewer_command(None, port=port), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     for _ in range(50):
         if listening():
             return url
@@ -96,16 +141,22 @@ class Recorder:
         Beams between estimate (and all-beams) updates.
     live_url : str or None
         Also stream to the rerun viewer (or gRPC server) at this URL (``swarm run --view``).
+    on_warning : callable or None
+        Called once with a one-line message when a sink fails (default: print it to stderr).
     """
 
     def __init__(self, path: Path, world: World, truth: np.ndarray | None, name: str = "plume-swarm",
-                 estimate_every: int = 50, live_url: str | None = None):
-        rr = require("rerun")
-        self.rr, self.world = rr, world
+                 estimate_every: int = 50, live_url: str | None = None, on_warning=None):
+        rr = rerun()
+        self.rr, self.world, self.live_url = rr, world, live_url
+        self.failure: str | None = None
+        """The first sink failure, if any (the recording then goes on as far as it can)."""
+        self._warn = on_warning or (lambda msg: print(f"swarm: warning: {msg}", file=sys.stderr, flush=True))
         self.rec = rr.RecordingStream("plume-swarm", recording_id=name)
         if live_url:
-            self.rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(live_url))
-        else:
+            with self._guard():
+                self.rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(live_url))
+        if not live_url or self.failure:
             self.rec.save(str(path))
         self.every = estimate_every
         self.vmax = float(truth.max()) if truth is not None and truth.size else 1.0
@@ -116,7 +167,20 @@ class Recorder:
         self._chunks = 0
         # beam values are line integrals: colour them against the longest in-plume chord
         self._beam_vmax = self.vmax * 2 * max(world.size_m)
-        self._static(truth)
+        with self._guard():
+            self._static(truth)
+
+    @contextlib.contextmanager
+    def _guard(self):
+        """Run rerun calls; a failure is warned about once and otherwise ignored."""
+        try:
+            yield
+        except Exception as exc:  # rerun raises RuntimeError, a closed socket OSError, ...
+            if self.failure is None:
+                self.failure = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+                where = f"the live viewer at {self.live_url}" if self.live_url else "recording.rrd"
+                self._warn(f"recording: {where} failed ({self.failure}); the mission and its run "
+                           f"folder go on without it")
 
     def _voxel_boxes(self, flat_voxels: np.ndarray):
         nz, ny, nx = self.world.shape
@@ -156,7 +220,8 @@ class Recorder:
         self._buf.append((int(row["beam"]), float(row["time_s"]), err,
                           row["ugv_id"], g, row["uav_id"], a))
         if int(row["beam"]) % self.every == 0:
-            self._flush(estimate)
+            with self._guard():
+                self._flush(estimate)
 
     def _flush(self, estimate) -> None:
         rr, rec = self.rr, self.rec
@@ -198,8 +263,12 @@ class Recorder:
     def finish(self, estimate: np.ndarray, std: np.ndarray | None = None) -> None:
         """The last beams and estimate, and the estimate's standard deviation (voxels whose
         std exceeds 5 % of the plume's maximum, coloured on the same scale)."""
-        self._flush(estimate)
-        if std is not None:
-            self._log_volume("plume/std", np.asarray(std))
-        self.rec.flush()
-        self.rec.disconnect()
+        with self._guard():
+            self._flush(estimate)
+            if std is not None:
+                self._log_volume("plume/std", np.asarray(std))
+        with self._guard():
+            # bounded: a live sink that never connects would otherwise hold the run's end
+            self.rec.flush(timeout_sec=10.0)
+        with self._guard():
+            self.rec.disconnect()

@@ -17,6 +17,7 @@ import csv
 import json
 import logging
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -75,13 +76,19 @@ class RunFolder:
         while self.resumed and path.exists():  # a resumed run records into recording.2.rrd, ...
             k += 1
             path = self.path / f"recording.{k}.rrd"
-        self.recorder = Recorder(path, world, truth, name, live_url=live_url)
+        def warn(message: str) -> None:  # a lost viewer: in the log, and one line on stderr
+            self.log.warning(message)
+            print(f"swarm: warning: {message}", file=sys.stderr, flush=True)
+
+        self.recorder = Recorder(path, world, truth, name, live_url=live_url, on_warning=warn)
 
     @staticmethod
     def prepare(path: Path, config_yaml: str) -> None:
         """Create the folder with its config.yaml; refuse a folder that is not empty."""
-        for module in ("rerun", "ortools"):  # a run records, and plans: fail before any file exists
-            require(module)
+        from swarm.recording import rerun
+
+        rerun()  # a run records, and plans: fail before any file exists
+        require("ortools")
         path = Path(path)
         if path.exists() and (not path.is_dir() or any(path.iterdir())):
             raise InputError(f"--out {path}: exists and is not an empty folder")
