@@ -268,8 +268,35 @@ def _loc(loc: tuple) -> str:
     return out
 
 
-def validate(model: type[BaseModel], data: dict[str, Any], source: str) -> BaseModel:
-    """Validate a dict into ``model``; the first problem becomes a one-line InputError."""
+def _fields_at(model: type[BaseModel], loc: tuple) -> list[str]:
+    """The keys the section at ``loc`` of ``model`` accepts ([] if it is no section)."""
+    for part in loc:
+        field = model.model_fields.get(part) if isinstance(part, str) else None
+        sub = getattr(field, "annotation", None) if field else None
+        if not (isinstance(sub, type) and issubclass(sub, BaseModel)):
+            return []
+        model = sub
+    return list(model.model_fields)
+
+
+def _nearest(key: str, options: list[str]) -> str | None:
+    """The accepted key a misspelt ``key`` most likely meant: a close spelling, else the one
+    key that starts with it (``speed`` -> ``speed_mps``)."""
+    import difflib
+
+    close = difflib.get_close_matches(key, options, n=1, cutoff=0.6)
+    if close:
+        return close[0]
+    starting = [o for o in options if o.startswith(key)]
+    return starting[0] if len(starting) == 1 else None
+
+
+def validate(model: type[BaseModel], data: dict[str, Any], source: str,
+             blame: dict[str, str] | None = None) -> BaseModel:
+    """Validate a dict into ``model``; the first problem becomes a one-line InputError.
+
+    ``blame`` maps dotted keys to where their value came from (``--set beam=300``); a
+    problem in such a key (or under it) names that instead of ``source``."""
     try:
         return model.model_validate(data)
     except ValidationError as exc:
@@ -279,6 +306,14 @@ def validate(model: type[BaseModel], data: dict[str, Any], source: str) -> BaseM
         msg = e["msg"].removeprefix("Value error, ")
         if e["type"] == "extra_forbidden":
             msg = "unknown key"
+            loc = tuple(e["loc"])
+            near = _nearest(str(loc[-1]), _fields_at(model, loc[:-1])) if loc else None
+            if near:
+                msg += f" (did you mean {'.'.join([*map(str, loc[:-1]), near])}?)"
+        for k, origin in (blame or {}).items():
+            if key == k or key.startswith(k + ".") or key.startswith(k + "["):
+                source = origin
+                break
         more = f" (and {len(errs) - 1} more problem(s))" if len(errs) > 1 else ""
         got = "" if e["type"] in ("extra_forbidden", "missing") else f", got {e.get('input')!r}"
         raise InputError(f"{source}: {key}: {msg}{got}{more}") from None
@@ -332,7 +367,8 @@ def load_mission_config(path: Path | None, overrides: list[str] = ()) -> Mission
     path = config_path(path) if path is not None else None
     data = load_yaml(path) if path is not None else {}
     data = apply_overrides(data, list(overrides))
-    return validate(MissionConfig, data, f"config {path}" if path else "config")
+    blame = {item.partition("=")[0].strip(): f"--set {item}" for item in overrides}
+    return validate(MissionConfig, data, f"config {path}" if path else "config", blame)
 
 
 def dump(cfg: BaseModel) -> str:

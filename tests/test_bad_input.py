@@ -33,6 +33,26 @@ def test_unknown_key_from_set(capsys, tmp_path):
     assert "ugv.sped_mps" in err
 
 
+@pytest.mark.parametrize("setting, nearest", [("beam=300", "beams"), ("ugv.speed=2", "ugv.speed_mps"),
+                                              ("strategy.knd=info", "strategy.kind")])
+def test_an_unknown_key_from_set_blames_the_set_and_suggests_the_nearest(capsys, tmp_path, setting, nearest):
+    err = run_bad(capsys, tmp_path, "configs/sim/random.yaml", "--set", setting)
+    assert err.startswith(f"swarm: error: --set {setting}: ")
+    assert "configs/sim/random.yaml" not in err  # the file is fine
+    assert f"did you mean {nearest}?" in err
+
+
+def test_an_unknown_key_in_the_file_blames_the_file_and_suggests_the_nearest(capsys, tmp_path):
+    path = write(tmp_path, "beams: 10\nsensor: {noise_sdt: 0.1}\n")
+    err = run_bad(capsys, tmp_path, path, "--set", "beams=20")
+    assert f"config {path}: sensor.noise_sdt: unknown key (did you mean sensor.noise_std?)" in err
+
+
+def test_a_key_with_nothing_near_gets_no_suggestion(capsys, tmp_path):
+    err = run_bad(capsys, tmp_path, "configs/sim/random.yaml", "--set", "zzz=1")
+    assert "unknown key" in err and "did you mean" not in err
+
+
 def test_wrong_type(capsys, tmp_path):
     err = run_bad(capsys, tmp_path, "configs/sim/random.yaml", "--set", "beams=many")
     assert "beams" in err and "integer" in err
