@@ -8,11 +8,13 @@ Per run, into ``RUN_DIR/plots/``:
 
 * ``error_vs_beams.png``, ``error_vs_time.png``, ``error_vs_ugv_distance.png``;
 * ``distance_vs_time.png``: distance travelled by the rovers and the drones;
-* ``slices.png``: x, y and z slices through the plume centre, estimate next to truth
-  (as the thesis' figures 5.21-5.27);
+* ``slices.png``: x, y and z slices through the true plume's centre of mass, estimate next
+  to truth (as the thesis' figures 5.21-5.27);
 * ``estimate_3d.png``: the estimate and the truth as 3-D voxel clouds.
 
-With several runs, ``comparison/`` gets the three error plots with one line per run.
+With several runs, ``comparison/`` gets the three error plots with one line per run, each
+named by the config keys in which it differs from the others; a log x axis where the runs'
+spans differ more than tenfold, so that a short run is not a sliver beside a long one.
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ from swarm.errors import InputError, require
 
 _ERROR_AXES = (("beam", "beams", "valid beams"), ("time_s", "time", "mission time (s)"),
                ("ugv_distance_m", "ugv_distance", "rover distance travelled (m)"))
+THRESHOLDS = (0.5, 0.37, 0.3)
+"""The plume errors marked on the error plots (summary.json's time_to_error_s has them)."""
 
 
 def load_run(run_dir: Path) -> dict:
@@ -48,8 +52,60 @@ def load_run(run_dir: Path) -> dict:
         per_vehicle.setdefault(("uav", r["uav_id"]), []).append((float(r["time_s"]), float(r["uav_distance_m"])))
     summary = json.loads((run_dir / "summary.json").read_text()) if (run_dir / "summary.json").exists() else {}
     grids = {k: np.load(run_dir / f"{k}.npy") for k in ("estimate", "truth") if (run_dir / f"{k}.npy").exists()}
+    config = {}
+    if (run_dir / "config.yaml").exists():
+        import yaml
+
+        config = yaml.safe_load((run_dir / "config.yaml").read_text()) or {}
     return {"dir": run_dir, "name": summary.get("name", run_dir.name), "cols": cols, "rows": len(rows),
-            "per_vehicle": per_vehicle, "summary": summary, **grids}
+            "per_vehicle": per_vehicle, "summary": summary, "config": config, **grids}
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def run_labels(runs: list[dict]) -> list[str]:
+    """A legend label per run: the config keys whose values differ between the runs
+    (``r=0.01, seed=2``), by their last part unless that is ambiguous; the run's name or
+    folder where the configs are the same or unknown."""
+    flat = [_flatten(r.get("config") or {}) for r in runs]
+    keys = sorted({k for f in flat for k in f})
+    differ = [k for k in keys if len({repr(f.get(k)) for f in flat}) > 1]
+    short = {k: k.rsplit(".", 1)[-1] for k in differ}
+    if len(set(short.values())) < len(short):
+        short = {k: k for k in differ}
+    labels = [", ".join(f"{short[k]}={f.get(k)}" for k in differ) for f in flat]
+    if len(runs) > 1 and all(labels) and len(set(labels)) == len(labels):
+        return labels
+    names = [r["name"] for r in runs]
+    return names if len(set(names)) == len(names) else [r["dir"].name for r in runs]
+
+
+def _thresholds(ax) -> None:
+    """The threshold lines, labelled at the right end of the axes."""
+    for thr in THRESHOLDS:
+        ax.axhline(thr, color="grey", lw=0.6, ls=":")
+        ax.annotate(f"{thr}", xy=(1.0, thr), xycoords=("axes fraction", "data"), xytext=(3, 0),
+                    textcoords="offset points", va="center", fontsize=8, color="dimgrey")
+
+
+def centre_of_mass(grid: np.ndarray) -> tuple[int, int, int]:
+    """The voxel (z, y, x) nearest to the concentration-weighted centre of ``grid`` (NaN,
+    obstacles, count as 0); the grid's centre when it holds no mass."""
+    w = np.clip(np.nan_to_num(grid, nan=0.0), 0, None)
+    total = w.sum()
+    if total <= 0:
+        return tuple(int(n // 2) for n in grid.shape)
+    idx = np.indices(grid.shape).reshape(len(grid.shape), -1)
+    c = idx @ w.ravel() / total
+    return tuple(int(min(max(round(v), 0), n - 1)) for v, n in zip(c, grid.shape))
 
 
 def _fleet_distance(run, kind):
@@ -81,8 +137,7 @@ def plot_run(run: dict) -> list[Path]:
     for key, stem, label in _ERROR_AXES:
         fig, ax = plt.subplots(figsize=(7, 4))
         ax.plot(c[key], c["plume_error"], lw=1.2)
-        for thr in (0.5, 0.37, 0.3):
-            ax.axhline(thr, color="grey", lw=0.6, ls=":")
+        _thresholds(ax)
         ax.set(title=f"{name}: plume error over {label.split(' (')[0]}", xlabel=label,
                ylabel="plume error (NRMSE, unitless)", ylim=(0, max(1.05, float(c['plume_error'].max(initial=1)))))
         ax.grid(alpha=0.3)
@@ -103,7 +158,8 @@ def plot_run(run: dict) -> list[Path]:
 def _plot_volumes(plt, run, out) -> list[Path]:
     est, truth = run["estimate"], run["truth"]
     nz, ny, nx = truth.shape
-    centre = np.unravel_index(np.nanargmax(np.nan_to_num(truth, nan=-1)), truth.shape)
+    # the centre of mass, not the maximum: a flat-topped plume's first maximum is its edge
+    centre = centre_of_mass(truth)
     vmax = float(np.nanmax(truth)) or 1.0
     fig, axes = plt.subplots(2, 3, figsize=(12, 7), constrained_layout=True)
     cuts = (("x", lambda g: g[:, :, centre[2]], "y (voxel)", "z (voxel)"),
@@ -116,7 +172,8 @@ def _plot_volumes(plt, run, out) -> list[Path]:
             im = ax.imshow(cut(grid), origin="lower", cmap="viridis", vmin=0, vmax=vmax)
             ax.set(title=f"{what}, {axis} = {index}", xlabel=xl, ylabel=yl)
     fig.colorbar(im, ax=axes, label="concentration (unitless)", shrink=0.8)
-    fig.suptitle(f"{run['name']}: slices through the plume centre")
+    fig.suptitle(f"{run['name']}: slices through the true plume's centre of mass "
+                 f"(voxel x = {centre[2]}, y = {centre[1]}, z = {centre[0]})")
     written = [_save(fig, out / "slices.png")]
     fig = plt.figure(figsize=(12, 5.5))
     for i, (grid, what) in enumerate(((est, "estimate"), (truth, "truth"))):
@@ -136,11 +193,17 @@ def plot_comparison(runs: list[dict], out: Path) -> list[Path]:
     plt = pyplot()
     out.mkdir(parents=True, exist_ok=True)
     written = []
+    labels = run_labels(runs)
     for key, stem, label in _ERROR_AXES:
         fig, ax = plt.subplots(figsize=(8, 4.5))
-        for r in runs:
-            ax.plot(r["cols"][key], r["cols"]["plume_error"], lw=1.2, label=f"{r['name']} ({r['dir'].name})")
-        ax.set(title=f"plume error over {label.split(' (')[0]}", xlabel=label,
+        for r, name in zip(runs, labels):
+            ax.plot(r["cols"][key], r["cols"]["plume_error"], lw=1.2, label=name)
+        _thresholds(ax)
+        spans = [float(np.nanmax(r["cols"][key])) for r in runs if r["rows"]]
+        logx = bool(spans) and min(spans) > 0 and max(spans) / min(spans) > 10
+        if logx:
+            ax.set_xscale("log")
+        ax.set(title=f"plume error over {label.split(' (')[0]}", xlabel=label + (", log scale" if logx else ""),
                ylabel="plume error (NRMSE, unitless)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
@@ -148,8 +211,10 @@ def plot_comparison(runs: list[dict], out: Path) -> list[Path]:
     return written
 
 
-def plot_scale(table: list[dict], path: Path, title: str) -> Path:
-    """``swarm scale``'s plot: time to each plume error, and the scaling efficiency, over N."""
+def scale_figure(table: list[dict], title: str):
+    """``swarm scale``'s figure: time to each plume error, and the scaling efficiency, over
+    N. Axes: (time, efficiency); the efficiency axis from 0 to past its largest point
+    (above 1 where N vehicles did better than N times one)."""
     plt = pyplot()
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
     ns = [r["N"] for r in table]
@@ -161,13 +226,20 @@ def plot_scale(table: list[dict], path: Path, title: str) -> Path:
           ylabel="mission time (s)")
     a.legend()
     a.grid(alpha=0.3)
-    eff = [r["efficiency"] for r in table]
-    b.plot([n for n, e in zip(ns, eff) if e is not None], [e for e in eff if e is not None], "o-")
+    pts = [(n, e) for n, e in zip(ns, (r["efficiency"] for r in table)) if e is not None]
+    b.plot([n for n, _ in pts], [e for _, e in pts], "o-")
+    b.axhline(1.0, color="grey", lw=0.6, ls=":")
+    top = max([1.0, *(e for _, e in pts)])
     b.set(title="scaling efficiency T(1) / (N T(N)) at 0.37", xlabel="vehicles N", ylabel="efficiency (unitless)",
-          ylim=(0, 1.2))
+          ylim=(0, 1.1 * top))
     b.grid(alpha=0.3)
     fig.tight_layout()
-    return _save(fig, path)
+    return fig, (a, b)
+
+
+def plot_scale(table: list[dict], path: Path, title: str) -> Path:
+    """Write :func:`scale_figure` to ``path``."""
+    return _save(scale_figure(table, title)[0], path)
 
 
 def write_table(rows: list[dict], cols: list[str], stem: Path, cell=str) -> str:

@@ -186,3 +186,37 @@ def test_view_web_serves_the_web_viewer_on_localhost(tmp_path):
         assert status == 200
     finally:
         _stop_group(proc)
+
+
+def test_the_scale_efficiency_axis_holds_every_point():
+    """Efficiencies above 1 (N vehicles better than N times one, as measured: 1.38, 1.48)
+    stay on the chart."""
+    from swarm.report import pyplot, scale_figure
+
+    table = [{"N": n, "to_0.5_s": t, "to_0.37_s": t, "to_0.3_s": None, "efficiency": e}
+             for n, t, e in ((1, 4000.0, 1.0), (2, 1450.0, 1.38), (4, 675.0, 1.48), (8, 800.0, 0.62))]
+    fig, (times, eff) = scale_figure(table, "test")
+    lo, hi = eff.get_ylim()
+    assert all(lo <= r["efficiency"] <= hi for r in table)
+    lo, hi = times.get_ylim()
+    assert all(lo <= r["to_0.37_s"] <= hi for r in table)
+    pyplot().close(fig)
+
+
+def test_slices_cut_through_the_centre_of_mass_of_a_flat_topped_plume():
+    import numpy as np
+
+    from swarm.report import centre_of_mass
+
+    grid = np.zeros((10, 20, 20))
+    grid[1:9, 6:14, 6:14] = 1.0  # flat top: its first maximum is the bottom corner (1, 6, 6)
+    grid[0, 0, 0] = np.nan  # an obstacle
+    assert centre_of_mass(grid) in {(z, y, x) for z in (4, 5) for y in (9, 10) for x in (9, 10)}
+
+
+def test_comparison_legends_name_runs_by_what_differs(tmp_path):
+    from swarm.report import load_run, run_labels
+
+    _sim(tmp_path / "a", "reconstruction.r=0.5")
+    _sim(tmp_path / "b", "reconstruction.r=2")
+    assert run_labels([load_run(tmp_path / "a"), load_run(tmp_path / "b")]) == ["r=0.5", "r=2.0"]
