@@ -299,8 +299,23 @@ def _cmd_study(args) -> int:
     return 0
 
 
-def _cmd_scale(args) -> int:
+def _scale_sim(setup, n, seed) -> dict:
+    """One ``swarm scale`` mission on the fast simulator (module level: it may run in a
+    spawned process)."""
+    return fast_sim(setup)
+
+
+def _scale_run(setup, n, seed, out: str, speedup: float) -> dict:
+    """One ``swarm scale`` mission on the Zenoh runtime, into ``out/N<n>-seed<seed>``."""
     import asyncio
+
+    from agents.launch import run_local
+
+    return asyncio.run(run_local(setup, Path(out) / f"N{n}-seed{seed}", speedup))
+
+
+def _cmd_scale(args) -> int:
+    import functools
 
     from swarm.report import plot_scale, write_table
     from swarm.study import scale
@@ -313,18 +328,17 @@ def _cmd_scale(args) -> int:
                          f"comma-separated integers, e.g. 1,2,4,8") from None
     if not vehicles or min(vehicles) < 1:
         raise InputError("--vehicles: expected counts >= 1")
+    jobs = args.jobs if args.jobs is not None else (1 if args.runtime else 2)
+    if jobs < 1:
+        raise InputError(f"--jobs {jobs}: expected a count >= 1")
+    if args.runtime and jobs > 1:
+        raise InputError("--jobs: with --runtime the missions run one at a time (the mission clock "
+                         "counts the planner's wall time, which parallel missions would stretch)")
     out = Path(args.out) if args.out else Path("runs") / f"scale-{Path(args.config).stem}-{args.mode}"
     out.mkdir(parents=True, exist_ok=True)
-
-    def run(setup, n, seed):
-        if not args.runtime:
-            return fast_sim(setup)
-        from agents.launch import run_local
-
-        return asyncio.run(run_local(setup, out / f"N{n}-seed{seed}", args.speedup))
-
+    run = functools.partial(_scale_run, out=str(out), speedup=args.speedup) if args.runtime else _scale_sim
     table = scale(Path(args.config), vehicles, args.mode, seeds, run, args.set or [],
-                  _count_progress("runs", args.quiet))
+                  _count_progress("runs", args.quiet), jobs=jobs)
     fmt = lambda v: "-" if v is None else (f"{v:.2f}" if isinstance(v, float) else str(v))  # noqa: E731
     md = write_table(table, list(table[0]), out / "scale", fmt)
     plot_scale(table, out / "scale.png", f"{Path(args.config).stem}, mode {args.mode}")
@@ -527,7 +541,7 @@ def parser() -> argparse.ArgumentParser:
     st.add_argument("study", help="study YAML, e.g. configs/studies/thesis_r.yaml")
     st.add_argument("--jobs", type=int, default=2, help="parallel runs (default 2)")
     st.add_argument("--out", metavar="DIR", help="study folder (default runs/study-<name>)")
-    st.add_argument("-q", "--quiet", action="store_true")
+    st.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     st.set_defaults(func=_cmd_study)
 
     scl = sub.add_parser("scale", help="the swarm-scaling experiment",
@@ -536,13 +550,17 @@ def parser() -> argparse.ArgumentParser:
                                      "simulator, or on the Zenoh runtime with --runtime.")
     scl.add_argument("config", help="mission or sim config YAML")
     scl.add_argument("--vehicles", default="1,2,4,8", help="comma-separated N (default 1,2,4,8)")
-    scl.add_argument("--mode", choices=("pairs", "sections", "free"), default="pairs")
+    scl.add_argument("--mode", choices=("pairs", "sections", "free"), default="pairs",
+                     help="how the N rovers and N drones share the work: pairs, sections of the "
+                          "area, or a free swarm (swarm.mode; default pairs)")
     scl.add_argument("--seeds", default="1", help="comma-separated seeds; the median is reported")
     scl.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key")
     scl.add_argument("--runtime", action="store_true", help="run each mission on the Zenoh runtime")
     scl.add_argument("--speedup", type=float, default=50.0, help="with --runtime (default 50)")
+    scl.add_argument("--jobs", type=int, default=None,
+                     help="parallel runs (default 2 on the fast simulator; 1, the only choice, with --runtime)")
     scl.add_argument("--out", metavar="DIR", help="output folder (default runs/scale-<config>-<mode>)")
-    scl.add_argument("-q", "--quiet", action="store_true")
+    scl.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     scl.set_defaults(func=_cmd_scale)
 
     apl = sub.add_parser("autopilot", help="run one emulated PX4 autopilot (MAVLink over UDP)",

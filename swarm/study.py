@@ -168,34 +168,54 @@ def write_results(rows: list[dict], out: Path, varying: list[str]) -> None:
     write_table(rows, ["run", *varying, *RESULT_COLUMNS[1:]], out / "results", cell)
 
 
+def _scale_one(config: str, overrides: list[str], run, n: int, seed: int) -> dict:
+    """One run of ``swarm scale`` (in a spawned process with ``jobs`` > 1)."""
+    from swarm.build import build
+
+    return run(build(load_mission_config(Path(config), overrides)), n, seed)
+
+
 def scale(config: Path, vehicles: list[int], mode: str, seeds: list[int], run, overrides: list[str] = (),
-          on_progress=None) -> list[dict]:
+          on_progress=None, jobs: int = 1) -> list[dict]:
     """Time to reach the plume-error thresholds for N = each of ``vehicles``.
 
     N rovers and N drones per run (``mode`` pairs, sections or free); the median over
     ``seeds``. Efficiency at 0.37: T(1) / (N T(N)), with T(1) from the first N given.
     ``run(setup, n, seed) -> summary`` runs one mission (the fast simulator, or the runtime:
-    the composition root chooses).
+    the composition root chooses); with ``jobs`` > 1 the runs go to that many spawned
+    processes, so ``run`` must be picklable (a module-level function or a partial of one).
     """
     import statistics
 
-    from swarm.build import build
+    def sets(n, seed):
+        return [*overrides, f"seed={seed}", f"swarm.mode={mode}", f"swarm.ugvs={n}", f"swarm.uavs={n}"]
 
+    todo = [(n, seed) for n in vehicles for seed in seeds]
+    for n, seed in todo:  # every config is checked before the first mission starts
+        load_mission_config(config, sets(n, seed))
+    summaries: dict[tuple[int, int], dict] = {}
+
+    def done(key, summary):
+        summaries[key] = summary
+        if on_progress:
+            on_progress(len(summaries), len(todo))
+
+    if jobs <= 1:
+        for n, seed in todo:
+            done((n, seed), _scale_one(str(config), sets(n, seed), run, n, seed))
+    else:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+            futures = {pool.submit(_scale_one, str(config), sets(n, seed), run, n, seed): (n, seed)
+                       for n, seed in todo}
+            for fut in as_completed(futures):
+                done(futures[fut], fut.result())
     table = []
-    for i, n in enumerate(vehicles):
-        times = {"0.5": [], "0.37": [], "0.3": []}
-        errs = []
-        for seed in seeds:
-            cfg = load_mission_config(config, [*overrides, f"seed={seed}", f"swarm.mode={mode}",
-                                           f"swarm.ugvs={n}", f"swarm.uavs={n}"])
-            s = run(build(cfg), n, seed)
-            for k in times:
-                times[k].append(s["time_to_error_s"][k])
-            errs.append(s["plume_error"])
-            if on_progress:
-                on_progress(i * len(seeds) + seeds.index(seed) + 1, len(vehicles) * len(seeds))
+    for n in vehicles:
+        runs = [summaries[(n, seed)] for seed in seeds]
+        times = {k: [s["time_to_error_s"][k] for s in runs] for k in ("0.5", "0.37", "0.3")}
         med = {k: (statistics.median(v) if all(x is not None for x in v) else None) for k, v in times.items()}
-        table.append({"N": n, **{f"to_{k}_s": v for k, v in med.items()}, "plume_error": statistics.median(errs)})
+        table.append({"N": n, **{f"to_{k}_s": v for k, v in med.items()},
+                      "plume_error": statistics.median(s["plume_error"] for s in runs)})
     t1, n1 = table[0]["to_0.37_s"], table[0]["N"]
     for row in table:
         t = row["to_0.37_s"]

@@ -106,12 +106,13 @@ def test_a_tiny_study_with_two_jobs_writes_its_table_and_resumes(tmp_path):
     assert all(again[k] == first[k] for k in first if k != victim)
 
 
-def test_scale_runs_for_1_and_2(tmp_path):
+def test_scale_runs_for_1_and_2_in_parallel(tmp_path):
     out = tmp_path / "scale"
     p = subprocess.run([sys.executable, "-m", "swarm.cli", "scale", "configs/sim/random.yaml",
-                        "--vehicles", "1,2", "--set", "beams=300", "--out", str(out)],
+                        "--vehicles", "1,2", "--set", "beams=300", "--jobs", "2", "--out", str(out)],
                        cwd=REPO, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
+    assert "runs 1/2" in p.stderr and "runs 2/2" in p.stderr  # study's progress display
     rows = list(csv.DictReader(open(out / "scale.csv")))
     assert [r["N"] for r in rows] == ["1", "2"]
     assert (out / "scale.png").exists() and (out / "scale.md").exists()
