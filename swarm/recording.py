@@ -8,9 +8,16 @@ Entities (mission frame, metres; timelines ``mission_time`` (s) and ``beam``):
   by concentration; logged every ``estimate_every`` beams and at the end;
 * ``beams/all/<k>``: the beams measured since update k-1, as lines coloured by their value
   (together: every beam so far);
-* ``vehicles/<id>``: each vehicle's position at its beams; ``paths/<id>/<k>`` its path, in
-  pieces;
-* ``metrics/plume_error``: the plume error as a time series on the mission clock.
+* ``plume/std``: the estimate's posterior standard deviation, at the end (smooth);
+* ``vehicles/<id>``: each vehicle's position at its beams, a labelled marker; ``paths/<id>/<k>``
+  its path, in pieces;
+* ``metrics/plume_error``: the plume error as a time series on the mission clock, with the
+  thresholds 0.5, 0.37 and 0.3 as ``metrics/threshold_<t>``;
+* ``legend/colour_scale``: the colour bar that truth, estimate and std share (static).
+
+The recording carries its blueprint (:func:`blueprint`): the viewer opens on truth,
+estimate and uncertainty side by side, each with the obstacles and the vehicles, the colour
+bar, and the plume error over the whole mission on a fixed 0-1 axis.
 
 Per-beam data is buffered and sent in columns (``send_columns``) at each update: logging
 row by row tripled the time of a 6000-beam fast-simulator run.
@@ -117,15 +124,77 @@ def ensure_viewer(url: str = DEFAULT_VIEWER_URL) -> str:
     raise InputError(f"--view: the rerun viewer did not come up at {url} within 5 s")
 
 
-def _colours(values: np.ndarray, vmax: float) -> np.ndarray:
-    """Viridis RGB (uint8) for values in 0 .. vmax."""
+THRESHOLDS = (0.5, 0.37, 0.3)
+"""Plume errors drawn as lines beside the plume error (the thesis' and summary.json's)."""
+
+_THRESHOLD_COLOURS = ([200, 80, 80], [220, 160, 40], [90, 170, 90])
+
+
+def _lut() -> np.ndarray:
     global _LUT
     if _LUT is None:
         matplotlib = require("matplotlib")
 
         _LUT = (np.asarray(matplotlib.colormaps["viridis"](np.linspace(0, 1, 256)))[:, :3] * 255).astype(np.uint8)
+    return _LUT
+
+
+def _colours(values: np.ndarray, vmax: float) -> np.ndarray:
+    """Viridis RGB (uint8) for values in 0 .. vmax."""
     idx = np.clip(np.asarray(values, float) / (vmax or 1.0), 0, 1) * 255
-    return _LUT[idx.astype(int)]
+    return _lut()[idx.astype(int)]
+
+
+def colour_bar(vmax: float) -> np.ndarray:
+    """An RGB image (uint8, rows x columns x 3) of the colour scale 0 .. ``vmax`` with its
+    ticks: rerun has no colour bar of its own for 3-D views."""
+    plt = require("matplotlib.pyplot")
+    matplotlib = require("matplotlib")
+
+    fig = plt.figure(figsize=(1.6, 4.0), dpi=80)
+    ax = fig.add_axes([0.1, 0.05, 0.25, 0.85])
+    fig.colorbar(matplotlib.cm.ScalarMappable(matplotlib.colors.Normalize(0, vmax), "viridis"), cax=ax)
+    ax.set_title("concentration\n(unitless)", fontsize=8, loc="left")
+    fig.canvas.draw()
+    image = np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
+    plt.close(fig)
+    return image
+
+
+def blueprint(with_std: bool = False):
+    """The layout the viewer opens on (rerun.blueprint).
+
+    Top: the true plume and the estimate (and, with ``with_std``, the posterior std) side
+    by side, each with the obstacles and the vehicles as labelled markers at their current
+    poses; the beams and the paths with the estimate only (everywhere they hide the plume);
+    the shared colour bar at the right.
+    Bottom: the plume error over the whole mission (not a sliding window) on a fixed 0-1
+    axis, with the threshold lines."""
+    rrb = require("rerun.blueprint")
+
+    # the 3-D views look at the area from the south-west, above: the rovers' corner
+    eye = dict(position=[-14.0, -18.0, 22.0], look_target=[10.0, 10.0, 3.0], eye_up=[0.0, 0.0, 1.0])
+    common = ["+ /world/**", "+ /vehicles/**"]
+
+    def view(name, plume, extra=()):
+        return rrb.Spatial3DView(name=name, origin="/", contents=[*common, f"+ /plume/{plume}", *extra],
+                                 eye_controls=rrb.EyeControls3D(**eye), line_grid=rrb.LineGrid3D(visible=False))
+
+    views = [view("truth", "truth"), view("estimate", "estimate", ["+ /beams/**", "+ /paths/**"])]
+    if with_std:
+        views.append(view("uncertainty (posterior std)", "std"))
+    legend = rrb.Spatial2DView(name="colour scale", origin="/legend")
+    everything = rrb.TimeRangeBoundary.infinite()
+    error = rrb.TimeSeriesView(
+        name="plume error", origin="/metrics",
+        axis_y=rrb.ScalarAxis(range=(0.0, 1.0), zoom_lock=True),
+        axis_x=rrb.TimeAxis(view_range=rrb.TimeRange(start=everything, end=everything)),
+        time_ranges=[rrb.VisibleTimeRange("mission_time", start=everything, end=everything),
+                     rrb.VisibleTimeRange("beam", start=everything, end=everything)],
+        plot_legend=rrb.PlotLegend(visible=True))
+    top = rrb.Horizontal(*views, legend, column_shares=[1.0] * len(views) + [0.25])
+    return rrb.Blueprint(rrb.Vertical(top, error, row_shares=[3.0, 1.0]),
+                         rrb.TimePanel(timeline="mission_time", state="collapsed"), collapse_panels=True)
 
 
 class Recorder:
@@ -191,6 +260,13 @@ class Recorder:
 
     def _static(self, truth) -> None:
         rr = self.rr
+        self.rec.send_blueprint(blueprint())
+        self.rec.log("legend/colour_scale", rr.Image(colour_bar(self.vmax)), static=True)
+        for t, colour in zip(THRESHOLDS, _THRESHOLD_COLOURS):
+            self.rec.log(f"metrics/threshold_{t}", rr.SeriesLines(colors=[colour], names=f"{t}", widths=1.0),
+                         static=True)
+        self.rec.log("metrics/plume_error", rr.SeriesLines(colors=[[30, 30, 30]], names="plume error",
+                                                           widths=2.0), static=True)
         occ = np.flatnonzero(self.world.occupied.ravel())
         centres, half = self._voxel_boxes(occ)
         self.rec.log("world/obstacles", rr.Boxes3D(centers=centres, half_sizes=half,
@@ -231,11 +307,19 @@ class Recorder:
             idx = [rr.TimeColumn("beam", sequence=beams), rr.TimeColumn("mission_time", duration=times)]
             rec.send_columns("metrics/plume_error", indexes=idx,
                              columns=rr.Scalars.columns(scalars=[b[2] for b in self._buf]))
+            # each threshold as a line from the first beam to the latest
+            ends = [rr.TimeColumn("beam", sequence=[beams[0], beams[-1]]),
+                    rr.TimeColumn("mission_time", duration=[times[0], times[-1]])]
+            for t in THRESHOLDS:
+                rec.send_columns(f"metrics/threshold_{t}", indexes=ends, columns=rr.Scalars.columns(scalars=[t, t]))
             per_vehicle: dict[str, list] = {}
             for b in self._buf:
                 for vid, pos in ((b[3], b[4]), (b[5], b[6])):
                     per_vehicle.setdefault(vid, []).append((b[0], b[1], pos))
             for vid, pts in per_vehicle.items():
+                if vid not in self._paths:  # its marker: label, size and colour, once
+                    rec.log(f"vehicles/{vid}", rr.Points3D.from_fields(
+                        labels=[vid], show_labels=True, radii=[0.45], colors=[self._vehicle_colour(vid)]), static=True)
                 self._paths.setdefault(vid, []).extend(p[2] for p in pts)
                 rec.send_columns(f"vehicles/{vid}",
                                  indexes=[rr.TimeColumn("beam", sequence=[p[0] for p in pts]),
@@ -250,8 +334,7 @@ class Recorder:
         self._chunks += 1
         for vid, path in self._paths.items():
             if len(path) > 1:
-                colour = [230, 120, 30] if vid.startswith("ugv") else [40, 140, 230]
-                rec.log(f"paths/{vid}/{k}", rr.LineStrips3D([path], colors=[colour], radii=0.03))
+                rec.log(f"paths/{vid}/{k}", rr.LineStrips3D([path], colors=[self._vehicle_colour(vid)], radii=0.03))
                 self._paths[vid] = path[-1:]
         if self._lines:
             vals = np.array(self._values)
@@ -260,6 +343,10 @@ class Recorder:
             self._lines, self._values = [], []
         self._log_volume("plume/estimate", np.asarray(estimate))
 
+    @staticmethod
+    def _vehicle_colour(vid: str) -> list[int]:
+        return [230, 120, 30] if vid.startswith("ugv") else [240, 60, 200]
+
     def finish(self, estimate: np.ndarray, std: np.ndarray | None = None) -> None:
         """The last beams and estimate, and the estimate's standard deviation (voxels whose
         std exceeds 5 % of the plume's maximum, coloured on the same scale)."""
@@ -267,6 +354,7 @@ class Recorder:
             self._flush(estimate)
             if std is not None:
                 self._log_volume("plume/std", np.asarray(std))
+                self.rec.send_blueprint(blueprint(with_std=True))
         with self._guard():
             # bounded: a live sink that never connects would otherwise hold the run's end
             self.rec.flush(timeout_sec=10.0)
