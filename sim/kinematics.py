@@ -2,7 +2,7 @@
 
 Two time models (config ``time.model``):
 
-* ``thesis``: length of the A* grid path divided by the vehicle's speed (THESIS.md §7);
+* ``thesis``: length of the A* grid path divided by the vehicle's speed (docs/method.md §7);
   the slower vehicle sets the pace of each move.
 * ``kinematic``: the A* path is string-pulled so that straight segments are travelled
   straight; each segment is a trapezoidal speed profile with the vehicle's acceleration

@@ -1,4 +1,4 @@
-"""The thesis' 5 environments and 5 plumes (THESIS.md §2) and 3 leak plumes, generated
+"""The thesis' 5 environments and 5 plumes (docs/method.md §2) and 3 leak plumes, generated
 deterministically.
 
 Maps (20 m x 20 m, 200 x 200 px at 0.1 m/px, gray / 10 = height in m):

@@ -2,7 +2,7 @@
 
 A leaf module of protocol facts, imported by the real driver (``agents.drivers.mavlink``)
 and by the emulator it is tested against (``sim.autopilot``), so that neither depends on
-the other. From PX4's source as DESIGN.md §6 records it, and ArduPilot's mode numbers.
+the other. From PX4's source (its custom-mode layout and offboard rules) and ArduPilot's mode numbers.
 
 PX4 puts its mode in HEARTBEAT's ``custom_mode`` as ``main << 16 | sub << 24``: OFFBOARD is
 main mode 6; AUTO is main mode 4 with the sub modes TAKEOFF 2, LOITER 3 ("Hold"), RTL 5 and

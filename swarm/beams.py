@@ -2,7 +2,7 @@
 
 A beam runs from the rover's TDLAS (UGV pose) to the drone's reflector (UAV pose). Its
 measurement row holds, for every state voxel it crosses, the length attributed to that
-voxel: ``y = row @ x`` (Beer-Lambert line integral, THESIS.md §3).
+voxel: ``y = row @ x`` (Beer-Lambert line integral, docs/method.md §3).
 
 Two traversals:
 

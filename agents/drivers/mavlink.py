@@ -9,7 +9,7 @@ Frames: the mission frame is ENU about the map's south-west corner; the autopilo
 frame is NED about its home. ``home_enu_m`` (the vehicle's launch point in the mission frame,
 ground level) converts at this edge only: north = y - y0, east = x - x0, down = -(z - z0).
 
-PX4 (DESIGN.md §6): the companion sends its own HEARTBEAT at 1 Hz; a position setpoint
+PX4 (offboard control as PX4's source defines it): the companion sends its own HEARTBEAT at 1 Hz; a position setpoint
 stream (SET_POSITION_TARGET_LOCAL_NED, frame LOCAL_NED, type mask 2552: position and yaw) runs at
 ``stream_hz`` (>= 10) from before the switch to OFFBOARD (DO_SET_MODE, param1 = 1,
 param2 = 6) until the driver closes; a mode change counts only once HEARTBEAT shows it, and

@@ -1,4 +1,4 @@
-# Thesis method: the hourglass_9_4_4 pattern (THESIS.md §6), fitted at every position; the
+# Thesis method: the hourglass_9_4_4 pattern (docs/method.md §6), fitted at every position; the
 # placement with the lowest heuristic cost K is measured, then the plume is reconstructed.
 name: hourglass_9_4_4
 seed: 1

@@ -1,4 +1,4 @@
-# Thesis method: the pyramid_9_8_8 pattern (THESIS.md §6), fitted at every position; the
+# Thesis method: the pyramid_9_8_8 pattern (docs/method.md §6), fitted at every position; the
 # placement with the lowest heuristic cost K is measured, then the plume is reconstructed.
 name: pyramid_9_8_8
 seed: 1

@@ -1,4 +1,4 @@
-# The five patterns at the sizes of configs/sim/ (THESIS.md §6), M0-0/centred.
+# The five patterns at the sizes of configs/sim/ (docs/method.md §6), M0-0/centred.
 name: thesis_patterns
 base: ../sim/hourglass_9_4_4.yaml
 set: {beams: 3000}

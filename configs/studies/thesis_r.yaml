@@ -1,4 +1,4 @@
-# The thesis' study of the regularisation factor r with random beams (THESIS.md §4).
+# The thesis' study of the regularisation factor r with random beams (docs/method.md §4).
 name: thesis_r
 base: ../sim/random.yaml
 set: {beams: 3000}

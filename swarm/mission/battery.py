@@ -29,7 +29,7 @@ from swarm.plan.strategies import Travel
 
 @dataclass(frozen=True)
 class BatteryBudget:
-    """A drone's flight-time budget as the allocator plans with it (THESIS.md §7: 18 min).
+    """A drone's flight-time budget as the allocator plans with it (docs/method.md §7: 18 min).
 
     A task is planned after a swap when it would leave less than ``reserve_s`` for the way
     home; the mission core then orders that swap before the task. The drones keep the same

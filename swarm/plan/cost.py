@@ -1,4 +1,4 @@
-"""The exploration heuristic K (THESIS.md §5, eqs. 3.4 and 3.5).
+"""The exploration heuristic K (docs/method.md §5, eqs. 3.4 and 3.5).
 
 For a candidate (one beam, or a pattern of beams) crossing voxels i = 1..n in total:
 

@@ -1,4 +1,4 @@
-"""Measuring patterns (THESIS.md §6), named ``<pattern>_<height>_<y-radius>_<x-radius>``.
+"""Measuring patterns (docs/method.md §6), named ``<pattern>_<height>_<y-radius>_<x-radius>``.
 
 All geometry is in voxel indices relative to the pattern centre ``(cx, cy)`` on the ground;
 the rover stays in the ground layer (iz = 0) and ``height`` is the drone's voxel layer.

@@ -1,4 +1,4 @@
-"""Where to measure next: random, patterns, best beam and n-best beams (THESIS.md §6).
+"""Where to measure next: random, patterns, best beam and n-best beams (docs/method.md §6).
 
 A planner turns the current knowledge (estimate, crossing counts, vehicle positions) into a
 batch of beams in visiting order. Candidate geometry is static, so each planner builds its
@@ -66,7 +66,7 @@ class PlanState:
 class Travel:
     """Travel estimates on the vehicles' grids: geodesic (A*-equal) distance / speed.
 
-    The thesis' time model (THESIS.md §7); the planner orders batches and the mission core
+    The thesis' time model (docs/method.md §7); the planner orders batches and the mission core
     allocates tasks with it, whatever time model the vehicles then really follow.
     """
 
