@@ -2,8 +2,10 @@
 a display says so in one line. Real viewers (the `rerun` binary the SDK installs), real
 sockets, real run folders."""
 
+import contextlib
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -53,7 +55,13 @@ def test_killing_the_viewer_mid_mission_loses_nothing(tmp_path):
     port, web_port = _free_port(), _free_port()
     viewer = subprocess.Popen([str(RERUN), "--serve-web", "--port", str(port), "--web-viewer-port", str(web_port),
                                "--bind", "127.0.0.1"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+
+    def kill_viewer():  # the whole group: the `rerun` on PATH is a Python launcher of the binary
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(viewer.pid, signal.SIGKILL)
+        viewer.wait()
+
     try:
         deadline = time.time() + 20
         while not _listening(port) and time.time() < deadline:
@@ -64,11 +72,15 @@ def test_killing_the_viewer_mid_mission_loses_nothing(tmp_path):
         deadline = time.time() + 60
         while time.time() < deadline and (not beams.exists() or len(beams.read_text().splitlines()) < 5):
             time.sleep(0.1)
-        viewer.kill()  # mid-mission: some beams measured, most to come
-        viewer.wait()
+        assert _listening(port)
+        kill_viewer()  # mid-mission: some beams measured, most to come
+        deadline = time.time() + 10
+        while _listening(port) and time.time() < deadline:
+            time.sleep(0.1)
+        assert not _listening(port)
         _, stderr = proc.communicate(timeout=120)
     finally:
-        viewer.kill()
+        kill_viewer()
     _assert_complete(out, proc, stderr)
     assert len([line for line in stderr.splitlines() if "warning" in line]) <= 1
 
