@@ -2,20 +2,31 @@
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
-STAMP  := $(VENV)/.installed
+# What the commands run needs the project with its extras (`.[all]`: planner, recorder,
+# reports, serial links); the suite needs the test extras on top (`.[test]`: pytest, and
+# the independent MAVLink clients it tests against, MAVProxy with opencv and vtk among
+# them). `make demo` installs only the first; `make test` both.
+RUN_STAMP  := $(VENV)/.installed-all
+STAMP      := $(VENV)/.installed
 
 .PHONY: demo sim-demo test bench soak scenarios clean
 
-$(STAMP): pyproject.toml
+$(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
+
+$(RUN_STAMP): pyproject.toml | $(VENV)/bin/python
+	$(BIN)/python -m pip install -q -e '.[all]'
+	touch $(RUN_STAMP)
+
+$(STAMP): pyproject.toml | $(VENV)/bin/python
 	$(BIN)/python -m pip install -q -e '.[test]'
 	touch $(STAMP)
 
-demo: $(STAMP)
+demo: $(RUN_STAMP)
 	$(BIN)/swarm run configs/missions/pairs2.yaml
 
-sim-demo: $(STAMP)
+sim-demo: $(RUN_STAMP)
 	$(BIN)/swarm sim configs/sim/info.yaml --set max_mission_time_s=1200
 
 # The suite waits more than it computes (missions at a fixed speedup, autopilot timers), so
@@ -25,14 +36,14 @@ TEST_WORKERS ?= 6
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)
 
-bench: $(STAMP)
+bench: $(RUN_STAMP)
 	$(BIN)/python bench/bench_core.py
 	$(BIN)/python bench/bench_runtime.py
 
-soak: $(STAMP)
+soak: $(RUN_STAMP)
 	$(BIN)/python bench/soak.py
 
-scenarios: $(STAMP)
+scenarios: $(RUN_STAMP)
 	$(BIN)/swarm scenarios generate
 
 clean:

@@ -83,10 +83,12 @@ def open_session(conf: zenoh.Config) -> zenoh.Session:
         raise InputError(f"zenoh: cannot open a session to{where}: {first}") from None
 
 
-def add_zenoh_flags(ap) -> None:
-    """Zenoh's usual flags on an argparse parser."""
+def add_zenoh_flags(ap, modes: tuple[str, ...] = ("peer", "client", "router")) -> None:
+    """Zenoh's usual flags on an argparse parser; ``--mode`` offers ``modes`` (none: no
+    ``--mode``, as for the router command, whose mode is fixed)."""
     g = ap.add_argument_group("zenoh")
-    g.add_argument("--mode", choices=("peer", "client", "router"), help="session mode")
+    if modes:
+        g.add_argument("--mode", choices=modes, help="session mode")
     g.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
                    help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
     g.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
@@ -100,7 +102,7 @@ def config_from_args(args, default_mode: str) -> zenoh.Config:
     """A session config from the flags; with ``-c FILE`` and no ``--mode`` the file's mode."""
     if args.zenoh_config and not Path(args.zenoh_config).exists():
         raise InputError(f"--config {args.zenoh_config}: file not found")
-    mode = args.mode or (None if args.zenoh_config and not args.connect else default_mode)
+    mode = getattr(args, "mode", None) or (None if args.zenoh_config and not args.connect else default_mode)
     lease = [] if args.zenoh_config else [f"transport/link/tx/lease:{LEASE_MS}"]  # a file keeps its own
     return zenoh_config(mode, args.connect, args.listen, args.zenoh_config, [*lease, *args.cfg])
 

@@ -145,6 +145,11 @@ class _progress:
         return False
 
 
+def _count(n: int, noun: str) -> str:
+    """``1 rover``, ``2 rovers``."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 def _cmd_run(args) -> int:
     import asyncio
 
@@ -171,7 +176,7 @@ def _cmd_run(args) -> int:
     where = f"{n} processes and a router" if args.processes else "one process on one embedded Zenoh session"
     if args.secure:
         where += " (mutual TLS, access control; certificates in the run folder's certs/)"
-    print(f"swarm run: {len(setup.ugvs)} rovers, {len(setup.uavs)} drones ({cfg.swarm.mode}), "
+    print(f"swarm run: {_count(len(setup.ugvs), 'rover')}, {_count(len(setup.uavs), 'drone')} ({cfg.swarm.mode}), "
           f"{n} agents in {where}, speedup {speedup:g}", file=sys.stderr)
     if args.processes:
         summary = run_processes(setup, out, speedup, secure=args.secure)
@@ -463,8 +468,10 @@ def parser() -> argparse.ArgumentParser:
 
     sim = sub.add_parser("sim", help="run one mission in the fast simulator",
                          description="Run one mission in the fast discrete-event simulator and "
-                                     "write a run folder (config.yaml, messages.log, beams.csv, "
-                                     "summary.json).")
+                                     "write a run folder: config.yaml, messages.log, beams.csv, "
+                                     "summary.json, recording.rrd, estimate.npy, truth.npy (and "
+                                     "std.npy with the smooth reconstruction); see README.md, "
+                                     "'The run folder'.")
     sim.add_argument("config", help="sim config YAML, e.g. configs/sim/hourglass_9_4_4.yaml")
     sim.add_argument("--set", action="append", metavar="KEY=VALUE",
                      help="override a config key (dotted), e.g. --set beams=500 "
@@ -515,7 +522,7 @@ def parser() -> argparse.ArgumentParser:
     ro = sub.add_parser("router", help="run a Zenoh router (a Python session in router mode)",
                         description="A Zenoh router for agents in client mode. Default listen "
                                     "endpoint tcp/127.0.0.1:7447.")
-    add_zenoh_flags(ro)
+    add_zenoh_flags(ro, modes=())  # a router is a router: no --mode
     ro.set_defaults(func=_cmd_router)
 
     vw = sub.add_parser("view", help="open a run's recording.rrd in the rerun viewer",
@@ -568,8 +575,10 @@ def parser() -> argparse.ArgumentParser:
                                      "does (simulation): binds UDP 14580+I on 127.0.0.1 and sends to "
                                      "14540+I (the companion's link); a ground station's link binds "
                                      "18570+I and sends to 14550. See sim/autopilot.py for what it covers.")
-    apl.add_argument("--instance", type=int, default=0)
-    apl.add_argument("--vehicle", choices=("quad", "rover"), default="quad")
+    apl.add_argument("--instance", type=int, default=0, metavar="I",
+                     help="PX4 instance number: binds UDP 14580+I and sends to 14540+I (default 0)")
+    apl.add_argument("--vehicle", choices=("quad", "rover"), default="quad",
+                     help="a quadcopter (flies, battery-limited) or a ground rover (default quad)")
     apl.add_argument("--failsafe", choices=("hold", "rtl"), default="hold",
                      help="mode after the offboard stream is lost for 1 s")
     apl.add_argument("--home", default="0,0", metavar="X,Y",
