@@ -190,8 +190,8 @@ def test_view_web_serves_the_web_viewer_on_localhost(tmp_path):
 
 
 def test_the_scale_efficiency_axis_holds_every_point():
-    """Efficiencies above 1 (N vehicles better than N times one, as measured: 1.38, 1.48)
-    stay on the chart."""
+    """Efficiencies above 1 (N vehicles doing better than N times one, as 1.38 and 1.48
+    have done) stay on the chart, as do the times."""
     from swarm.report import pyplot, scale_figure
 
     table = [{"N": n, "to_0.5_s": t, "to_0.37_s": t, "to_0.3_s": None, "efficiency": e}
