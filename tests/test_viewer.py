@@ -130,3 +130,16 @@ def test_the_servers_the_product_starts_listen_on_loopback():
         assert cmd[cmd.index("--bind") + 1] == "127.0.0.1"
     cmd = viewer_command(None, port=9877)
     assert cmd[cmd.index("--bind") + 1] == "127.0.0.1" and "9877" in cmd
+
+
+def test_run_view_without_a_display_stops_before_the_run(tmp_path):
+    """--view would start a native viewer that dies for want of a window: refuse first."""
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "swarm.cli", "run", "configs/missions/pair.yaml", "--out", str(out),
+                           "--view-url", f"rerun+http://127.0.0.1:{_free_port()}/proxy"],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "display" in lines[0] and "--serve-web" in lines[0], proc.stderr
+    assert not out.exists()
