@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm.errors import require
+from swarm.tally import MARKED_THRESHOLDS
 from swarm.world import World
 
 
@@ -55,7 +56,10 @@ DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"
 
 
 def has_display() -> bool:
-    """Whether a native (windowed) viewer can open here: an X or Wayland display is set."""
+    """Whether a native (windowed) viewer can open here: on Linux and the BSDs, an X or
+    Wayland display is set (macOS and Windows always have their own)."""
+    if sys.platform in ("darwin", "win32"):
+        return True
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
@@ -124,9 +128,6 @@ def ensure_viewer(url: str = DEFAULT_VIEWER_URL) -> str:
     raise InputError(f"--view: the rerun viewer did not come up at {url} within 5 s")
 
 
-THRESHOLDS = (0.5, 0.37, 0.3)
-"""Plume errors drawn as lines beside the plume error (the thesis' and summary.json's)."""
-
 _THRESHOLD_COLOURS = ([200, 80, 80], [220, 160, 40], [90, 170, 90])
 
 
@@ -148,17 +149,18 @@ def _colours(values: np.ndarray, vmax: float) -> np.ndarray:
 def colour_bar(vmax: float) -> np.ndarray:
     """An RGB image (uint8, rows x columns x 3) of the colour scale 0 .. ``vmax`` with its
     ticks: rerun has no colour bar of its own for 3-D views."""
-    plt = require("matplotlib.pyplot")
     matplotlib = require("matplotlib")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    fig = plt.figure(figsize=(1.6, 4.0), dpi=80)
-    ax = fig.add_axes([0.1, 0.05, 0.25, 0.85])
+    # a bare Agg figure, not pyplot: no GUI backend in a simulator process
+    fig = Figure(figsize=(1.6, 4.0), dpi=80)
+    canvas = FigureCanvasAgg(fig)
+    ax = fig.add_axes((0.1, 0.05, 0.25, 0.85))
     fig.colorbar(matplotlib.cm.ScalarMappable(matplotlib.colors.Normalize(0, vmax), "viridis"), cax=ax)
     ax.set_title("concentration\n(unitless)", fontsize=8, loc="left")
-    fig.canvas.draw()
-    image = np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
-    plt.close(fig)
-    return image
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[:, :, :3].copy()
 
 
 def blueprint(with_std: bool = False):
@@ -262,7 +264,7 @@ class Recorder:
         rr = self.rr
         self.rec.send_blueprint(blueprint())
         self.rec.log("legend/colour_scale", rr.Image(colour_bar(self.vmax)), static=True)
-        for t, colour in zip(THRESHOLDS, _THRESHOLD_COLOURS):
+        for t, colour in zip(MARKED_THRESHOLDS, _THRESHOLD_COLOURS):
             self.rec.log(f"metrics/threshold_{t}", rr.SeriesLines(colors=[colour], names=f"{t}", widths=1.0),
                          static=True)
         self.rec.log("metrics/plume_error", rr.SeriesLines(colors=[[30, 30, 30]], names="plume error",
@@ -310,7 +312,7 @@ class Recorder:
             # each threshold as a line from the first beam to the latest
             ends = [rr.TimeColumn("beam", sequence=[beams[0], beams[-1]]),
                     rr.TimeColumn("mission_time", duration=[times[0], times[-1]])]
-            for t in THRESHOLDS:
+            for t in MARKED_THRESHOLDS:
                 rec.send_columns(f"metrics/threshold_{t}", indexes=ends, columns=rr.Scalars.columns(scalars=[t, t]))
             per_vehicle: dict[str, list] = {}
             for b in self._buf:

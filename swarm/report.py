@@ -29,8 +29,6 @@ from swarm.errors import InputError, require
 
 _ERROR_AXES = (("beam", "beams", "valid beams"), ("time_s", "time", "mission time (s)"),
                ("ugv_distance_m", "ugv_distance", "rover distance travelled (m)"))
-THRESHOLDS = (0.5, 0.37, 0.3)
-"""The plume errors marked on the error plots (summary.json's time_to_error_s has them)."""
 
 
 def load_run(run_dir: Path) -> dict:
@@ -90,7 +88,9 @@ def run_labels(runs: list[dict]) -> list[str]:
 
 def _thresholds(ax) -> None:
     """The threshold lines, labelled at the right end of the axes."""
-    for thr in THRESHOLDS:
+    from swarm.tally import MARKED_THRESHOLDS
+
+    for thr in MARKED_THRESHOLDS:
         ax.axhline(thr, color="grey", lw=0.6, ls=":")
         ax.annotate(f"{thr}", xy=(1.0, thr), xycoords=("axes fraction", "data"), xytext=(3, 0),
                     textcoords="offset points", va="center", fontsize=8, color="dimgrey")

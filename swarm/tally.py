@@ -23,6 +23,8 @@ from swarm.estimate import plume_error
 
 ERROR_THRESHOLDS = (0.5, 0.37, 0.3, 0.2, 0.1)
 """Plume errors whose first crossing time summary.json reports (time_to_error_s)."""
+MARKED_THRESHOLDS = ERROR_THRESHOLDS[:3]
+"""The ones the plots and the viewer mark with a line (0.5, 0.37, 0.3)."""
 
 
 class RunTally:
