@@ -145,6 +145,11 @@ class _progress:
         return False
 
 
+def _count(n: int, noun: str) -> str:
+    """``1 rover``, ``2 rovers``."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 def _cmd_run(args) -> int:
     import asyncio
 
@@ -171,7 +176,7 @@ def _cmd_run(args) -> int:
     where = f"{n} processes and a router" if args.processes else "one process on one embedded Zenoh session"
     if args.secure:
         where += " (mutual TLS, access control; certificates in the run folder's certs/)"
-    print(f"swarm run: {len(setup.ugvs)} rovers, {len(setup.uavs)} drones ({cfg.swarm.mode}), "
+    print(f"swarm run: {_count(len(setup.ugvs), 'rover')}, {_count(len(setup.uavs), 'drone')} ({cfg.swarm.mode}), "
           f"{n} agents in {where}, speedup {speedup:g}", file=sys.stderr)
     if args.processes:
         summary = run_processes(setup, out, speedup, secure=args.secure)
@@ -231,19 +236,17 @@ def _cmd_router(args) -> int:
 
 def _cmd_view(args) -> int:
     import os
-    import shutil
+
+    from swarm.recording import NO_DISPLAY, has_display, viewer_command
 
     rrd = Path(args.run) / "recording.rrd" if Path(args.run).is_dir() else Path(args.run)
     if not rrd.exists():
         raise InputError(f"{args.run}: no recording.rrd (expected a run folder of swarm sim or swarm run)")
-    viewer = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
-    if not Path(viewer).exists():
-        raise InputError("the rerun viewer is not installed (pip install rerun-sdk)")
-    cmd = [viewer, str(rrd)]
-    if args.web:
-        cmd += ["--web-viewer", "--bind", "127.0.0.1"]
+    if not args.web and not has_display():
+        raise InputError(f"{NO_DISPLAY}; serve the web viewer instead: swarm view {args.run} --web")
+    cmd = viewer_command(rrd, web=args.web)
     print(" ".join(cmd), file=sys.stderr)
-    os.execv(viewer, cmd)
+    os.execv(cmd[0], cmd)
     return 0
 
 
@@ -301,8 +304,23 @@ def _cmd_study(args) -> int:
     return 0
 
 
-def _cmd_scale(args) -> int:
+def _scale_sim(setup, n, seed) -> dict:
+    """One ``swarm scale`` mission on the fast simulator (module level: it may run in a
+    spawned process)."""
+    return fast_sim(setup)
+
+
+def _scale_run(setup, n, seed, out: str, speedup: float) -> dict:
+    """One ``swarm scale`` mission on the Zenoh runtime, into ``out/N<n>-seed<seed>``."""
     import asyncio
+
+    from agents.launch import run_local
+
+    return asyncio.run(run_local(setup, Path(out) / f"N{n}-seed{seed}", speedup))
+
+
+def _cmd_scale(args) -> int:
+    import functools
 
     from swarm.report import plot_scale, write_table
     from swarm.study import scale
@@ -315,18 +333,17 @@ def _cmd_scale(args) -> int:
                          f"comma-separated integers, e.g. 1,2,4,8") from None
     if not vehicles or min(vehicles) < 1:
         raise InputError("--vehicles: expected counts >= 1")
+    jobs = args.jobs if args.jobs is not None else (1 if args.runtime else 2)
+    if jobs < 1:
+        raise InputError(f"--jobs {jobs}: expected a count >= 1")
+    if args.runtime and jobs > 1:
+        raise InputError("--jobs: with --runtime the missions run one at a time (the mission clock "
+                         "counts the planner's wall time, which parallel missions would stretch)")
     out = Path(args.out) if args.out else Path("runs") / f"scale-{Path(args.config).stem}-{args.mode}"
     out.mkdir(parents=True, exist_ok=True)
-
-    def run(setup, n, seed):
-        if not args.runtime:
-            return fast_sim(setup)
-        from agents.launch import run_local
-
-        return asyncio.run(run_local(setup, out / f"N{n}-seed{seed}", args.speedup))
-
+    run = functools.partial(_scale_run, out=str(out), speedup=args.speedup) if args.runtime else _scale_sim
     table = scale(Path(args.config), vehicles, args.mode, seeds, run, args.set or [],
-                  _count_progress("runs", args.quiet))
+                  _count_progress("runs", args.quiet), jobs=jobs)
     fmt = lambda v: "-" if v is None else (f"{v:.2f}" if isinstance(v, float) else str(v))  # noqa: E731
     md = write_table(table, list(table[0]), out / "scale", fmt)
     plot_scale(table, out / "scale.png", f"{Path(args.config).stem}, mode {args.mode}")
@@ -452,8 +469,10 @@ def parser() -> argparse.ArgumentParser:
 
     sim = sub.add_parser("sim", help="run one mission in the fast simulator",
                          description="Run one mission in the fast discrete-event simulator and "
-                                     "write a run folder (config.yaml, messages.log, beams.csv, "
-                                     "summary.json).")
+                                     "write a run folder: config.yaml, messages.log, beams.csv, "
+                                     "summary.json, recording.rrd, estimate.npy, truth.npy (and "
+                                     "std.npy with the smooth reconstruction); see README.md, "
+                                     "'The run folder'.")
     sim.add_argument("config", help="sim config YAML, e.g. configs/sim/hourglass_9_4_4.yaml")
     sim.add_argument("--set", action="append", metavar="KEY=VALUE",
                      help="override a config key (dotted), e.g. --set beams=500 "
@@ -504,7 +523,7 @@ def parser() -> argparse.ArgumentParser:
     ro = sub.add_parser("router", help="run a Zenoh router (a Python session in router mode)",
                         description="A Zenoh router for agents in client mode. Default listen "
                                     "endpoint tcp/127.0.0.1:7447.")
-    add_zenoh_flags(ro)
+    add_zenoh_flags(ro, modes=())  # a router is a router: no --mode
     ro.set_defaults(func=_cmd_router)
 
     vw = sub.add_parser("view", help="open a run's recording.rrd in the rerun viewer",
@@ -530,7 +549,7 @@ def parser() -> argparse.ArgumentParser:
     st.add_argument("study", help="study YAML, e.g. configs/studies/thesis_r.yaml")
     st.add_argument("--jobs", type=int, default=2, help="parallel runs (default 2)")
     st.add_argument("--out", metavar="DIR", help="study folder (default runs/study-<name>)")
-    st.add_argument("-q", "--quiet", action="store_true")
+    st.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     st.set_defaults(func=_cmd_study)
 
     scl = sub.add_parser("scale", help="the swarm-scaling experiment",
@@ -539,13 +558,17 @@ def parser() -> argparse.ArgumentParser:
                                      "simulator, or on the Zenoh runtime with --runtime.")
     scl.add_argument("config", help="mission or sim config YAML")
     scl.add_argument("--vehicles", default="1,2,4,8", help="comma-separated N (default 1,2,4,8)")
-    scl.add_argument("--mode", choices=("pairs", "sections", "free"), default="pairs")
+    scl.add_argument("--mode", choices=("pairs", "sections", "free"), default="pairs",
+                     help="how the N rovers and N drones share the work: pairs, sections of the "
+                          "area, or a free swarm (swarm.mode; default pairs)")
     scl.add_argument("--seeds", default="1", help="comma-separated seeds; the median is reported")
     scl.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key")
     scl.add_argument("--runtime", action="store_true", help="run each mission on the Zenoh runtime")
     scl.add_argument("--speedup", type=float, default=50.0, help="with --runtime (default 50)")
+    scl.add_argument("--jobs", type=int, default=None,
+                     help="parallel runs (default 2 on the fast simulator; 1, the only choice, with --runtime)")
     scl.add_argument("--out", metavar="DIR", help="output folder (default runs/scale-<config>-<mode>)")
-    scl.add_argument("-q", "--quiet", action="store_true")
+    scl.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     scl.set_defaults(func=_cmd_scale)
 
     apl = sub.add_parser("autopilot", help="run one emulated PX4 autopilot (MAVLink over UDP)",
@@ -553,8 +576,10 @@ def parser() -> argparse.ArgumentParser:
                                      "does (simulation): binds UDP 14580+I on 127.0.0.1 and sends to "
                                      "14540+I (the companion's link); a ground station's link binds "
                                      "18570+I and sends to 14550. See sim/autopilot.py for what it covers.")
-    apl.add_argument("--instance", type=int, default=0)
-    apl.add_argument("--vehicle", choices=("quad", "rover"), default="quad")
+    apl.add_argument("--instance", type=int, default=0, metavar="I",
+                     help="PX4 instance number: binds UDP 14580+I and sends to 14540+I (default 0)")
+    apl.add_argument("--vehicle", choices=("quad", "rover"), default="quad",
+                     help="a quadcopter (flies, battery-limited) or a ground rover (default quad)")
     apl.add_argument("--failsafe", choices=("hold", "rtl"), default="hold",
                      help="mode after the offboard stream is lost for 1 s")
     apl.add_argument("--home", default="0,0", metavar="X,Y",

@@ -106,12 +106,13 @@ def test_a_tiny_study_with_two_jobs_writes_its_table_and_resumes(tmp_path):
     assert all(again[k] == first[k] for k in first if k != victim)
 
 
-def test_scale_runs_for_1_and_2(tmp_path):
+def test_scale_runs_for_1_and_2_in_parallel(tmp_path):
     out = tmp_path / "scale"
     p = subprocess.run([sys.executable, "-m", "swarm.cli", "scale", "configs/sim/random.yaml",
-                        "--vehicles", "1,2", "--set", "beams=300", "--out", str(out)],
+                        "--vehicles", "1,2", "--set", "beams=300", "--jobs", "2", "--out", str(out)],
                        cwd=REPO, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
+    assert "runs 1/2" in p.stderr and "runs 2/2" in p.stderr  # study's progress display
     rows = list(csv.DictReader(open(out / "scale.csv")))
     assert [r["N"] for r in rows] == ["1", "2"]
     assert (out / "scale.png").exists() and (out / "scale.md").exists()
@@ -186,3 +187,37 @@ def test_view_web_serves_the_web_viewer_on_localhost(tmp_path):
         assert status == 200
     finally:
         _stop_group(proc)
+
+
+def test_the_scale_efficiency_axis_holds_every_point():
+    """Efficiencies above 1 (N vehicles doing better than N times one, as 1.38 and 1.48
+    have done) stay on the chart, as do the times."""
+    from swarm.report import pyplot, scale_figure
+
+    table = [{"N": n, "to_0.5_s": t, "to_0.37_s": t, "to_0.3_s": None, "efficiency": e}
+             for n, t, e in ((1, 4000.0, 1.0), (2, 1450.0, 1.38), (4, 675.0, 1.48), (8, 800.0, 0.62))]
+    fig, (times, eff) = scale_figure(table, "test")
+    lo, hi = eff.get_ylim()
+    assert all(lo <= r["efficiency"] <= hi for r in table)
+    lo, hi = times.get_ylim()
+    assert all(lo <= r["to_0.37_s"] <= hi for r in table)
+    pyplot().close(fig)
+
+
+def test_slices_cut_through_the_centre_of_mass_of_a_flat_topped_plume():
+    import numpy as np
+
+    from swarm.report import centre_of_mass
+
+    grid = np.zeros((10, 20, 20))
+    grid[1:9, 6:14, 6:14] = 1.0  # flat top: its first maximum is the bottom corner (1, 6, 6)
+    grid[0, 0, 0] = np.nan  # an obstacle
+    assert centre_of_mass(grid) in {(z, y, x) for z in (4, 5) for y in (9, 10) for x in (9, 10)}
+
+
+def test_comparison_legends_name_runs_by_what_differs(tmp_path):
+    from swarm.report import load_run, run_labels
+
+    _sim(tmp_path / "a", "reconstruction.r=0.5")
+    _sim(tmp_path / "b", "reconstruction.r=2")
+    assert run_labels([load_run(tmp_path / "a"), load_run(tmp_path / "b")]) == ["r=0.5", "r=2.0"]
