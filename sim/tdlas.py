@@ -9,7 +9,7 @@ integrates with the reconstruction's own beam model, as the thesis' simulation d
 realistic model error.
 
 The device's errors follow its specification (``swarm.sensors.SPECS``, from the datasheets
-of THESIS.md's market study), in this order:
+of the thesis' market study, docs/method.md §1), in this order:
 
 1. the beam's distance outside the device's range: ``out_of_range``;
 2. one device reading per response time over the dwell (:func:`swarm.sensors.samples_per_reading`),

@@ -45,7 +45,7 @@ class ScenarioConfig(_Strict):
     """Folder holding maps/ and plumes/; default: the shipped configs/scenarios."""
     peak_ppm: PosFloat = 1000.0
     """Concentration of the stored plume's peak, ppm above the ambient background: the
-    stored plumes are unitless with peak 1 (THESIS.md §2); the truth is this times them."""
+    stored plumes are unitless with peak 1 (docs/method.md §2); the truth is this times them."""
 
     @field_validator("map")
     @classmethod

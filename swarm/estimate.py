@@ -1,6 +1,6 @@
 """Plume reconstruction from beam measurements, and the plume error metric.
 
-The thesis' regularised least squares (THESIS.md §4): the measuring matrix ``M`` with a
+The thesis' regularised least squares (docs/method.md §4): the measuring matrix ``M`` with a
 diagonal regularisation ``R = r*I`` stacked beneath it, zeros beneath ``y``,
 
     x_hat = argmin || [M; r I] x - [y; 0] ||^2,
@@ -122,7 +122,7 @@ class Reconstruction:
 
 
 def plume_error(x_hat: np.ndarray, x_true: np.ndarray) -> float:
-    """Normalised RMS error of an estimate (THESIS.md §4).
+    """Normalised RMS error of an estimate (docs/method.md §4).
 
     ``sqrt(mean((x_hat - x)^2)) / sqrt(mean(x^2))`` over the state vector.
 
@@ -345,7 +345,7 @@ class SmoothReconstruction:
     NOISE_FLOOR = 0.01
     """sigma when the sensor noise is not given, as a fraction of the RMS reading: even a
     noise-free simulated reading differs from the reconstruction's voxel model, and a real
-    TDLAS is specified to a few per cent (THESIS.md §1, ±10 %)."""
+    TDLAS is specified to a few per cent (docs/method.md §1, ±10 %)."""
 
     def __init__(self, world, noise_std: float = 0.0, length_m: float = 4.0,
                  weighted: bool = True, rtol: float = 1e-5, ml_beams: int = 600,

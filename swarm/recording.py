@@ -160,7 +160,7 @@ def colour_bar(vmax: float) -> np.ndarray:
     canvas = FigureCanvasAgg(fig)
     ax = fig.add_axes((0.1, 0.05, 0.25, 0.85))
     fig.colorbar(matplotlib.cm.ScalarMappable(matplotlib.colors.Normalize(0, vmax), "viridis"), cax=ax)
-    ax.set_title("concentration\n(unitless)", fontsize=8, loc="left")
+    ax.set_title("concentration\n(ppm above\nbackground)", fontsize=8, loc="left")
     canvas.draw()
     return np.asarray(canvas.buffer_rgba())[:, :, :3].copy()
 

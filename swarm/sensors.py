@@ -4,7 +4,7 @@ One home for the figures of ``sensor.spec``. The simulated device (``sim.tdlas``
 device emulator (``sim.tdlas_device``), the device driver (``agents.drivers.tdlas``) and
 the reconstruction's noise level (:func:`noise_std_ppm_m`) all read them from here.
 
-Figures, from THESIS.md §1 (the thesis' market study of TDLAS devices) as issue 13 names
+Figures from the thesis' market study of TDLAS devices (docs/method.md §1), as issue 13 names
 them per device:
 
 =========  ===================  =========  ========  ========  ===========

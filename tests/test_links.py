@@ -10,9 +10,6 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 TEXT = (".md", ".py", ".yaml", ".yml", ".toml", ".json5", ".cfg", ".txt", ".service")
 
-# Files that others are changing as this test lands; each must still hold the reference
-# (so the entry goes once it is fixed there).
-PENDING = {"swarm/estimate.py": "THESIS.md"}
 
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
 # a Markdown file that text cites by its path (``docs/x.md``, ../x.md); a bare name
@@ -63,9 +60,6 @@ def test_every_file_the_text_names_is_in_the_repository():
         if rel == "tests/test_links.py":
             continue
         text = path.read_text(errors="replace")
-        if rel in PENDING:
-            assert PENDING[rel] in text, f"{rel} is fixed: drop it from PENDING"
-            continue
         for n, line in enumerate(text.splitlines(), 1):
             if OUTSIDE.search(line):
                 bad.append(f"{rel}:{n}: {line.strip()}")
