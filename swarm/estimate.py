@@ -14,6 +14,11 @@ equations are ``(M^T M + r^2 I) x = M^T y``; for the thesis' r = 1 that is the t
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import os
+from pathlib import Path
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import lsqr
@@ -200,15 +205,55 @@ class SmoothPrior:
 
     @property
     def a_inv(self) -> np.ndarray:
-        """``A^-1`` (n_state, n_state), symmetric, C order."""
-        if self._inv is None:
-            from scipy.linalg import cho_factor, cho_solve
+        """``A^-1`` (n_state, n_state), symmetric, C order, read-only.
 
-            n = self.a.shape[0]
-            c = cho_factor(np.asfortranarray(self.a.toarray()), lower=True, check_finite=False)
-            inv = cho_solve(c, np.eye(n), check_finite=False)
-            self._inv = np.ascontiguousarray(0.5 * (inv + inv.T))
+        A dense inverse costs seconds (a 3924 x 3924 Cholesky and inverse: 3-6 s on these
+        machines) in every process that plans or reports an uncertainty: each study job,
+        each allocator start. So it is kept on disk (:func:`prior_cache_dir`), keyed by
+        the sha256 of ``A`` itself, and memory-mapped from there: processes on one
+        machine share its pages. A cache that cannot be written is skipped."""
+        if self._inv is None:
+            key = hashlib.sha256(b"".join(np.ascontiguousarray(v).tobytes() for v in (
+                self.a.indptr, self.a.indices, self.a.data))).hexdigest()[:24]
+            path = prior_cache_dir() / f"a_inv-{self.a.shape[0]}-{key}.npy"
+            try:
+                self._inv = np.load(path, mmap_mode="r")
+            except (OSError, ValueError):
+                self._inv = self._invert()
+                _save_quietly(path, self._inv)
         return self._inv
+
+    def _invert(self) -> np.ndarray:
+        from scipy.linalg import cho_factor, cho_solve
+
+        n = self.a.shape[0]
+        c = cho_factor(np.asfortranarray(self.a.toarray()), lower=True, check_finite=False)
+        inv = cho_solve(c, np.eye(n), check_finite=False)
+        return np.ascontiguousarray(0.5 * (inv + inv.T))
+
+
+def prior_cache_dir() -> Path:
+    """Where dense prior inverses are kept: ``$PLUME_SWARM_CACHE``, else
+    ``$XDG_CACHE_HOME/plume-swarm``, else ``~/.cache/plume-swarm`` (about 120 MB per map
+    and correlation length at 1 m voxels; delete it at will)."""
+    if os.environ.get("PLUME_SWARM_CACHE"):
+        return Path(os.environ["PLUME_SWARM_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "plume-swarm"
+
+
+def _save_quietly(path: Path, array: np.ndarray) -> None:
+    """Write ``array`` to ``path`` atomically (a reader sees the whole file or none);
+    give up silently if the cache is not writable."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "wb") as f:
+            np.save(f, array)
+        os.replace(tmp, path)
+    except OSError:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
 
 
 _PRIORS: dict = {}

@@ -140,7 +140,7 @@ def test_a_short_soak_loses_no_reading_and_detects_every_fault(tmp_path):
     report = soak(pairs=3, minutes=12, speedup=40, every_min=2, allocator_kills=1, out=tmp_path / "soak")
     assert report["mission_finished"] and report["faults"] == 5 and report["allocator_kills"] == 1
     assert report["readings_published"] == report["beams_in_estimate"] == report["rows_in_beams_csv"] > 0
-    assert report["faults_not_detected"] == 0
+    assert report["faults_not_detected"] == 0, json.dumps(report["fault_log"], indent=1)
     assert report["longest_detection_s"] is None or report["longest_detection_s"] <= 2.0
     assert report["longest_allocator_takeover_s"] is not None
 

@@ -160,3 +160,21 @@ def test_readings_within_the_noise_find_no_gas_and_leave_the_prior_unweighted(sm
     empty.solve(), gas.solve()
     assert not empty.detected and np.all(empty.weights == 1.0)
     assert gas.detected and gas.weights.min() < gas.weights.max()
+
+
+def test_the_prior_inverse_is_cached_on_disk_and_a_damaged_cache_is_recomputed(small_world, tmp_path,
+                                                                              monkeypatch):
+    from swarm.estimate import SmoothPrior
+
+    monkeypatch.setenv("PLUME_SWARM_CACHE", str(tmp_path / "cache"))
+    first = SmoothPrior(small_world, 4.0).a_inv
+    (cached,) = (tmp_path / "cache").glob("a_inv-*.npy")
+    assert np.allclose(np.asarray(first) @ SmoothPrior(small_world, 4.0).a.toarray(), np.eye(first.shape[0]))
+    assert np.array_equal(SmoothPrior(small_world, 4.0).a_inv, first)      # read back, bit for bit
+    assert not list((tmp_path / "cache").glob(".*.tmp"))
+    cached.write_bytes(cached.read_bytes()[:100])                           # truncated
+    assert np.array_equal(SmoothPrior(small_world, 4.0).a_inv, first)
+    other = SmoothPrior(small_world, 2.0).a_inv                             # another prior, another file
+    assert len(list((tmp_path / "cache").glob("a_inv-*.npy"))) == 2 and not np.allclose(other, first)
+    monkeypatch.setenv("PLUME_SWARM_CACHE", "/proc/no-such-place")          # not writable: computed
+    assert np.array_equal(SmoothPrior(small_world, 4.0).a_inv, first)
