@@ -380,7 +380,7 @@ class AllocatorAgent(Agent):
         (their states, queried at once), not from their start; ``skip`` those not there."""
         vids = [v for v in self.views if v not in self.mission.lost and v not in skip]
         keys = [self.keys.state("ugv" if v in self.setup.ugvs else "uav", v) for v in vids]
-        replies = await asyncio.gather(*(self.bus.get(key, timeout_s=1.0) for key in keys))
+        replies = await asyncio.gather(*(self.bus.get(key, timeout_s=3.0) for key in keys))
         for vid, key, payloads in zip(vids, keys, replies):
             states = [m for m in (self.decode(protocol.VehicleState, key, p) for p in payloads) if m]
             if not states:

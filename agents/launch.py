@@ -279,7 +279,7 @@ async def run_agent(role: str, aid: str, cfg: MissionConfig, conf, out_dir: Path
     """One agent until the mission stops. The allocator writes the run folder. Only the
     allocator and a sensor load the true plume, if the config names one (a field mission
     does not)."""
-    setup = build(cfg)
+    setup = build(cfg, planners=role == "allocator")
     truth = load_truth(setup) if role in ("allocator", "sensor") else None
     stop = asyncio.Event()
     _install_sigint(stop)

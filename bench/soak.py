@@ -130,23 +130,40 @@ def soak(pairs: int = 8, minutes: float = 60.0, speedup: float = 20.0, every_min
         j.close()
     lost = read_events(out / "events.jsonl", "lost")
     taken = sum(e["tasks_voided"] for e in lost)
+    resumes = [e["wall_s"] for e in read_events(out / "events.jsonl", "resumed")]
+    kills = [f["at"] for f in inj.faults if f["agent"][0] == "allocator"]
+
+    def allocator_back(t: float) -> float | None:
+        """When the allocator was back if it was down at ``t`` (killed, not yet resumed)."""
+        for k in kills:
+            later = [r for r in resumes if r > k]
+            if k <= t and (not later or later[0] > t):
+                return later[0] if later else None
+        return t
+
     detections, missed, ridden_out = [], 0, 0
     for f in inj.faults:
         vid = _vehicle_of(f["agent"])
         if vid is None:
             continue
-        # a detection belongs to this fault if it comes within the freeze and a lease after it
-        window = f.get("held_s", 0.0) + LEASE_MS / 1000 + 1.0
-        hits = [e["wall_s"] for e in lost if e["vehicle"] == vid and f["at"] - 0.05 <= e["wall_s"] <= f["at"] + window]
+        # a detection belongs to this fault if it comes within the freeze and a lease after
+        # it; while the allocator is down nobody can detect it, so from when it is back
+        held = f.get("held_s", 0.0)
+        back = allocator_back(f["at"])
+        start = f["at"] if back is None else max(f["at"], back)
+        if back is not None and back > f["at"] and f["kind"] == "freeze" and f["at"] + held < back:
+            f["detected_after_s"] = None
+            ridden_out += 1  # thawed before the allocator was back: nothing to reassign
+            continue
+        window_end = start + held + LEASE_MS / 1000 + 1.0
+        hits = [e["wall_s"] for e in lost if e["vehicle"] == vid and f["at"] - 0.05 <= e["wall_s"] <= window_end]
         f["detected_after_s"] = hits[0] - f["at"] if hits else None
         if hits:
-            detections.append(hits[0] - f["at"])
-        elif f["kind"] == "freeze" and f["held_s"] < LEASE_MS / 1000:
+            detections.append(hits[0] - start)
+        elif f["kind"] == "freeze" and held < LEASE_MS / 1000:
             ridden_out += 1  # back before its lease ran out: nothing to reassign
         else:
             missed += 1
-    resumes = [e["wall_s"] for e in read_events(out / "events.jsonl", "resumed")]
-    kills = [f["at"] for f in inj.faults if f["agent"][0] == "allocator"]
     takeovers = [min(t for t in resumes if t > k) - k for k in kills if any(t > k for t in resumes)]
     rows = read_beams(out / "beams.csv")
     report = {

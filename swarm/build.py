@@ -136,8 +136,12 @@ def vehicle_ids(cfg: MissionConfig) -> tuple[list[str], list[str]]:
     return [f"ugv{i}" for i in range(cfg.swarm.ugvs)], [f"uav{j}" for j in range(cfg.swarm.uavs)]
 
 
-def build(cfg: MissionConfig) -> Setup:
-    """Load the map and build every core object the config names (not the truth)."""
+def build(cfg: MissionConfig, planners: bool = True) -> Setup:
+    """Load the map and build every core object the config names (not the truth).
+
+    ``planners=False`` leaves the planners out (``Setup.planners`` empty): a vehicle or
+    sensor agent needs the world and the vehicles, not the planner's candidates and
+    priors, which cost seconds of start-up (and a restarted agent's rejoining)."""
     world = load_world(cfg)
     layer = cfg.world.uav_min_layer
     cells = start_cells(world, cfg)
@@ -156,16 +160,17 @@ def build(cfg: MissionConfig) -> Setup:
     uavs = {a: world.centre_m([cells[j][0], cells[j][1], layer]) for j, a in enumerate(uav_ids)}
     pairs = [] if sw.mode == "free" else list(zip(ugv_ids, uav_ids))
     travel = Travel(world, ugv_graph, uav_graph, cfg.ugv.speed_mps, cfg.uav.speed_mps)
-    sections, planners = {}, {}
+    sections, made = {}, {}
     if sw.mode == "sections":
         for i, mask in enumerate(section_masks(world.ugv_free.shape, sw.ugvs)):
             sub = replace(world, ugv_free=world.ugv_free & mask,
                           uav_free=world.uav_free & mask[None, :, :])
             sections[f"ugv{i}"] = mask
-            planners[f"ugv{i}"] = make_planner(cfg, sub, travel, where=f" in section {i}")
-    else:
-        planners[None] = make_planner(cfg, world, travel)
-    return Setup(cfg, world, ugv_graph, uav_graph, ugvs, uavs, pairs, planners, travel,
+            if planners:
+                made[f"ugv{i}"] = make_planner(cfg, sub, travel, where=f" in section {i}")
+    elif planners:
+        made[None] = make_planner(cfg, world, travel)
+    return Setup(cfg, world, ugv_graph, uav_graph, ugvs, uavs, pairs, made, travel,
                  sections, battery_budget(cfg, uavs))
 
 

@@ -89,7 +89,9 @@ def test_a_killed_drone_agent_loses_its_tasks_restarts_and_rejoins(tmp_path):
     def on_start(procs):
         after_beams(out, 10, lambda: os.kill(procs[("uav", "uav1")].pid, signal.SIGKILL))
 
-    summary = run_processes(setup_of("free_3x5", "name=killuav", "beams=50", "swarm.uavs=3"), out, speedup=50,
+    # 200 beams (about 14 s at x50 on a quiet machine): a restarted agent process needs 1.5 s
+    # to start there and 12 s was seen under the suite's load; it must rejoin before the end
+    summary = run_processes(setup_of("free_3x5", "name=killuav", "beams=200", "swarm.uavs=3"), out, speedup=50,
                             on_start=on_start)
     assert not summary["interrupted"] and summary["beams"] >= 50
     assert summary["vehicles_lost"] >= 1 and summary["restarts"] == {"uav uav1": 1}
