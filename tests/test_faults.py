@@ -89,8 +89,8 @@ def test_a_killed_drone_agent_loses_its_tasks_restarts_and_rejoins(tmp_path):
     def on_start(procs):
         after_beams(out, 10, lambda: os.kill(procs[("uav", "uav1")].pid, signal.SIGKILL))
 
-    # 200 beams (about 14 s at x50 on a quiet machine): a restarted agent process needs 1.5 s
-    # to start there and 12 s was seen under the suite's load; it must rejoin before the end
+    # 200 beams: the restarted agent must rejoin before the end; an agent process needs 1.5 s
+    # to start on a quiet machine, 12 s were seen under the suite's load, when 100 beams took 13.5 s
     summary = run_processes(setup_of("free_3x5", "name=killuav", "beams=200", "swarm.uavs=3"), out, speedup=50,
                             on_start=on_start)
     assert not summary["interrupted"] and summary["beams"] >= 50
