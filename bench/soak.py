@@ -10,7 +10,9 @@ killed ``--allocator-kills`` times, evenly spread. The report: readings publishe
 records in the sensors' durable logs) against beams in the final estimate (must be
 equal), tasks taken from lost vehicles and re-planned, the longest detection time (fault to
 the allocator taking the vehicle out of the plan), the allocator's longest takeover, and
-whether the mission finished.
+whether the mission finished. A fault while the allocator is down counts from when it is
+back; one that heals before then (the agent restarted, or thawed) is ridden out, as is a
+freeze shorter than the lease.
 """
 
 from __future__ import annotations
@@ -162,6 +164,8 @@ def soak(pairs: int = 8, minutes: float = 60.0, speedup: float = 20.0, every_min
             detections.append(hits[0] - start)
         elif f["kind"] == "freeze" and held < LEASE_MS / 1000:
             ridden_out += 1  # back before its lease ran out: nothing to reassign
+        elif back is not None and back > f["at"]:
+            ridden_out += 1  # restarted (or thawed) before the allocator was back to see it
         else:
             missed += 1
     takeovers = [min(t for t in resumes if t > k) - k for k in kills if any(t > k for t in resumes)]
@@ -177,7 +181,7 @@ def soak(pairs: int = 8, minutes: float = 60.0, speedup: float = 20.0, every_min
         "vehicles_lost": len(lost), "tasks_taken_from_lost_vehicles": taken,
         "longest_detection_s": max(detections, default=None),
         "median_detection_s": sorted(detections)[len(detections) // 2] if detections else None,
-        "faults_not_detected": missed, "short_freezes_ridden_out": ridden_out,
+        "faults_not_detected": missed, "faults_ridden_out": ridden_out,
         "longest_allocator_takeover_s": max(takeovers, default=None),
         "restarts": summary.get("restarts", {}),
         "mission_finished": not summary["interrupted"],

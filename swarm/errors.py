@@ -6,8 +6,16 @@ import importlib
 class InputError(ValueError):
     """Bad user input. The message names the key, field or file and what was expected.
 
-    The CLI prints it on one line and exits with status 2.
+    The CLI prints it on one line and exits with status 2: line breaks and other control
+    characters that the input itself brought into the message are shown escaped.
     """
+
+    def __init__(self, message: str = "", *args):
+        super().__init__(_one_line(str(message)), *args)
+
+
+def _one_line(text: str) -> str:
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text.strip())
 
 
 def require(module: str, extra: str = "planner"):

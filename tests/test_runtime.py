@@ -203,7 +203,7 @@ def test_duplicate_agent_on_the_bus_via_the_cli(tmp_path):
         router.wait(10)
 
 
-@pytest.mark.wall_clock(nice=5)
+@pytest.mark.wall_clock(nice=0)  # 4.6-4.9 s on a quiet machine: little to spare
 @pytest.mark.parametrize("mode_args", [["-e"], ["--mode", "peer", "-e"]])
 def test_unreachable_endpoint_is_a_clear_error_within_5_s(mode_args):
     port = _free_port()

@@ -29,7 +29,7 @@ from typing import AsyncIterator
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from agents.drivers.base import DriverError  # noqa: E402
+from agents.drivers.base import DriverError, split_link  # noqa: E402
 from swarm.autopilot_modes import ARDUPILOT_GUIDED, MAIN_OFFBOARD, POSITION_YAW_MASK, px4_custom_mode  # noqa: E402
 from swarm.background import Background  # noqa: E402
 from swarm.errors import InputError, require  # noqa: E402
@@ -45,17 +45,9 @@ def parse_link(link) -> tuple[str, str, int]:
     string ``udp:HOST:PORT`` / ``serial:DEVICE[:BAUD]``."""
     if isinstance(link, int):
         return "udp", "127.0.0.1", link
-    kind, _, rest = str(link).partition(":")
-    try:
-        if kind == "udp":
-            host, _, port = rest.rpartition(":")
-            if host and 0 < int(port) < 65536:
-                return "udp", host, int(port)
-        elif kind == "serial" and rest:
-            device, _, baud = rest.partition(":")
-            return "serial", device, int(baud) if baud else 921600
-    except ValueError:
-        pass
+    parsed = split_link(str(link), ("udp", "serial"), 921600)
+    if parsed is not None:
+        return parsed
     raise InputError(f"MAVLink link {link!r}: expected udp:HOST:PORT (e.g. udp:127.0.0.1:14540) or "
                      f"serial:DEVICE[:BAUD] (e.g. serial:/dev/ttyAMA0:921600)")
 

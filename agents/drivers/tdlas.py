@@ -21,6 +21,7 @@ import logging
 import os
 import time
 
+from agents.drivers.base import split_link
 from swarm.errors import InputError
 from swarm.tdlas_line import CAUSE_OF_STATUS, MAX_LINE_BYTES, PARSERS, DeviceReading, LineError
 
@@ -34,16 +35,9 @@ def parse_link(link: str) -> tuple[str, str, int]:
     ``serial:DEVICE[:BAUD]`` (a bare ``/dev/...`` path is a serial device)."""
     if link.startswith("/dev/"):
         link = "serial:" + link
-    kind, _, rest = link.partition(":")
-    try:
-        if kind in ("tcp", "udp"):
-            host, _, port = rest.rpartition(":")
-            return kind, host or "127.0.0.1", int(port)
-        if kind == "serial" and rest:
-            device, _, baud = rest.partition(":")
-            return "serial", device, int(baud) if baud else 115200
-    except ValueError:
-        pass
+    parsed = split_link(link, ("tcp", "udp", "serial"), 115200, default_host="127.0.0.1")
+    if parsed is not None:
+        return parsed
     raise InputError(f"TDLAS link {link!r}: expected tcp:HOST:PORT, udp:HOST:PORT or "
                      f"serial:DEVICE[:BAUD] (e.g. serial:/dev/ttyUSB0:115200)")
 
