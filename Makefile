@@ -32,9 +32,10 @@ demo: $(RUN_STAMP)
 sim-demo: $(RUN_STAMP)
 	$(BIN)/swarm sim configs/sim/info.yaml --set max_mission_time_s=1200
 
-# The suite waits more than it computes (missions at a fixed speedup, autopilot timers), so
-# it runs on more workers than the machine has cores (docs/benchmarks.md has the timings).
-TEST_WORKERS ?= 6
+# More workers than cores: part of the suite waits (missions at a fixed speedup, autopilot
+# timers). 4, not 6: the suite is now mostly CPU-bound, and at 6 the multi-process fault
+# tests' agents took 12 s to start (docs/benchmarks.md has the timings).
+TEST_WORKERS ?= 4
 
 # One BLAS thread per worker: more workers than cores, and OpenBLAS' idle threads spin.
 test: $(STAMP)
