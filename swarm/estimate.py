@@ -375,7 +375,8 @@ class SmoothReconstruction:
     ----------
     world : swarm.world.World
     noise_std : float
-        Sensor noise, concentration x m; 0 means not given (:attr:`NOISE_FLOOR`).
+        Sensor noise, concentration x m (0: none given); the model error of
+        :attr:`NOISE_FLOOR` is added to it.
     length_m : float
         Prior correlation length, metres (:func:`gradient_operator`).
     weighted : bool
@@ -388,12 +389,12 @@ class SmoothReconstruction:
     FLOOR = 0.05
     """Amplitude weights' floor, as a fraction of the first estimate's maximum."""
     NOISE_FLOOR = 0.01
-    """sigma when the sensor noise is not given, as a fraction of the RMS reading: even a
+    """The model error added to the sensor noise, as a fraction of the RMS reading: even a
     noise-free simulated reading differs from the reconstruction's voxel model, and a real
     TDLAS is specified to a few per cent (docs/method.md §1, ±10 %)."""
 
     def __init__(self, world, noise_std: float = 0.0, length_m: float = 4.0,
-                 weighted: bool = True, rtol: float = 1e-5, ml_beams: int = 600,
+                 weighted: bool = True, rtol: float = 1e-6, ml_beams: int = 600,
                  seed: int = 0):
         self.world = world
         self.n_state = world.n_state
@@ -488,7 +489,8 @@ class SmoothReconstruction:
 
         With ``S = M D A^-1 D M^T = U diag(s) U^T`` and ``z = U^T y``, the negative log
         evidence is ``sum log(sigma^2 + s_i / lambda) + sum z_i^2 / (sigma^2 + s_i/lambda)``.
-        sigma is the sensor noise, or :attr:`NOISE_FLOOR` of the RMS reading.
+        sigma combines the sensor noise and a model error of :attr:`NOISE_FLOOR` of the
+        RMS reading, in quadrature.
         """
         n = md.shape[0]
         if n > self.ml_beams:
@@ -499,7 +501,7 @@ class SmoothReconstruction:
         z2 = (u.T @ y) ** 2
         rms = float(np.sqrt(np.mean(y ** 2))) or 1.0
         top = max(float(s.max()), 1e-300)
-        var = self.noise_std ** 2 if self.noise_std > 0 else (self.NOISE_FLOOR * rms) ** 2
+        var = self.noise_std ** 2 + (self.NOISE_FLOOR * rms) ** 2
         from scipy.optimize import minimize_scalar
 
         def nll(log_p):
