@@ -97,9 +97,9 @@ def test_info_reaches_0_37_within_15_minutes_of_one_pair_where_best_beam_does_no
     assert thesis["time_to_error_s"]["0.37"] is None and thesis["plume_error"] > 0.6
 
 
-@pytest.mark.parametrize("plume, noise_std, upper", [("centred", 0.1, 0.99), ("leak_neutral", 0.02, 1.0)])
+@pytest.mark.parametrize("plume, noise_std, upper", [("centred", 100.0, 0.99), ("leak_neutral", 20.0, 1.0)])
 def test_noisy_beams_map_and_their_two_std_band_covers_the_truth(plume, noise_std, upper):
-    """Noise of 2 % of the median beam value (centred: about 5, leak_neutral: about 1),
+    """Noise of 2 % of the median beam value (centred: about 5000 ppm·m, leak_neutral: about 1000),
     10 minutes of one pair: the planner does not stall on repeats while the readings are
     within the noise, the error falls, and the posterior's 2-std band covers at least 85 %
     of the voxels (on centred at most 99 %; the leak's 98 % of empty voxels hold an
