@@ -21,6 +21,7 @@ import time
 import numpy as np
 
 from sim.tdlas import SimTDLAS
+from swarm.background import stop_and_close
 from swarm.tdlas_line import format_line
 
 FAULTS = (None, "silent", "stop", "garbage", "checksum", "saturated")
@@ -121,8 +122,4 @@ class TdlasEmulator:
             self.lines_sent += 1
 
     async def close(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            await asyncio.gather(self._task, return_exceptions=True)
-        for close in self._closers:
-            close()
+        await stop_and_close(self._task, self._closers)

@@ -80,3 +80,14 @@ class Background:
         for t in tasks:
             t.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
+
+
+async def stop_and_close(task: asyncio.Task | None, closers: list) -> None:
+    """Cancel ``task`` (if any) and wait for it, then call and forget every closer: how a
+    link that reads in a task and owns file descriptors or transports ends."""
+    if task is not None:
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+    for close in closers:
+        close()
+    closers.clear()

@@ -22,6 +22,7 @@ import os
 import time
 
 from agents.drivers.base import split_link
+from swarm.background import stop_and_close
 from swarm.errors import InputError
 from swarm.tdlas_line import CAUSE_OF_STATUS, MAX_LINE_BYTES, PARSERS, DeviceReading, LineError
 
@@ -111,12 +112,7 @@ class TdlasDevice:
         self._feed(data)
 
     async def close(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            await asyncio.gather(self._task, return_exceptions=True)
-        for close in self._closers:
-            close()
-        self._closers.clear()
+        await stop_and_close(self._task, self._closers)
 
     # -- lines ------------------------------------------------------------------------
     def _feed(self, data: bytes) -> None:
