@@ -27,9 +27,8 @@ class KnownBackground:
         """Add one valid reading (ppm·m) of a beam of ``length_m`` and ``row`` to ``recon``."""
         recon.add(row, value_ppm_m - self.ppm * length_m if self.ppm else value_ppm_m)
 
-    def solve(self, recon) -> np.ndarray:
-        """The reconstruction's estimate (n_state,), ppm."""
-        return recon.solve()
+    def refresh(self, recon) -> None:
+        """Bring ``recon``'s values up to date with the background (known: they are)."""
 
 
 class EstimatedBackground:
@@ -38,8 +37,9 @@ class EstimatedBackground:
     A beam that misses the plume reads ``b L`` (plus noise), every other one more, so the
     readings per metre ``y / L`` are bounded below by ``b``; the estimate is their
     :attr:`QUANTILE` quantile (robust to the noise of a single low reading), re-taken at
-    every solve, and the reconstruction is given ``y - b L``. It needs that fraction of
-    beams to miss the plume, which a survey of a plume smaller than its area gives.
+    every refresh (before the mission core solves or plans), and the reconstruction is
+    given ``y - b L``. It needs that fraction of beams to miss the plume, which a survey of
+    a plume smaller than its area gives.
 
     Why not the joint least-squares fit: a beam's row sums to its length (``L = M 1``),
     so ``b`` is exactly a uniform plume to the data, and only the prior separates them.
@@ -62,14 +62,14 @@ class EstimatedBackground:
         self._len.append(float(length_m))
         recon.add(row, value_ppm_m - (self.ppm or 0.0) * length_m)
 
-    def solve(self, recon) -> np.ndarray:
+    def refresh(self, recon) -> None:
+        """Re-take the quantile over every reading so far and re-subtract it from all."""
         if self._y:
             y, length = np.asarray(self._y), np.asarray(self._len)
             ppm = max(float(np.quantile(y / length, self.QUANTILE)), 0.0)
             if ppm != self.ppm or recon.n_beams != len(y):
                 self.ppm = ppm
                 recon.set_values(y - ppm * length)
-        return recon.solve()
 
 
 def make_background(sensor_cfg):

@@ -101,7 +101,8 @@ class Mission:
 
     def solve(self) -> np.ndarray:
         """Bring the estimate up to date with every reading (the background removed), ppm."""
-        return self.background.solve(self.recon)
+        self.background.refresh(self.recon)
+        return self.recon.solve()
 
     def task(self, task_id: int) -> BeamTask:
         return self.fleet.tasks[task_id].task
@@ -300,6 +301,8 @@ class Mission:
         crossings (M_i), so vehicles do not duplicate each other."""
         if self._solve_to_plan:
             self.solve()
+        else:  # the planner solves when it needs to: from values with the current background
+            self.background.refresh(self.recon)
         variance = self.recon.variance() if self.use_variance else None
         pending = tuple(t.beam for t in self.fleet.tasks.values())
         state = PlanState(self.recon.x, self.recon.crossings + self.fleet.pending, ugv_m, uav_m,
