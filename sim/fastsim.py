@@ -5,6 +5,11 @@ moves at once (the configured time model, ``sim.kinematics``); a beam is measure
 of its vehicles have arrived, after the dwell; then the mission core is told, and its new
 dispatches are scheduled. Drones drain their battery whenever airborne (flying, hovering,
 waiting) and swap at the reserve. Events are processed in mission-clock order.
+
+With sweeps (``strategy.sweep``), the sensor also reads while the drone flies to its goal
+and the rover already stands at its own: one reading per sweep window
+(:func:`swarm.sensors.sweep_window_s`), each the mean of the device's readings at the
+drone's true positions in that window, reported at the window's middle.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from sim.kinematics import Battery, Motion, Trajectory, Unreachable
 from sim.tdlas import SimTDLAS
 from swarm.build import Setup, load_truth, make_mission, seeded_rngs
 from swarm.mission import Dispatch, Reading
+from swarm.sensors import SPECS, line_of_sight_rate_dps, sample_times, sweep_window_s, sweep_windows
 from swarm.tally import RunTally
 
 
@@ -63,6 +69,8 @@ class _Event:
     task_id: int = field(compare=False)
     reached: bool = field(compare=False, default=True)
     swapped: bool = field(compare=False, default=False)
+    sweep: bool = field(compare=False, default=False)
+    """A sweep window of the task ends (strategy.sweep): one reading during the drone's flight."""
 
 
 class FastSim:
@@ -104,6 +112,12 @@ class FastSim:
                                battery=Battery(cfg.uav.flight_time_s, cfg.uav.reserve_s, cfg.uav.swap_s))
                      for i, p in setup.uavs.items()}
         self._arrivals: dict[int, dict[str, float]] = {}
+        self._legs: dict[int, dict[str, tuple[float, float]]] = {}
+        """Task -> vehicle -> (start, stop) of its move, mission s (for sweeps)."""
+        self.sweep = cfg.strategy.sweep
+        self._spec = SPECS[cfg.sensor.spec]
+        self.sweep_window_s = sweep_window_s(self._spec, setup.world.voxel_m, cfg.uav.speed_mps)
+        self.track_rate_dps = cfg.sensor.track_rate_dps
         self._heap: list[_Event] = []
         self._seq = itertools.count()
         self.tally = RunTally(setup, self.mission, self.truth, run, on_beam)
@@ -186,14 +200,54 @@ class FastSim:
             if self.log:
                 self.log.warning("task %d: %s unreachable: %s", task.task_id, d.vehicle_id, exc)
             self._arrivals.pop(task.task_id, None)
+            self._legs.pop(task.task_id, None)
             heapq.heappush(self._heap, _Event(now, next(self._seq), task.task_id, reached=False))
             return
         self.tally.odometer(v.id, v.distance_m)  # as it will be on arrival: the leg is under way
         arr = self._arrivals.setdefault(task.task_id, {})
         arr[d.vehicle_id] = arrive
+        if self.sweep:
+            self._legs.setdefault(task.task_id, {})[d.vehicle_id] = (v.t0, v.t0 + v.traj.duration_s)
         if len(arr) == 2:
-            heapq.heappush(self._heap, _Event(max(arr.values()) + self.dwell_s, next(self._seq),
-                                              task.task_id))
+            reading_s = max(arr.values()) + self.dwell_s
+            heapq.heappush(self._heap, _Event(reading_s, next(self._seq), task.task_id))
+            if self.sweep:
+                self._schedule_sweep(task, reading_s)
+
+    def _schedule_sweep(self, task, reading_s: float) -> None:
+        """Sweep windows from the rover's stop (or the drone's start, if later) to the drone's
+        stop (or the task's reading, if sooner)."""
+        legs = self._legs.get(task.task_id, {})
+        _, rover_stop = legs[task.ugv_id]
+        drone_start, drone_stop = legs[task.uav_id]
+        for t in sweep_windows(max(rover_stop, drone_start), min(drone_stop, reading_s), self.sweep_window_s):
+            heapq.heappush(self._heap, _Event(float(t), next(self._seq), task.task_id, sweep=True))
+
+    def _sweep_reading(self, ev: _Event) -> None:
+        """One sweep window's reading (module docstring)."""
+        if ev.task_id not in self._legs:
+            return  # the task's own reading came first
+        task = self.mission.task(ev.task_id)
+        ugv, uav = self.ugvs[task.ugv_id], self.uavs[task.uav_id]
+        w = self.sweep_window_s
+        rover, _ = ugv.pose_at(ev.time_s)
+        times = sample_times(ev.time_s, w, self._spec)
+        samples = np.array([uav.pose_at(t)[0] for t in times])
+        if line_of_sight_rate_dps(rover, uav.pose_at(ev.time_s - w)[0], uav.pose_at(ev.time_s)[0], w) \
+                > self.track_rate_dps:
+            self.tally.invalid("lost_track")
+            return
+        value, cause = self.sensor.read_window(rover, samples)
+        if value is None:
+            self.tally.invalid(cause)
+            return
+        mid, _ = uav.pose_at(ev.time_s - 0.5 * w)
+        m = Reading(ev.task_id, tuple(rover), tuple(mid), value, ev.time_s)
+        rec = self.mission.record(m)
+        if rec.valid:
+            self.tally.beam(rec, m, "sweep", task.ugv_id, task.uav_id)
+            if self.on_progress:
+                self.on_progress(rec.beam, self.cfg.beams, self.tally.plume_error, ev.time_s)
 
     # -- main loop --------------------------------------------------------------------
     def run(self) -> dict:
@@ -217,11 +271,15 @@ class FastSim:
 
     def _handle(self, ev: _Event) -> None:
         t = ev.time_s
+        if ev.sweep:
+            self._sweep_reading(ev)
+            return
         if ev.swapped:
             for d in self.mission.on_swapped(ev.task_id, t):
                 self._dispatch(d, t)
             return
         self._arrivals.pop(ev.task_id, None)
+        self._legs.pop(ev.task_id, None)
         task = self.mission.task(ev.task_id)
         ugv, uav = self.ugvs[task.ugv_id], self.uavs[task.uav_id]
         ugv.pos_m, ugv.heading_rad = ugv.pose_at(t)

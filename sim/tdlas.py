@@ -99,14 +99,32 @@ class SimTDLAS:
         value, length = self.column(ugv_m, uav_m)
         if value is None:
             return None, "no_line_of_sight"
+        return self._reading(np.full(self.samples, value), np.full(self.samples, length))
+
+    def read_window(self, ugv_m, uav_samples_m) -> tuple[float | None, str | None]:
+        """One sweep reading: the mean of one device reading at each of the drone's sample
+        positions (k, 3), m, from the rover at ``ugv_m`` (the laser tracks the drone, so
+        every device reading is a beam of its own). Invalid as :meth:`read`; without line
+        of sight at any sample, ``no_line_of_sight``."""
+        uav = np.asarray(uav_samples_m, float).reshape(-1, 3)
+        rows = beam_rows(self.world, np.repeat(np.asarray(ugv_m, float)[None], len(uav), axis=0), uav,
+                         self.traversal, self.max_range_m)
+        if not rows.valid.all():
+            return None, "no_line_of_sight"
+        columns = rows.rows @ self.truth + self.background_ppm * rows.length_m
+        return self._reading(columns, rows.length_m)
+
+    def _reading(self, columns: np.ndarray, lengths: np.ndarray) -> tuple[float | None, str | None]:
+        """The mean of device readings of true ``columns`` (k,) over beams of ``lengths`` (k,)."""
         spec = self.spec
         if spec.name == "ideal":
+            value = float(columns.mean())
             if self.noise_std > 0:
                 value += float(self.rng.normal(0.0, self.noise_std))
             return value, None
-        if not spec.min_range_m <= length <= spec.max_range_m:
+        if not np.all((spec.min_range_m <= lengths) & (lengths <= spec.max_range_m)):
             return None, "out_of_range"
-        values, status = self.device_readings(value, length, self.samples)
+        values, status = self.device_readings(columns, lengths, len(columns))
         for st, cause in (("SAT", "saturated"), ("LOW", "below_range")):
             if np.any(status == st):
                 return None, cause
@@ -115,13 +133,14 @@ class SimTDLAS:
             return None, "no_return"
         return float(values[kept].mean()), None
 
-    def device_readings(self, column_ppm_m: float, length_m: float, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """``n`` device readings of a beam whose true column is ``column_ppm_m`` (background
-        included): values (n,) in ppm·m (NaN unless OK) and statuses (n,) of
-        ``swarm.tdlas_line.STATUSES`` (OK, SAT, LOW, NORET), as the device would report them."""
+    def device_readings(self, column_ppm_m, length_m, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``n`` device readings of beams whose true columns are ``column_ppm_m`` (background
+        included; scalar or (n,)) and lengths ``length_m`` (scalar or (n,)): values (n,) in
+        ppm·m (NaN unless OK) and statuses (n,) of ``swarm.tdlas_line.STATUSES`` (OK, SAT,
+        LOW, NORET), as the device would report them."""
         spec = self.spec
         noise = math.hypot(spec.noise_ppm_m, self.noise_std)
-        values = self.gain * column_ppm_m + self.rng.normal(0.0, noise, n)
+        values = self.gain * np.asarray(column_ppm_m, float) + self.rng.normal(0.0, noise, n)
         if spec.step_ppm_m > 0:
             values = np.round(values / spec.step_ppm_m) * spec.step_ppm_m
         lost = self.rng.random(n) < return_lost_probability(length_m, spec.max_range_m)
@@ -134,9 +153,10 @@ class SimTDLAS:
         return self.read(ugv_m, uav_m)[0]
 
 
-def return_lost_probability(range_m: float, max_range_m: float) -> float:
-    """Probability that one device reading's return is lost at ``range_m`` (module: 1/R^2
-    return, speckle-distributed power, mean at the threshold at ``max_range_m``)."""
+def return_lost_probability(range_m, max_range_m: float):
+    """Probability that one device reading's return is lost at ``range_m`` (scalar or
+    array, m) (module: 1/R^2 return, speckle-distributed power, mean at the threshold at
+    ``max_range_m``)."""
     if not math.isfinite(max_range_m):
         return 0.0
-    return 1.0 - math.exp(-(range_m / max_range_m) ** 2)
+    return 1.0 - np.exp(-(np.asarray(range_m, float) / max_range_m) ** 2)

@@ -115,6 +115,11 @@ class SensorConfig(_Strict):
     background: Literal["known", "estimate"] = "known"
     """How the reconstruction removes the background: ``known`` subtracts background_ppm x
     beam length; ``estimate`` treats the background as one more unknown."""
+    track_rate_dps: PosFloat = 60.0
+    """With sweeps: the fastest the rover's pan-tilt unit turns the laser to follow the
+    drone, degrees per second; a sweep reading whose line of sight turns faster is lost
+    (``lost_track``). 60 deg/s is an assumption: compact pan-tilt units are specified from
+    about 50 to several hundred deg/s."""
 
     @property
     def beam_range_m(self) -> float:
@@ -146,6 +151,10 @@ class StrategyConfig(_Strict):
     layer: int | None = None
     """Drone layer for best_beam / n_best; default the top layer."""
     ordering: Literal["pair", "ugv", "uav"] = "pair"
+    sweep: bool = False
+    """Read during the drone's flight, not only at its goal: while its rover stands at the
+    task's cell, the laser tracks the drone and every sweep window gives one more beam
+    (swarm.sensors.sweep_window_s); the info planner scores the whole fan."""
 
     @field_validator("patterns")
     @classmethod

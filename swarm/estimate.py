@@ -256,6 +256,65 @@ def _save_quietly(path: Path, array: np.ndarray) -> None:
             tmp.unlink()
 
 
+def posterior_covariance(prior: SmoothPrior, md: sp.csr_matrix, d: np.ndarray, lam: float,
+                         sigma: float) -> np.ndarray:
+    """Posterior covariance of the amplitude-weighted linear-Gaussian model (n, n), ppm^2.
+
+    ``x = D u``, ``u ~ N(0, A^-1 / lambda)``, ``y = M x + e``, ``e ~ N(0, sigma^2 I)``:
+    ``Sigma = D (lambda A + D M^T M D / sigma^2)^-1 D``. With few beams (``m <= n / 2``) it
+    is computed in beam space, ``D (A^-1 - W^T W) D / lambda`` with ``W = L^-1 M D A^-1``
+    and ``L L^T = lambda sigma^2 I + M D A^-1 D M^T`` (Woodbury), whose cost grows with
+    ``m``; with more (sweeps give tens of thousands), in state space from one Cholesky
+    factor of the ``n x n`` precision, whose cost does not.
+
+    Parameters
+    ----------
+    prior : SmoothPrior
+    md : (m, n) sparse
+        The measurement rows times ``D`` (``M D``), m.
+    d : (n,) float
+        The amplitude weights ``D``, ppm.
+    lam, sigma : float
+        Prior weight, and the noise level, ppm·m.
+    """
+    n = md.shape[1]
+    if md.shape[0] <= n // 2:
+        try:
+            return _posterior_beam_space(prior, md, d, lam, sigma)
+        except np.linalg.LinAlgError:
+            pass  # rows so alike that lambda sigma^2 cannot lift them: state space always can
+    from scipy.linalg.lapack import dpotrf, dpotri
+
+    h = np.asarray((md.T @ md).toarray()) / sigma ** 2
+    h += lam * prior.a.toarray()
+    c, info = dpotrf(h, lower=1, overwrite_a=1)
+    if info == 0:
+        cov, info = dpotri(c, lower=1, overwrite_c=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"posterior precision not positive definite (LAPACK info {info})")
+    cov = np.tril(cov)
+    cov += np.tril(cov, -1).T
+    cov *= d[:, None]
+    cov *= d[None, :]
+    return cov
+
+
+def _posterior_beam_space(prior, md, d, lam, sigma) -> np.ndarray:
+    a_inv = prior.a_inv
+    cov = np.array(a_inv)
+    if md.shape[0]:
+        from scipy.linalg import solve_triangular
+
+        y = np.asarray(md @ a_inv)                            # (m, n) = M D A^-1
+        k = lam * sigma ** 2 * np.eye(md.shape[0]) + np.asarray(md @ y.T)
+        c = np.linalg.cholesky(k)   # numpy's: scipy's is slow on C-order input
+        w = solve_triangular(c, y, lower=True, check_finite=False)
+        cov -= w.T @ w
+    cov *= d[:, None] / lam
+    cov *= d[None, :]
+    return cov
+
+
 _PRIORS: dict = {}
 
 
@@ -392,6 +451,11 @@ class SmoothReconstruction:
     """The model error added to the sensor noise, as a fraction of the RMS reading: even a
     noise-free simulated reading differs from the reconstruction's voxel model, and a real
     TDLAS is specified to a few per cent (docs/method.md §1, ±10 %)."""
+    MIN_SIGMA = 1.0
+    """The least noise level, ppm·m: one display step of the TDLAS devices of the market
+    study (swarm.sensors). Without it, readings that graze the plume's edge (a few ppm·m
+    at most) would set sigma to a thousandth of that, and the posterior's precision would
+    be too ill-conditioned to factor."""
 
     def __init__(self, world, noise_std: float = 0.0, length_m: float = 4.0,
                  weighted: bool = True, rtol: float = 1e-6, ml_beams: int = 600,
@@ -490,7 +554,7 @@ class SmoothReconstruction:
         With ``S = M D A^-1 D M^T = U diag(s) U^T`` and ``z = U^T y``, the negative log
         evidence is ``sum log(sigma^2 + s_i / lambda) + sum z_i^2 / (sigma^2 + s_i/lambda)``.
         sigma combines the sensor noise and a model error of :attr:`NOISE_FLOOR` of the
-        RMS reading, in quadrature.
+        RMS reading, in quadrature, and is at least :attr:`MIN_SIGMA`.
         """
         n = md.shape[0]
         if n > self.ml_beams:
@@ -501,7 +565,7 @@ class SmoothReconstruction:
         z2 = (u.T @ y) ** 2
         rms = float(np.sqrt(np.mean(y ** 2))) or 1.0
         top = max(float(s.max()), 1e-300)
-        var = self.noise_std ** 2 + (self.NOISE_FLOOR * rms) ** 2
+        var = max(self.noise_std ** 2 + (self.NOISE_FLOOR * rms) ** 2, self.MIN_SIGMA ** 2)
         from scipy.optimize import minimize_scalar
 
         def nll(log_p):
@@ -529,6 +593,14 @@ class SmoothReconstruction:
             return np.full(self.n_state, np.nan)
         lam, sigma = self._hyper[k]
         md = self.matrix() @ sp.diags(d)
+        if md.shape[0] <= self.n_state // 2:
+            try:
+                return self._std_beam_space(md, d, lam, sigma)
+            except np.linalg.LinAlgError:
+                pass  # as in posterior_covariance
+        return np.sqrt(np.maximum(np.diag(posterior_covariance(self.prior, md, d, lam, sigma)), 0.0))
+
+    def _std_beam_space(self, md, d, lam, sigma) -> np.ndarray:
         ya = (md @ self.prior.a_inv).T / lam                   # (n, m): A^-1 D M^T / lambda
         kmat = sigma ** 2 * np.eye(md.shape[0]) + md @ ya
         from scipy.linalg import cho_solve

@@ -33,13 +33,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 INVALID_CAUSES = ("no_line_of_sight", "out_of_range", "saturated", "below_range", "no_return",
-                  "device_silent", "device_error")
+                  "device_silent", "device_error", "lost_track")
 """Why a reading is invalid (``summary.json``'s ``readings_invalid``): no line of sight
 between the poses; the beam longer (or shorter) than the device's distance range; the
 column above the device's range (reported as saturated, never as a value); below its
 range; the return lost (reflector too far or off the beam); the device silent; the
-device reported a fault or sent no valid line (checksum errors, garbage)."""
+device reported a fault or sent no valid line (checksum errors, garbage); during a sweep,
+the line of sight turned faster than the pan-tilt unit can follow (``sensor.track_rate_dps``)."""
 
 
 @dataclass(frozen=True)
@@ -101,3 +104,40 @@ def noise_std_ppm_m(spec: SensorSpec, dwell_s: float, extra_std_ppm_m: float = 0
 def gain_std(spec: SensorSpec) -> float:
     """Standard deviation of the gain error, fraction: uniform on ±accuracy, accuracy / sqrt(3)."""
     return spec.accuracy / math.sqrt(3.0)
+
+
+def sweep_window_s(spec: SensorSpec, voxel_m: float, uav_speed_mps: float) -> float:
+    """The time one sweep reading averages over, s: long enough for the drone to move half a
+    voxel at cruise speed (adjacent readings then differ by more than the beam model
+    resolves), and never shorter than one device reading (the response time)."""
+    return max(spec.response_s, 0.5 * voxel_m / uav_speed_mps)
+
+
+def sweep_windows(t_from_s: float, t_to_s: float, window_s: float) -> np.ndarray:
+    """The end times of the whole sweep windows between ``t_from_s`` and ``t_to_s`` (k,), s.
+
+    A sweep reading is the mean of the device readings in one window, reported at the
+    drone's pose at the window's middle."""
+    k = int(np.floor((t_to_s - t_from_s) / window_s + 1e-9))
+    return t_from_s + window_s * np.arange(1, k + 1)
+
+
+def sample_times(window_end_s: float, window_s: float, spec: SensorSpec) -> np.ndarray:
+    """The device's reading times within the window ending at ``window_end_s`` (k,), s: one
+    per response time, centred in the window (at least one)."""
+    k = max(1, int(np.floor(window_s / spec.response_s + 1e-9)))
+    return window_end_s - window_s + (np.arange(k) + 0.5) * (window_s / k)
+
+
+def line_of_sight_rate_dps(ugv_m: np.ndarray, uav_a_m: np.ndarray, uav_b_m: np.ndarray,
+                           dt_s: float) -> float:
+    """How fast the line of sight from the rover turns while the drone moves from ``uav_a_m``
+    to ``uav_b_m`` in ``dt_s``, degrees per second: what a pan-tilt unit must slew to keep
+    the laser on the reflector (``sensor.track_rate_dps``)."""
+    a = np.asarray(uav_a_m, float) - np.asarray(ugv_m, float)
+    b = np.asarray(uav_b_m, float) - np.asarray(ugv_m, float)
+    na, nb = np.linalg.norm(a), np.linalg.norm(b)
+    if na == 0 or nb == 0 or dt_s <= 0:
+        return 0.0
+    cos = float(np.clip(a @ b / (na * nb), -1.0, 1.0))
+    return math.degrees(math.acos(cos)) / dt_s

@@ -34,6 +34,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from swarm.beams import beam_rows
+from swarm.estimate import posterior_covariance
 from swarm.plan.strategies import PlannedBeam, PlanState, Travel
 from swarm.world import World
 
@@ -88,6 +89,11 @@ class InfoPlanner:
         Rover cells considered around the rover's position; ``rover_far`` more are drawn
         anywhere, so that far placements with new angles stay in reach.
     probes, shortlist : int
+    sweep_window_s : float or None
+        With sweeps (``strategy.sweep``): one reading per this many seconds of the drone's
+        flight while its rover stands (swarm.sensors.sweep_window_s); None: no sweeps.
+    track_rate_dps : float
+        The pan-tilt unit's slew limit, deg/s: fan readings beyond it are not counted.
     """
 
     lookahead = 1
@@ -100,7 +106,8 @@ class InfoPlanner:
     def __init__(self, world: World, travel: Travel, traversal: str, max_range_m: float,
                  speeds: dict, length_m: float, batch: int = 4, rover_radius_m: float = 3.0,
                  rover_far: int = 4, drone_radius_m: float = 4.0, drone_sample: int = 300,
-                 probes: int = 32, screen: int = 1024, shortlist: int = 32, seed: int = 0):
+                 probes: int = 32, screen: int = 1024, shortlist: int = 32, seed: int = 0,
+                 sweep_window_s: float | None = None, track_rate_dps: float = 60.0):
         self.world, self.travel = world, travel
         self.traversal, self.max_range_m = traversal, max_range_m
         self.sp = speeds
@@ -112,6 +119,9 @@ class InfoPlanner:
         az, ay, ax = np.nonzero(world.uav_free)
         self.air = world.centre_m(np.stack([ax, ay, az], axis=1))
         self.air_ijk = np.stack([ax, ay, az], axis=1)
+        self._air_at = np.full(world.shape, -1, np.int64)
+        self._air_at[az, ay, ax] = np.arange(len(ax))
+        self.sweep_window_s, self.track_rate_dps = sweep_window_s, track_rate_dps
         if not len(self.ground) or not len(self.air):
             raise ValueError("no free ground cell or no free drone voxel")
         n = world.n_state
@@ -131,13 +141,10 @@ class InfoPlanner:
 
     # -- the posterior ----------------------------------------------------------------
     def _rebuild(self, state: PlanState) -> None:
-        """Sigma from every measured and pending beam under the current weighted prior.
-
-        ``Sigma = D (A^-1 - W^T W) D / lambda`` with ``W = L^-1 M D A^-1`` and
-        ``L L^T = lambda sigma^2 I + M D A^-1 D M^T`` (Woodbury, in beam space)."""
+        """Sigma from every measured and pending beam under the current weighted prior
+        (:func:`swarm.estimate.posterior_covariance`)."""
         recon = state.recon
         recon.solve()
-        a_inv = recon.prior.a_inv
         d = np.asarray(recon.weights, float)
         lam, sigma = recon.lam, recon.sigma
         if not recon.detected:
@@ -145,21 +152,11 @@ class InfoPlanner:
             # unit prior and a noise of a tenth of one voxel's prior std. Under the prior the
             # noise-only data fit, every beam would buy almost nothing and the cheapest one,
             # a repeat, would win again and again
-            lam, sigma = 1.0, 0.1 * float(np.sqrt(np.median(np.diag(a_inv))))
+            lam, sigma = 1.0, 0.1 * float(np.sqrt(np.median(np.diag(recon.prior.a_inv))))
         rows = [recon.matrix()] if recon.n_beams else []
         rows += [b.row for b in state.pending if b.row is not None]
-        cov = a_inv.copy()
-        if rows:
-            from scipy.linalg import solve_triangular
-
-            md = (sp.vstack(rows, format="csr") @ sp.diags(d)).tocsr()
-            y = np.asarray(md @ a_inv)                            # (m, n) = M D A^-1
-            k = lam * sigma ** 2 * np.eye(md.shape[0]) + np.asarray(md @ y.T)
-            c = np.linalg.cholesky(k)   # numpy's: scipy's is slow on C-order input
-            w = solve_triangular(c, y, lower=True, check_finite=False)
-            cov -= w.T @ w
-        cov *= d[:, None] / lam
-        cov *= d[None, :]
+        md = sp.vstack(rows, format="csr") if rows else sp.csr_matrix((0, self.world.n_state))
+        cov = posterior_covariance(recon.prior, (md @ sp.diags(d)).tocsr(), d, lam, sigma)
         self.sigma_cov = cov
         self._low = np.empty((0, self.world.n_state))
         self._zs = self._z @ self.sigma_cov
@@ -167,7 +164,7 @@ class InfoPlanner:
         self._built_beams = recon.n_beams + len(state.pending)
         self.rebuilds += 1
 
-    def condition(self, row: sp.csr_matrix) -> None:
+    def condition(self, row: sp.csr_matrix, noise_var: float | None = None) -> None:
         """Condition Sigma on one more (planned) beam (Sherman-Morrison).
 
         The updates are kept as rows ``V`` of a low-rank correction, ``Sigma - V^T V``,
@@ -175,7 +172,7 @@ class InfoPlanner:
         Sigma instead of one per beam)."""
         cols, vals = row.indices, row.data
         u = self._sigma_a(cols, vals)
-        delta = float(vals @ u[cols]) + self._noise_var
+        delta = float(vals @ u[cols]) + (self._noise_var if noise_var is None else noise_var)
         v = u / np.sqrt(delta)
         self._low = np.vstack([self._low, v[None]])
         self._zs -= np.outer(self._z @ v, v)
@@ -208,14 +205,17 @@ class InfoPlanner:
 
     def _rows_from(self, gi: int):
         """Beams from ground cell ``gi`` to every drone voxel with line of sight (cached):
-        the drone voxels' indices and the rows as CSR arrays (indptr, indices, data)."""
+        the drone voxels' indices, the rows as CSR arrays (indptr, indices, data), and each
+        drone voxel's row (-1: no line of sight)."""
         hit = self._rows_cache.get(gi)
         if hit is None:
             g = np.repeat(self.ground[gi][None], len(self.air), axis=0)
             rows = beam_rows(self.world, g, self.air, self.traversal, self.max_range_m)
             keep = np.flatnonzero(rows.valid)
             r = rows.rows[keep].tocsr()
-            hit = (keep, r.indptr.astype(np.int64), r.indices, r.data)
+            at = np.full(len(self.air), -1, np.int64)
+            at[keep] = np.arange(len(keep))
+            hit = (keep, r.indptr.astype(np.int64), r.indices, r.data, at)
             self._rows_nnz += r.nnz
             while self._rows_nnz > _CACHE_NNZ and self._rows_cache:
                 self._rows_nnz -= len(self._rows_cache.pop(next(iter(self._rows_cache)))[2])
@@ -248,7 +248,7 @@ class InfoPlanner:
         near = np.linalg.norm(self.air - uav_m[None], axis=1) <= self.drone_radius_m
         g_idx, a_idx, parts = [], [], []
         for gi in self._rover_options(ugv_m):
-            keep, indptr, cols, vals = self._rows_from(int(gi))
+            keep, indptr, cols, vals, _ = self._rows_from(int(gi))
             if not len(keep):
                 continue
             if len(keep) > self.drone_sample:
@@ -286,26 +286,118 @@ class InfoPlanner:
             quad -= np.sum(np.asarray(rows @ self._low.T) ** 2, axis=1)
         return quad
 
+    FAN_BEAMS = 3
+    """Beams that stand for a sweep's fan in the planner's score, each for an equal share of
+    its readings (their noise variance divided by that share)."""
+
+    def _fans(self, gi: int, uav_m: np.ndarray, a_idx: np.ndarray):
+        """The fans of sweeps from rover cell ``gi`` while the drone flies from ``uav_m``
+        straight to each voxel ``air[a_idx]`` (K,): for each of up to :attr:`FAN_BEAMS`
+        points evenly along the way (snapped to drone voxels, with line of sight, within
+        the tracking limit), the candidate it belongs to, its row's CSR parts and its noise
+        variance as a multiple of one reading's.
+
+        The sweep gives one reading per window of the flight (the time at cruise speed,
+        acceleration included); its fan's beams are nearly parallel, so a few stand for
+        all of them."""
+        keep, indptr, cols, vals, at = self._rows_from(gi)
+        s = self.sp
+        p, q = uav_m[None], self.air[a_idx]
+        legs = np.linalg.norm(q - p, axis=1)
+        readings = np.floor(move_s(legs, s["uav_speed_mps"], s["uav_accel_mps2"]) / self.sweep_window_s)
+        share = np.minimum(readings, self.FAN_BEAMS)
+        owner, frac = [], []
+        for j in range(self.FAN_BEAMS):
+            has = np.flatnonzero(share > j)
+            owner.append(has)
+            frac.append((j + 0.5) / share[has])
+        owner, frac = np.concatenate(owner), np.concatenate(frac)
+        pts = p + frac[:, None] * (q[owner] - p)
+        ijk = self.world.voxel_of(pts)
+        air = self._air_at[ijk[:, 2], ijk[:, 1], ijk[:, 0]]
+        row = np.where(air >= 0, at[np.maximum(air, 0)], -1)
+        # the line of sight turns at speed * sin(angle to it) / range
+        los = pts - self.ground[gi][None]
+        heading = (q[owner] - p) / np.maximum(legs[owner], 1e-9)[:, None]
+        rng = np.maximum(np.linalg.norm(los, axis=1), 1e-9)
+        sin = np.linalg.norm(np.cross(heading, los / rng[:, None]), axis=1)
+        rate = np.degrees(s["uav_speed_mps"] * sin / rng)
+        ok = (row >= 0) & (rate <= self.track_rate_dps)
+        owner, row = owner[ok], row[ok]
+        noise = share[owner] / readings[owner]
+        return owner, _gather_rows(indptr, cols, vals, row), noise
+
     def _pick(self, ugv_m: np.ndarray, uav_m: np.ndarray):
         """The best candidate by gain per second: probes screen every candidate, the exact
-        ``a^T Sigma a`` scores the best ``screen``, the exact gain the best ``shortlist``."""
+        ``a^T Sigma a`` scores the best ``screen``, the exact gain the best ``shortlist``.
+        With sweeps, a candidate whose rover stays where it is also buys its fan
+        (:meth:`_fans`), and its gain is the joint gain of its beam and its fan's."""
         cand = self._candidates(ugv_m, uav_m)
         if cand is None:
             return None
         g_idx, a_idx, rows = cand
+        k = len(g_idx)
+        fan = self._fan_rows(ugv_m, uav_m, g_idx, a_idx)
         numer = np.mean((rows @ self._zs.T) ** 2, axis=1)        # ~ ||Sigma a||^2
         secs = self._seconds(ugv_m, uav_m, g_idx, a_idx)
-        screen = np.argsort(numer / secs)[-self.screen:]
-        delta = self._quadratic(rows[screen]) + self._noise_var
-        top = screen[np.argsort(numer[screen] / delta / secs[screen])[-self.shortlist:]]
+        if fan is None:
+            screen = np.argsort(numer / secs)[-self.screen:]
+            delta = self._quadratic(rows[screen]) + self._noise_var
+            top = screen[np.argsort(numer[screen] / delta / secs[screen])[-self.shortlist:]]
+        else:
+            owner, fan_rows, fan_noise = fan
+            fan_numer = np.mean((fan_rows @ self._zs.T) ** 2, axis=1)
+            screen = np.argsort((numer + np.bincount(owner, fan_numer, k)) / secs)[-self.screen:]
+            delta = self._quadratic(rows[screen]) + self._noise_var
+            inside = np.flatnonzero(np.isin(owner, screen))
+            fan_delta = self._quadratic(fan_rows[inside]) + self._noise_var * fan_noise[inside]
+            fan_gain = np.bincount(owner[inside], fan_numer[inside] / fan_delta, k)
+            score = (numer[screen] / delta + fan_gain[screen]) / secs[screen]
+            top = screen[np.argsort(score)[-self.shortlist:]]
         delta = self._quadratic(rows[top]) + self._noise_var
         sub = rows[top]
         u = np.stack([self._sigma_a(sub.indices[sub.indptr[i]:sub.indptr[i + 1]],
                                     sub.data[sub.indptr[i]:sub.indptr[i + 1]])
                       for i in range(len(top))], axis=1)           # Sigma a, exact
         exact = np.sum(u * u, axis=0) / delta / secs[top]
+        if fan is not None:
+            for i, c in enumerate(top):
+                mine = np.flatnonzero(owner == c)
+                if len(mine):
+                    exact[i] = self._joint_gain(sub[i], u[:, i], fan_rows[mine],
+                                                fan_noise[mine]) / secs[c]
         t = top[int(np.argmax(exact))]
-        return float(exact.max()), int(g_idx[t]), int(a_idx[t]), rows[t]
+        picked = [(rows[t], self._noise_var)]
+        if fan is not None:
+            picked += [(fan_rows[j], self._noise_var * fan_noise[j]) for j in np.flatnonzero(owner == t)]
+        return float(exact.max()), int(g_idx[t]), int(a_idx[t]), picked
+
+    def _fan_rows(self, ugv_m, uav_m, g_idx, a_idx):
+        """The fan beams of the candidates whose rover stays (:meth:`_fans`), as (owner,
+        rows, noise multiple), or None (no sweeps, or the rover is off the ground grid)."""
+        if self.sweep_window_s is None:
+            return None
+        here = np.flatnonzero(np.all(np.abs(self.ground - ugv_m[None]) < 1e-6, axis=1))
+        if not len(here):
+            return None
+        stay = np.flatnonzero(g_idx == here[0])
+        owner, (lens, cols, vals), noise = self._fans(int(here[0]), uav_m, a_idx[stay])
+        indptr = np.zeros(len(lens) + 1, np.int64)
+        np.cumsum(lens, out=indptr[1:])
+        fan_rows = sp.csr_matrix((vals, cols, indptr), shape=(len(lens), self.world.n_state))
+        return stay[owner], fan_rows, noise
+
+    def _joint_gain(self, row, u, fan_rows, fan_noise) -> float:
+        """A-optimal gain of a beam and its fan together, ``tr(S^-1 U^T U)`` with
+        ``U = Sigma [a, f_1 .. f_r]`` and ``S = [a, f]^T Sigma [a, f] + diag(noise)``."""
+        us = [u] + [self._sigma_a(fan_rows.indices[fan_rows.indptr[i]:fan_rows.indptr[i + 1]],
+                                  fan_rows.data[fan_rows.indptr[i]:fan_rows.indptr[i + 1]])
+                    for i in range(fan_rows.shape[0])]
+        us = np.stack(us, axis=1)                                  # (n, r)
+        a = sp.vstack([row, fan_rows], format="csr")
+        smat = np.asarray(a @ us)
+        smat = 0.5 * (smat + smat.T) + np.diag(np.r_[self._noise_var, self._noise_var * fan_noise])
+        return float(np.trace(np.linalg.solve(smat, us.T @ us)))
 
     def plan(self, state: PlanState, rng: np.random.Generator, limit: int) -> list[PlannedBeam]:
         recon = state.recon
@@ -319,8 +411,10 @@ class InfoPlanner:
             best = self._pick(ugv_m, uav_m)
             if best is None:
                 break
-            _, gi, ai, row = best
-            self.condition(row)
+            _, gi, ai, picked = best
+            for r, noise_var in picked:
+                self.condition(r, noise_var)
+            row = picked[0][0]
             ugv_m, uav_m = self.ground[gi], self.air[ai]
             out.append(PlannedBeam(ugv_m.copy(), uav_m.copy(), "info", row.indices.copy(), row))
         if not out:
