@@ -311,8 +311,10 @@ class AllocatorAgent(Agent):
         msg = self.decode(protocol.Measurement, key, payload)
         if msg is None or (msg.sensor, msg.seq) in self._seen:
             return
-        if msg.task_id not in self._dispatched:  # voided, timed out, or the previous allocator's
-            self._record_untasked(msg, write_row=True)
+        if msg.sweep or msg.task_id not in self._dispatched:
+            # a sweep's reading adds a beam and leaves its task open; any other reading no
+            # task waits for was voided, timed out, or asked for by the previous allocator
+            self._record_untasked(msg, write_row=True, pattern="sweep" if msg.sweep else "untasked")
             return
         self._seen.add((msg.sensor, msg.seq))
         self._dispatched.pop(msg.task_id)
@@ -336,8 +338,8 @@ class AllocatorAgent(Agent):
         except Exception as exc:  # a callback, not a task: report it as the tasks' crashes are
             self.background.fail("planning ahead", exc)
 
-    def _record_untasked(self, msg: protocol.Measurement, write_row: bool) -> None:
-        """A reading no current task waits for still goes into the estimate, once."""
+    def _record_untasked(self, msg: protocol.Measurement, write_row: bool, pattern: str = "untasked") -> None:
+        """A reading no current task waits for (or a sweep's) still goes into the estimate, once."""
         if msg.sensor not in self.sensor_ugv or msg.ugv_id not in self.views or msg.uav_id not in self.views:
             self.rejected += 1
             self.log.warning("measurement %s/%d names vehicles or a sensor not in this mission: dropped",
@@ -350,7 +352,7 @@ class AllocatorAgent(Agent):
         reading = Reading(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s)
         rec = self.mission.record(reading)
         if rec.valid and write_row:
-            self._row(msg, reading, "untasked", rec)
+            self._row(msg, reading, pattern, rec)
 
     async def _replay(self) -> None:
         """Rebuild the estimate from every sensor's durable log (a restarted allocator)."""

@@ -167,7 +167,12 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
         tdlas = None if truth is None else SimTDLAS(
             setup.world, truth, cfg.reconstruction.traversal, cfg.sensor.model, cfg.sensor.beam_range_m,
             cfg.sensor.noise_std, rng, cfg.sensor.spec, cfg.sensor.background_ppm, cfg.time.dwell_s)
-        return SensorAgent(aid, ugvs[aid], bus, keys, tdlas, cfg.time.dwell_s, clock, log_dir)
+        sweep = None
+        if cfg.strategy.sweep:
+            from swarm.sensors import SPECS, sweep_window_s
+
+            sweep = (sweep_window_s(cfg), SPECS[cfg.sensor.spec], cfg.sensor.track_rate_dps)
+        return SensorAgent(aid, ugvs[aid], bus, keys, tdlas, cfg.time.dwell_s, clock, log_dir, sweep)
     if role == "allocator":
         mission = make_mission(setup)
         return AllocatorAgent(bus, keys, setup, mission, run, [a for a in agent_list(setup) if a[0] != "allocator"],

@@ -5,6 +5,11 @@ arrival, holds for the dwell time, then measures between the two vehicles' lates
 poses, appends the reading to its durable log (fsync) and only then publishes it, numbered
 per sensor. The log answers queries (``Keys.log``), so that a restarted allocator rebuilds
 the estimate from it; a restarted sensor continues its numbering from it.
+
+With sweeps (``strategy.sweep``), once the rover has arrived it also reads while the drone
+flies that task: it follows the drone's published states, and at the end of every sweep
+window takes the mean of the device's readings at the drone's positions at their times
+(interpolated between the states around them), as the fast simulator does.
 """
 
 from __future__ import annotations
@@ -30,10 +35,13 @@ class SensorAgent(Agent):
         ``runtime.task_timeout_s``.
     dwell_s : float
         Mission seconds from both arrivals to the reading.
+    sweep : (window_s, spec, track_rate_dps) or None
+        With sweeps: the sweep window (s), the device's specification (its reading times)
+        and the pan-tilt limit (deg/s); None: no sweeps.
     """
 
     def __init__(self, sid: str, ugv_id: str, bus, keys, tdlas, dwell_s: float, clock: MissionClock,
-                 log_dir=None):
+                 log_dir=None, sweep=None):
         super().__init__("sensor", sid, bus, keys, log_dir)
         self.ugv_id, self.tdlas, self.dwell_s, self.clock = ugv_id, tdlas, dwell_s, clock
         self.seq = 0
@@ -41,6 +49,8 @@ class SensorAgent(Agent):
         self._arrived: set[tuple[str, int]] = set()
         self._poses: dict[str, tuple[float, float, float]] = {}
         self._measuring: set[int] = set()
+        self._sweeping: set[int] = set()
+        self.sweep = sweep
         self.journal: Journal | None = None
         self._warned = False
 
@@ -131,6 +141,11 @@ class SensorAgent(Agent):
             self._poses[msg.id] = msg.pos_m
             self._arrived.add((msg.id, msg.task_id))
             self._check(msg.task_id)
+            t = self._tasks.get(msg.task_id)
+            if self.sweep and self.tdlas is not None and t is not None and msg.id == t.ugv_id \
+                    and (t.uav_id, t.task_id) not in self._arrived and t.task_id not in self._sweeping:
+                self._sweeping.add(t.task_id)
+                self.background.start(self._sweep(t), f"sweep of task {t.task_id}")
         elif msg.task_id in self._tasks:
             self._tasks.pop(msg.task_id, None)  # the allocator handles the failure
 
@@ -159,18 +174,55 @@ class SensorAgent(Agent):
                 self._poses[vid] = msg.pos_m
         return self._poses[vid]
 
-    async def _measure(self, t: protocol.Task) -> None:
-        await self.clock.sleep(self.dwell_s)
-        ugv_m, uav_m = await asyncio.gather(self._pose_now("ugv", t.ugv_id), self._pose_now("uav", t.uav_id))
-        value = self.tdlas.measure(np.array(ugv_m), np.array(uav_m))
+    async def _sweep(self, t: protocol.Task) -> None:
+        """Sweep readings while the drone flies task ``t`` and the rover stands (module)."""
+        from swarm.sensors import line_of_sight_rate_dps, sample_times
+
+        window_s, spec, track_dps = self.sweep
+        key = self.keys.state("uav", t.uav_id)
+        inbox = self.bus.subscribe(key, 256)
+        rover, drone = await asyncio.gather(self._pose_now("ugv", t.ugv_id), self._pose_now("uav", t.uav_id))
+        rover = np.array(rover)
+        times, poses = [self.clock.now_s()], [drone]
+        end = times[0] + window_s
+        try:
+            while t.task_id in self._tasks:   # until the task's own reading
+                for k, payload, _ in await inbox.batch():
+                    msg = self.decode(protocol.VehicleState, k, payload)
+                    if msg is not None and msg.task_id == t.task_id and msg.time_s > times[-1]:
+                        times.append(msg.time_s)
+                        poses.append(msg.pos_m)
+                while times[-1] >= end and t.task_id in self._tasks:
+                    at = np.array([[np.interp(s, times, [p[i] for p in poses]) for i in range(3)]
+                                   for s in np.r_[end - window_s, sample_times(end, window_s, spec),
+                                                  end, end - 0.5 * window_s]])
+                    moving = np.linalg.norm(at[-2] - at[0]) > 1e-3   # a stopped drone adds nothing
+                    if moving and line_of_sight_rate_dps(rover, at[0], at[-2], window_s) <= track_dps:
+                        value, _ = self.tdlas.read_window(rover, at[1:-2])
+                        if value is not None:
+                            self._publish(t, tuple(rover), tuple(at[-1]), value, end, sweep=True)
+                    end += window_s
+                del times[:-2], poses[:-2]   # the last two bracket the next window's start
+        finally:
+            inbox.subscriber.undeclare()
+            self._sweeping.discard(t.task_id)
+
+    def _publish(self, t: protocol.Task, ugv_m, uav_m, value, time_s: float, sweep: bool = False) -> None:
+        """Number a reading, put it on disk, then on the bus."""
         self.seq += 1
         msg = protocol.Measurement(self.id, self.seq, t.task_id, t.ugv_id, t.uav_id, ugv_m, uav_m,
                                    0.0 if value is None else float(value), value is not None,
-                                   self.clock.now_s())
+                                   time_s, sweep)
         payload = protocol.encode(msg)
         if self.journal is not None:
             self.journal.append(payload)  # on disk before anyone hears of it
         self.bus.put(self.keys.measurement(self.id, self.seq), payload)
+
+    async def _measure(self, t: protocol.Task) -> None:
+        await self.clock.sleep(self.dwell_s)
+        ugv_m, uav_m = await asyncio.gather(self._pose_now("ugv", t.ugv_id), self._pose_now("uav", t.uav_id))
+        value = self.tdlas.measure(np.array(ugv_m), np.array(uav_m))
+        self._publish(t, ugv_m, uav_m, value, self.clock.now_s())
         self._tasks.pop(t.task_id, None)
         self._arrived.discard((t.ugv_id, t.task_id))
         self._arrived.discard((t.uav_id, t.task_id))

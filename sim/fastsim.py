@@ -116,7 +116,7 @@ class FastSim:
         """Task -> vehicle -> (start, stop) of its move, mission s (for sweeps)."""
         self.sweep = cfg.strategy.sweep
         self._spec = SPECS[cfg.sensor.spec]
-        self.sweep_window_s = sweep_window_s(self._spec, setup.world.voxel_m, cfg.uav.speed_mps)
+        self.sweep_window_s = sweep_window_s(cfg)
         self.track_rate_dps = cfg.sensor.track_rate_dps
         self._heap: list[_Event] = []
         self._seq = itertools.count()

@@ -190,13 +190,10 @@ def make_planner(cfg: MissionConfig, world: World, travel: Travel, where: str = 
             if rc.method != "smooth":
                 raise InputError("strategy.kind: info plans with the smooth reconstruction's "
                                  "posterior, expected reconstruction.method: smooth")
-            window = None
-            if s.sweep:
-                from swarm.sensors import SPECS, sweep_window_s
+            from swarm.sensors import sweep_window_s
 
-                window = sweep_window_s(SPECS[cfg.sensor.spec], world.voxel_m, a.speed_mps)
             return InfoPlanner(world, travel, rc.traversal, cfg.sensor.beam_range_m, speeds,
-                               rc.length_m, batch=s.n, seed=cfg.seed, sweep_window_s=window,
+                               rc.length_m, batch=s.n, seed=cfg.seed, sweep_window_s=sweep_window_s(cfg),
                                track_rate_dps=cfg.sensor.track_rate_dps)
         if s.kind == "random":
             return RandomPlanner(world, rc.traversal, cfg.sensor.beam_range_m)

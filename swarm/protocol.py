@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import asdict, dataclass, fields
+from dataclasses import MISSING, asdict, dataclass, fields
 from typing import Any
 
 import msgpack
@@ -254,10 +254,13 @@ class Measurement:
     """The TDLAS reading: the methane column along the beam, ppm·m, ambient background included."""
     valid: bool
     time_s: float
+    sweep: bool = False
+    """A reading taken during the drone's flight (``strategy.sweep``): it adds a beam but
+    does not finish the task, whose own reading follows at the goal."""
 
     CHECKS = {"sensor": _vid, "seq": _int, "task_id": _int, "ugv_id": _vid, "uav_id": _vid,
               "ugv_m": _vec3, "uav_m": _vec3, "value": lambda v, n: _num(v, n, -1e9, 1e9),
-              "valid": _bool, "time_s": lambda v, n: _num(v, n, 0)}
+              "valid": _bool, "time_s": lambda v, n: _num(v, n, 0), "sweep": _bool}
 
 
 @dataclass(frozen=True)
@@ -318,12 +321,16 @@ def decode(cls, payload: bytes):
     if data.get("type") != cls.__name__:
         raise InputError(f"type {data.get('type')!r}, expected {cls.__name__}")
     names = [f.name for f in fields(cls)]
+    defaults = {f.name: f.default for f in fields(cls) if f.default is not MISSING}
     extra = set(data) - set(names) - {"v", "type"}
     if extra:
         raise InputError(f"{cls.__name__}: unknown field {sorted(map(str, extra))[0]!r}")
     values: dict[str, Any] = {}
     for name in names:
         if name not in data:
+            if name in defaults:  # a field added since: older senders leave it out
+                values[name] = defaults[name]
+                continue
             raise InputError(f"{cls.__name__}.{name}: missing")
         values[name] = cls.CHECKS[name](data[name], f"{cls.__name__}.{name}")
     return cls(**values)

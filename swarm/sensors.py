@@ -106,11 +106,14 @@ def gain_std(spec: SensorSpec) -> float:
     return spec.accuracy / math.sqrt(3.0)
 
 
-def sweep_window_s(spec: SensorSpec, voxel_m: float, uav_speed_mps: float) -> float:
-    """The time one sweep reading averages over, s: long enough for the drone to move half a
-    voxel at cruise speed (adjacent readings then differ by more than the beam model
-    resolves), and never shorter than one device reading (the response time)."""
-    return max(spec.response_s, 0.5 * voxel_m / uav_speed_mps)
+def sweep_window_s(cfg) -> float | None:
+    """The time one sweep reading of mission ``cfg`` averages over, s (None without
+    ``strategy.sweep``): long enough for the drone to move half a voxel at cruise speed
+    (adjacent readings then differ by more than the beam model resolves), and never shorter
+    than one device reading (the response time)."""
+    if not cfg.strategy.sweep:
+        return None
+    return max(SPECS[cfg.sensor.spec].response_s, 0.5 * cfg.world.voxel_m / cfg.uav.speed_mps)
 
 
 def sweep_windows(t_from_s: float, t_to_s: float, window_s: float) -> np.ndarray:
