@@ -89,7 +89,10 @@ class ReconstructionConfig(_Strict):
     length_m: PosFloat = 4.0
     """smooth: prior correlation length, metres."""
     r: PosFloat = 1.0
-    traversal: Literal["bresenham", "exact"] = "bresenham"
+    traversal: Literal["bresenham", "exact"] = "exact"
+    """The beam model (swarm.beams): exact chord lengths, or the thesis' Bresenham lines
+    (pinned in its configs). With sweeps, neighbouring readings differ by less than a voxel,
+    and Bresenham's one-voxel steps turn that into model error."""
     atol: PosFloat = 1e-6
     btol: PosFloat = 1e-6
     iter_lim: PosInt = 2000
@@ -151,7 +154,7 @@ class StrategyConfig(_Strict):
     layer: int | None = None
     """Drone layer for best_beam / n_best; default the top layer."""
     ordering: Literal["pair", "ugv", "uav"] = "pair"
-    sweep: bool = False
+    sweep: bool = True
     """Read during the drone's flight, not only at its goal: while its rover stands at the
     task's cell, the laser tracks the drone and every sweep window gives one more beam
     (swarm.sensors.sweep_window_s); the info planner scores the whole fan."""

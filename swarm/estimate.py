@@ -283,6 +283,10 @@ def posterior_covariance(prior: SmoothPrior, md: sp.csr_matrix, d: np.ndarray, l
             return _posterior_beam_space(prior, md, d, lam, sigma)
         except np.linalg.LinAlgError:
             pass  # rows so alike that lambda sigma^2 cannot lift them: state space always can
+    return _posterior_state_space(prior, md, d, lam, sigma)
+
+
+def _posterior_state_space(prior, md, d, lam, sigma) -> np.ndarray:
     from scipy.linalg.lapack import dpotrf, dpotri
 
     h = np.asarray((md.T @ md).toarray()) / sigma ** 2

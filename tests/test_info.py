@@ -67,7 +67,8 @@ def test_conditioning_removes_the_information_a_beam_bought(setup):
     from swarm.build import make_planner
 
     rec = _recon_with_beams(setup, 40)
-    p = make_planner(setup.cfg, setup.world, setup.travel)
+    static = setup.cfg.model_copy(update={"strategy": setup.cfg.strategy.model_copy(update={"sweep": False})})
+    p = make_planner(static, setup.world, setup.travel)   # one beam per pick, no fan
     beams = p.plan(_state(rec, setup.ugvs["ugv0"], setup.uavs["uav0"]), np.random.default_rng(0), 1)
     row = beams[0].row
     p._fold()

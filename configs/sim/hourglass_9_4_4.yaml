@@ -7,6 +7,8 @@ scenario: {map: M0-0, plume: centred}
 strategy:
   kind: pattern
   patterns: [hourglass_9_4_4]
-# the thesis' reconstruction and heuristic weights, pinned (the defaults are smooth + info)
-reconstruction: {method: tikhonov, r: 1.0}
+  sweep: false
+# the thesis' reconstruction (Bresenham beams), heuristic weights and static beams, pinned
+# (the defaults are smooth + info with sweeps and exact beams)
+reconstruction: {method: tikhonov, r: 1.0, traversal: bresenham}
 cost: {c: 3000, d: 0.2, m: 2}

@@ -1,6 +1,6 @@
 # The thesis' methods (as pinned in configs/sim/, with c = 30) against the default, on the
 # 25 thesis scenarios and the 3 leaks, 3 hours of mission time each, no sensor noise,
-# seeds 1-3 for the random method: 7 runs x 40 scenarios = 280 runs (many hours on 2
+# seeds 1-3 for the random method; info with and without sweeps: 8 runs x 40 scenarios = 320 runs (many hours on 2
 # cores). Add `sensor.noise_std` to `set` for a noisy repeat.
 name: methods
 base: ../sim/info.yaml
@@ -10,9 +10,10 @@ grid:
   scenario.plume: [centred, side, double, layered, layered_double, leak_unstable, leak_neutral, leak_stable]
 list:
   - {strategy.kind: info}
-  - {strategy.kind: best_beam, reconstruction.method: tikhonov, cost.c: 30}
-  - {strategy.kind: pattern, strategy.patterns: [hourglass_9_4_4], reconstruction.method: tikhonov, cost.c: 30}
-  - {strategy.kind: pattern, strategy.patterns: [cube_9_8_8], reconstruction.method: tikhonov, cost.c: 30}
-  - {strategy.kind: random, reconstruction.method: tikhonov, seed: 1}
-  - {strategy.kind: random, reconstruction.method: tikhonov, seed: 2}
-  - {strategy.kind: random, reconstruction.method: tikhonov, seed: 3}
+  - {strategy.kind: info, strategy.sweep: false}
+  - {strategy.kind: best_beam, reconstruction.method: tikhonov, reconstruction.traversal: bresenham, strategy.sweep: false, cost.c: 30}
+  - {strategy.kind: pattern, strategy.patterns: [hourglass_9_4_4], reconstruction.method: tikhonov, reconstruction.traversal: bresenham, strategy.sweep: false, cost.c: 30}
+  - {strategy.kind: pattern, strategy.patterns: [cube_9_8_8], reconstruction.method: tikhonov, reconstruction.traversal: bresenham, strategy.sweep: false, cost.c: 30}
+  - {strategy.kind: random, reconstruction.method: tikhonov, reconstruction.traversal: bresenham, strategy.sweep: false, seed: 1}
+  - {strategy.kind: random, reconstruction.method: tikhonov, reconstruction.traversal: bresenham, strategy.sweep: false, seed: 2}
+  - {strategy.kind: random, reconstruction.method: tikhonov, reconstruction.traversal: bresenham, strategy.sweep: false, seed: 3}

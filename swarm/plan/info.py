@@ -281,7 +281,7 @@ class InfoPlanner:
         second = row_start + (np.arange(len(first)) - block)
         owner = np.repeat(np.repeat(np.arange(len(counts)), counts), per_nnz)
         w = vals[first] * vals[second] * self.sigma_cov[cols[first], cols[second]]
-        quad = np.bincount(owner, weights=w, minlength=len(counts))
+        quad = np.bincount(owner, weights=w, minlength=len(counts)).astype(float, copy=False)  # empty: int
         if len(self._low):
             quad -= np.sum(np.asarray(rows @ self._low.T) ** 2, axis=1)
         return quad
