@@ -96,6 +96,23 @@ async def test_runtime_and_fast_sim_agree_with_the_information_planner(tmp_path)
     assert abs(run["plume_error"] - sim["plume_error"]) <= 0.05
 
 
+@pytest.mark.wall_clock(nice=0)
+async def test_runtime_and_fast_sim_agree_on_sweeps(tmp_path):
+    """pair.yaml with the default method and sweeps, 60 s of mission time at speedup 3: the
+    sensor agent's sweep readings (drone states interpolated at its reading times) are as
+    many as the fast simulator's within 30 %, and the errors within 0.1."""
+    info = ("strategy.kind=info", "reconstruction.method=smooth", "reconstruction.traversal=exact",
+            "strategy.sweep=true", "beams=100000", "max_mission_time_s=60")
+    sim_rows = []
+    sim = FastSim(setup_of("pair", *info), on_beam=sim_rows.append).run()
+    run = await run_local(setup_of("pair", *info), tmp_path / "run", speedup=3)
+    sweeps = lambda rows: sum(r["pattern"] == "sweep" for r in rows)
+    n_sim, n_run = sweeps(sim_rows), sweeps(rows_of(tmp_path / "run"))
+    assert n_sim > 100
+    assert abs(n_run - n_sim) <= 0.3 * n_sim
+    assert abs(run["plume_error"] - sim["plume_error"]) <= 0.1
+
+
 @pytest.mark.wall_clock(nice=5)
 def test_clean_shutdown_leaves_no_threads(tmp_path):
     """As swarm run does it: asyncio.run; afterwards no Zenoh, executor or agent thread."""
