@@ -30,7 +30,7 @@ demo: $(RUN_STAMP)
 	$(BIN)/swarm run configs/missions/pairs2.yaml
 
 sim-demo: $(RUN_STAMP)
-	$(BIN)/swarm sim configs/sim/info.yaml --set max_mission_time_s=1200
+	$(BIN)/swarm sim configs/sim/info.yaml --set max_mission_time_s=400
 
 # More workers than cores: part of the suite waits (missions at a fixed speedup, autopilot
 # timers). 4, not 6: the suite is now mostly CPU-bound, and at 6 the multi-process fault

@@ -25,12 +25,14 @@ from swarm.plan.strategies import PlannedBeam, PlanState
 
 MAX_CONSECUTIVE_FAILURES = 200
 _REPLANS = 3
-REFRESH_GROWTH = 0.02
+REFRESH_GROWTH = 0.05
 """For planners that do not read the estimate at every decision (``reads_estimate``
 False): the estimate is refreshed when the beams since the last refresh reach this
 fraction of all beams (and at least ``REFRESH_BEAMS``), so that a mission of n beams costs
-O(log n) solves, not O(n), and the reported error lags by at most 2 % of the beams."""
-REFRESH_BEAMS = 4
+O(log n) solves, not O(n), and the reported error lags by at most 5 % of the beams (with
+sweeps' four readings a second, 10 s of mission time at 800 beams). At 2 % and 4 beams,
+solves took a third of a sweeping mission's CPU time."""
+REFRESH_BEAMS = 16
 
 
 class Mission:
