@@ -87,7 +87,8 @@ class InfoPlanner:
         Beams per decision.
     rover_radius_m : float
         Rover cells considered around the rover's position; ``rover_far`` more are drawn
-        anywhere, so that far placements with new angles stay in reach.
+        from a 4 m lattice over the whole area (:attr:`FAR_LATTICE_M`), so that far
+        placements with new angles stay in reach.
     probes, shortlist : int
     sweep_window_s : float or None
         With sweeps (``strategy.sweep``): one reading per this many seconds of the drone's
@@ -96,6 +97,8 @@ class InfoPlanner:
         The pan-tilt unit's slew limit, deg/s: fan readings beyond it are not counted.
     """
 
+    FAR_LATTICE_M = 4.0
+    """Spacing of the ground cells far rover placements are drawn from, m."""
     lookahead = 1
     """The mission core plans a rover's next batch when one task is left, so that in the
     runtime the vehicles work while the planner computes."""
@@ -116,6 +119,11 @@ class InfoPlanner:
         self.drone_radius_m, self.drone_sample = drone_radius_m, drone_sample
         gy, gx = np.nonzero(world.ugv_free)
         self.ground = world.centre_m(np.stack([gx, gy, np.zeros_like(gx)], axis=1))
+        step = max(1, int(round(self.FAR_LATTICE_M / world.voxel_m)))
+        self._lattice = np.flatnonzero((gx % step == step // 2) & (gy % step == step // 2))
+        """Ground cells far placements are drawn from: few enough that their candidate
+        rows stay cached (a draw among all cells computed ~3900 new rows 4 times a pick,
+        a fifth of a mission's CPU time)."""
         az, ay, ax = np.nonzero(world.uav_free)
         self.air = world.centre_m(np.stack([ax, ay, az], axis=1))
         self.air_ijk = np.stack([ax, ay, az], axis=1)
@@ -199,7 +207,8 @@ class InfoPlanner:
     def _rover_options(self, ugv_m: np.ndarray) -> np.ndarray:
         dist = self.travel.distance_m(True, ugv_m[None], self.ground)[0]
         near = np.flatnonzero(dist <= self.rover_radius_m + 1e-9)
-        reach = np.flatnonzero(np.isfinite(dist))
+        reach = np.flatnonzero(np.isfinite(dist[self._lattice]))
+        reach = self._lattice[reach] if len(reach) else np.flatnonzero(np.isfinite(dist))
         far = self._rng.choice(reach, size=min(self.rover_far, len(reach)), replace=False)
         return np.unique(np.r_[near, far])
 
