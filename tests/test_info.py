@@ -84,24 +84,26 @@ def test_conditioning_removes_the_information_a_beam_bought(setup):
     assert np.linalg.eigvalsh(sub).min() > -1e-9
 
 
-def test_info_reaches_0_37_within_15_minutes_of_one_pair_where_best_beam_does_not():
-    """M0-0 / centred, one pair, 15 minutes of mission time (kinematic model): the default
-    method gets below 0.37; the thesis' best beam with c = 30 stays far above it."""
+def test_info_reaches_0_37_within_6_minutes_of_one_pair_where_best_beam_does_not():
+    """M0-0 / centred, one pair, 6 minutes of mission time (kinematic model): the default
+    method (sweeps) gets below 0.37; the thesis' best beam with c = 30 stays far above it."""
     from sim.fastsim import FastSim
 
-    base = ["max_mission_time_s=900", "beams=6000"]
+    base = ["max_mission_time_s=360", "beams=100000"]
     info = FastSim(build(load_mission_config(None, base))).run()
     thesis = FastSim(build(load_mission_config(None, base + [
-        "strategy.kind=best_beam", "reconstruction.method=tikhonov", "cost.c=30"]))).run()
+        "strategy.kind=best_beam", "reconstruction.method=tikhonov", "cost.c=30",
+        "reconstruction.traversal=bresenham", "strategy.sweep=false"]))).run()
     assert info["time_limited"] and thesis["time_limited"]
     assert info["time_to_error_s"]["0.37"] is not None and info["plume_error"] < 0.3
     assert thesis["time_to_error_s"]["0.37"] is None and thesis["plume_error"] > 0.6
 
 
-@pytest.mark.parametrize("plume, noise_std, upper", [("centred", 100.0, 0.99), ("leak_neutral", 20.0, 1.0)])
-def test_noisy_beams_map_and_their_two_std_band_covers_the_truth(plume, noise_std, upper):
+@pytest.mark.parametrize("plume, noise_std, upper, minutes", [("centred", 100.0, 0.99, 5),
+                                                              ("leak_neutral", 20.0, 1.0, 8)])
+def test_noisy_beams_map_and_their_two_std_band_covers_the_truth(plume, noise_std, upper, minutes):
     """Noise of 2 % of the median beam value (centred: about 5000 ppm·m, leak_neutral: about 1000),
-    10 minutes of one pair: the planner does not stall on repeats while the readings are
+    5 (centred) or 8 minutes (the leak, found later) of one pair with sweeps: the planner does not stall on repeats while the readings are
     within the noise, the error falls, and the posterior's 2-std band covers at least 85 %
     of the voxels (on centred at most 99 %; the leak's 98 % of empty voxels hold an
     estimate of exactly 0, which any std covers, so there the band is wider: docs/results.md)."""
@@ -109,10 +111,11 @@ def test_noisy_beams_map_and_their_two_std_band_covers_the_truth(plume, noise_st
 
     rows = []
     summary = FastSim(build(load_mission_config(None, [
-        "max_mission_time_s=600", "beams=6000", f"scenario.plume={plume}",
+        f"max_mission_time_s={60 * minutes}", "beams=100000", f"scenario.plume={plume}",
         f"sensor.noise_std={noise_std}"])), on_beam=rows.append).run()
     assert summary["plume_error"] < 0.5, summary["plume_error"]
     assert 0.85 <= summary["coverage_2std"] <= upper, summary["coverage_2std"]
     # stalled, it measured one cheap beam again and again (1000 beams in 20 minutes)
-    poses = {tuple(round(r[k], 1) for k in ("ugv_x", "ugv_y", "uav_x", "uav_y", "uav_z")) for r in rows}
-    assert len(poses) >= 0.8 * len(rows), (len(poses), len(rows))
+    tasks = [r for r in rows if r["pattern"] == "info"]
+    poses = {tuple(round(r[k], 1) for k in ("ugv_x", "ugv_y", "uav_x", "uav_y", "uav_z")) for r in tasks}
+    assert len(tasks) > 20 and len(poses) >= 0.8 * len(tasks), (len(poses), len(tasks))
