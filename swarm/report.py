@@ -212,6 +212,39 @@ def plot_comparison(runs: list[dict], out: Path) -> list[Path]:
     return written
 
 
+def error_at(run: dict, times_s: np.ndarray) -> np.ndarray:
+    """A run's plume error at each mission time (k,), s: that of the last beam at or before
+    it, 1 before the first (the estimate is zero until then)."""
+    t, e = run["cols"]["time_s"], run["cols"]["plume_error"]
+    order = np.argsort(t, kind="stable")
+    t, e = t[order], e[order]
+    at = np.searchsorted(t, times_s, side="right") - 1
+    return np.where(at >= 0, e[np.maximum(at, 0)], 1.0)
+
+
+def plot_method_bands(groups: dict[str, list[dict]], out: Path) -> Path:
+    """Plume error against mission time per method: the median over its runs (scenarios,
+    seeds) and the range, min to max, shaded (``<out>/error_vs_time_by_method.png``)."""
+    plt = pyplot()
+    out.mkdir(parents=True, exist_ok=True)
+    end = max((float(np.nanmax(r["cols"]["time_s"])) for rs in groups.values() for r in rs if r["rows"]),
+              default=1.0)
+    grid = np.linspace(0.0, end, 400)
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for label, runs in groups.items():
+        curves = np.array([error_at(r, grid) for r in runs if r["rows"]])
+        if not len(curves):
+            continue
+        line, = ax.plot(grid / 60.0, np.median(curves, axis=0), lw=1.5, label=f"{label} (median of {len(curves)})")
+        ax.fill_between(grid / 60.0, curves.min(axis=0), curves.max(axis=0), color=line.get_color(), alpha=0.15)
+    _thresholds(ax)
+    ax.set(title="plume error over mission time: median and range per method", xlabel="mission time (min)",
+           ylabel="plume error (NRMSE, unitless)", ylim=(0, 1.05))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, out / "error_vs_time_by_method.png")
+
+
 def scale_figure(table: list[dict], title: str):
     """``swarm scale``'s figure: time to each plume error, and the scaling efficiency, over
     N. Axes: (time, efficiency); the efficiency axis from 0 to past its largest point

@@ -142,9 +142,14 @@ def run_study(path: Path, out: Path, simulate, jobs: int = 1, on_progress=None) 
                     on_progress(len(results), len(runs))
     rows = [_row(rid, o, results[rid], varying) for rid, o in zip(ids, runs)]
     write_results(rows, out, varying)
-    from swarm.report import load_run, plot_comparison
+    from swarm.report import load_run, plot_comparison, plot_method_bands
 
-    plot_comparison([load_run(out / "runs" / rid) for rid in ids], out / "plots")
+    loaded = [load_run(out / "runs" / rid) for rid in ids]
+    plot_comparison(loaded, out / "plots")
+    if len(study.list) > 1:   # methods: the median and range of each list entry over the grid
+        n = len(study.list)   # expand(): each grid point runs the entries in order
+        plot_method_bands({", ".join(f"{k}={_flat(v)}" for k, v in e.items()) or "base": loaded[j::n]
+                           for j, e in enumerate(study.list)}, out / "plots")
     return rows
 
 

@@ -91,7 +91,8 @@ def test_a_tiny_study_with_two_jobs_writes_its_table_and_resumes(tmp_path):
     assert len(rows) == 4 and {r["r"] if "r" in r else r["reconstruction.r"] for r in rows} == {"0.5", "1"}
     assert all(0 < float(r["plume_error"]) <= 1 for r in rows)
     assert (out / "results.md").read_text().count("\n") == 6
-    assert len(list((out / "plots").iterdir())) == 3
+    # three comparisons, and the two seeds' median and range over the grid
+    assert len(list((out / "plots").iterdir())) == 4 and (out / "plots" / "error_vs_time_by_method.png").exists()
     first = {d.name: (d / "summary.json").stat().st_mtime_ns for d in (out / "runs").iterdir()}
     # resume: an interrupted run is redone, finished ones are skipped
     victim = sorted(first)[0]
@@ -221,3 +222,12 @@ def test_comparison_legends_name_runs_by_what_differs(tmp_path):
     _sim(tmp_path / "a", "reconstruction.r=0.5")
     _sim(tmp_path / "b", "reconstruction.r=2")
     assert run_labels([load_run(tmp_path / "a"), load_run(tmp_path / "b")]) == ["r=0.5", "r=2.0"]
+
+
+def test_error_at_a_time_is_the_last_beams_before_it():
+    import numpy as np
+
+    from swarm.report import error_at
+
+    run = {"cols": {"time_s": np.array([5.0, 2.0, 9.0]), "plume_error": np.array([0.6, 0.9, 0.3])}}
+    assert list(error_at(run, np.array([0.0, 2.0, 4.0, 5.0, 8.9, 9.0, 100.0]))) == [1.0, 0.9, 0.9, 0.6, 0.6, 0.3, 0.3]
