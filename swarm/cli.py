@@ -294,11 +294,14 @@ def _count_progress(label: str, quiet: bool):
 def _cmd_study(args) -> int:
     import time
 
+    from swarm.pool import check_parallel
     from swarm.study import run_study
 
+    check_parallel(args.jobs, args.cluster)
     out = Path(args.out) if args.out else Path("runs") / f"study-{Path(args.study).stem}"
     t0 = time.perf_counter()
-    rows = run_study(Path(args.study), out, fast_sim, args.jobs, _count_progress("runs", args.quiet))
+    rows = run_study(Path(args.study), out, fast_sim, args.jobs or 2, _count_progress("runs", args.quiet),
+                     cluster=args.cluster)
     print((out / "results.md").read_text(), end="")
     print(f"{len(rows)} runs in {out} ({time.perf_counter() - t0:.0f} s): results.csv, results.md, plots/")
     return 0
@@ -322,6 +325,7 @@ def _scale_run(setup, n, seed, out: str, speedup: float) -> dict:
 def _cmd_scale(args) -> int:
     import functools
 
+    from swarm.pool import check_parallel
     from swarm.report import plot_scale, write_table
     from swarm.study import scale
 
@@ -333,17 +337,17 @@ def _cmd_scale(args) -> int:
                          f"comma-separated integers, e.g. 1,2,4,8") from None
     if not vehicles or min(vehicles) < 1:
         raise InputError("--vehicles: expected counts >= 1")
+    check_parallel(args.jobs, args.cluster)
     jobs = args.jobs if args.jobs is not None else (1 if args.runtime else 2)
-    if jobs < 1:
-        raise InputError(f"--jobs {jobs}: expected a count >= 1")
-    if args.runtime and jobs > 1:
-        raise InputError("--jobs: with --runtime the missions run one at a time (the mission clock "
-                         "counts the planner's wall time, which parallel missions would stretch)")
+    if args.runtime and (jobs > 1 or args.cluster):
+        raise InputError(f"{'--cluster' if args.cluster else '--jobs'}: with --runtime the missions run one "
+                         "at a time, here (the mission clock counts the planner's wall time, which "
+                         "parallel missions would stretch)")
     out = Path(args.out) if args.out else Path("runs") / f"scale-{Path(args.config).stem}-{args.mode}"
     out.mkdir(parents=True, exist_ok=True)
     run = functools.partial(_scale_run, out=str(out), speedup=args.speedup) if args.runtime else _scale_sim
     table = scale(Path(args.config), vehicles, args.mode, seeds, run, args.set or [],
-                  _count_progress("runs", args.quiet), jobs=jobs)
+                  _count_progress("runs", args.quiet), jobs=jobs, cluster=args.cluster)
     fmt = lambda v: "-" if v is None else (f"{v:.2f}" if isinstance(v, float) else str(v))  # noqa: E731
     md = write_table(table, list(table[0]), out / "scale", fmt)
     plot_scale(table, out / "scale.png", f"{Path(args.config).stem}, mode {args.mode}")
@@ -459,6 +463,11 @@ def _cmd_scenarios(args) -> int:
     return 0
 
 
+CLUSTER_HELP = ("run on a Dask cluster instead of --jobs: local:N starts N worker processes here, "
+                "tcp://HOST:8786 uses a running scheduler's workers (docs/deploy.md: SLURM); a run "
+                "whose worker dies is run again; needs pip install 'plume-swarm[cluster]'")
+
+
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="swarm",
@@ -544,10 +553,12 @@ def parser() -> argparse.ArgumentParser:
 
     st = sub.add_parser("study", help="a parameter study: many fast-simulator runs, one table",
                         description="Run every combination a study file names (grid x list) as "
-                                    "parallel processes; finished runs are skipped, so it resumes. "
+                                    "parallel processes, or on a Dask cluster (--cluster); finished "
+                                    "runs are skipped, so it resumes. "
                                     "Writes results.csv, results.md and plots/.")
     st.add_argument("study", help="study YAML, e.g. configs/studies/thesis_r.yaml")
-    st.add_argument("--jobs", type=int, default=2, help="parallel runs (default 2)")
+    st.add_argument("--jobs", type=int, default=None, help="parallel runs, as spawned processes here (default 2)")
+    st.add_argument("--cluster", metavar="ADDRESS", help=CLUSTER_HELP)
     st.add_argument("--out", metavar="DIR", help="study folder (default runs/study-<name>)")
     st.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     st.set_defaults(func=_cmd_study)
@@ -567,6 +578,7 @@ def parser() -> argparse.ArgumentParser:
     scl.add_argument("--speedup", type=float, default=50.0, help="with --runtime (default 50)")
     scl.add_argument("--jobs", type=int, default=None,
                      help="parallel runs (default 2 on the fast simulator; 1, the only choice, with --runtime)")
+    scl.add_argument("--cluster", metavar="ADDRESS", help=CLUSTER_HELP + " (fast simulator only)")
     scl.add_argument("--out", metavar="DIR", help="output folder (default runs/scale-<config>-<mode>)")
     scl.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     scl.set_defaults(func=_cmd_scale)

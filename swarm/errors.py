@@ -18,14 +18,16 @@ def _one_line(text: str) -> str:
     return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text.strip())
 
 
-def require(module: str, extra: str = "planner"):
+def require(module: str, extra: str = "planner",
+            why: str = "the allocator, simulator, recording and reports need it"):
     """Import an optional dependency, or fail with a one-line hint naming the extra.
 
     The onboard install (vehicle and sensor agents) leaves out the planner's, recorder's
-    and reports' dependencies (OR-Tools, rerun-sdk, matplotlib); see docs/deploy.md.
+    and reports' dependencies (OR-Tools, rerun-sdk, matplotlib); see docs/deploy.md. Dask
+    (``--cluster``) is the ``cluster`` extra.
     """
     try:
         return importlib.import_module(module)
     except ImportError:
-        raise InputError(f"{module.split('.')[0]} is not installed (the allocator, simulator, "
-                         f"recording and reports need it): pip install 'plume-swarm[{extra}]'") from None
+        raise InputError(f"{module.split('.')[0]} is not installed ({why}): "
+                         f"pip install 'plume-swarm[{extra}]'") from None

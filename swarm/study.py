@@ -12,20 +12,20 @@ A study file names a base config and the runs to make from it::
       - {scenario.map: M0-0}
       - {scenario.map: M2-2}
 
-Each run goes into ``<out>/runs/<id>/`` (a normal run folder); a run whose summary.json is
-complete is skipped, so a study resumes where it stopped. Results: ``results.csv``,
+Each run goes into ``<out>/runs/<id>/`` (a normal run folder, written at once when the run
+has finished); a run whose summary.json is complete is skipped, so a study resumes where it
+stopped. Results: ``results.csv``,
 ``results.md`` and comparison plots in ``<out>/plots/``.
 """
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import itertools
 import json
+import os
 import re
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from multiprocessing import get_context
+from concurrent.futures import as_completed
 from pathlib import Path
 from typing import Any, Dict, List
 
@@ -34,7 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from swarm.config import config_path, load_mission_config, load_yaml, validate
 from swarm.errors import InputError
-from swarm.threads import child_blas_threads
+from swarm.pool import executor
 from swarm.report import write_table
 
 RESULT_COLUMNS = ("run", "plume_error", "time_to_0.5_s", "time_to_0.37_s", "time_to_0.3_s",
@@ -81,20 +81,49 @@ def load_study(path: Path) -> tuple[StudyConfig, Path]:
     return study, base
 
 
-def _run_one(base: str, overrides: dict[str, Any], out: str, simulate) -> dict:
-    """One run into the run folder ``out`` (child process): ``simulate(setup, run_folder)``."""
+def _run_one(rid: str, cfg, simulate) -> tuple[dict, dict[str, bytes]]:
+    """One run (in a worker: a spawned process or a Dask worker, maybe on another host).
+
+    ``simulate(setup, run_folder)`` writes into a private temporary folder; the run comes
+    back as its summary and its files, and only the client writes them into the study
+    (:func:`_store`). So a worker that dies mid-run leaves nothing behind, a run that the
+    scheduler re-runs elsewhere cannot meet a half-written copy of itself, and the workers
+    need no file system shared with the client."""
+    import shutil
+    import tempfile
+
     from swarm.build import build
     from swarm.config import dump
     from swarm.runlog import RunFolder
 
-    cfg = load_mission_config(Path(base), [f"{k}={_flat(v)}" for k, v in overrides.items()])
-    setup = build(cfg)
-    folder = Path(out)
-    if folder.exists():
-        import shutil
+    tmp = Path(tempfile.mkdtemp(prefix="swarm-run-"))
+    try:
+        folder = tmp / rid
+        summary = simulate(build(cfg), RunFolder(folder, dump(cfg)))
+        files = {p.relative_to(folder).as_posix(): p.read_bytes()
+                 for p in sorted(folder.rglob("*")) if p.is_file()}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return summary, files
 
-        shutil.rmtree(folder)  # an unfinished earlier attempt
-    return simulate(setup, RunFolder(folder, dump(cfg)))
+
+PARTIAL = ".partial"
+
+
+def _store(folder: Path, files: dict[str, bytes]) -> None:
+    """Write a finished run's files as ``folder`` at once: into a hidden sibling, then a
+    rename. An earlier unfinished attempt in ``folder`` is replaced."""
+    import shutil
+
+    tmp = folder.with_name(f".{folder.name}{PARTIAL}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    for rel, data in files.items():
+        path = tmp / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(data)
+    if folder.exists():
+        shutil.rmtree(folder)
+    os.replace(tmp, folder)
 
 
 def _done(folder: Path) -> dict | None:
@@ -105,41 +134,54 @@ def _done(folder: Path) -> dict | None:
     return None if s.get("interrupted") else s
 
 
-def run_study(path: Path, out: Path, simulate, jobs: int = 1, on_progress=None) -> list[dict]:
+def run_all(pool, fn, jobs: dict, on_result) -> None:
+    """Submit ``fn(*args)`` for every ``key: args`` in ``jobs`` to ``pool`` (an Executor)
+    and call ``on_result(key, result)`` in this process as each one finishes: the one job
+    loop of studies and ``swarm scale``, whatever executes them."""
+    futures = {pool.submit(fn, *args): key for key, args in jobs.items()}
+    for fut in as_completed(futures):
+        on_result(futures[fut], fut.result())
+
+
+def run_study(path: Path, out: Path, simulate, jobs: int = 1, on_progress=None,
+              cluster: str | None = None) -> list[dict]:
     """Run (or resume) a study (a path or a shipped study's name); returns one result row per run.
 
     ``simulate(setup, run_folder) -> summary`` runs one mission into its run folder, in a
-    spawned process (so a module-level function); the composition root (``swarm.cli``)
-    passes the fast simulator."""
+    worker process (so a module-level function); the composition root (``swarm.cli``)
+    passes the fast simulator. The runs go to ``jobs`` spawned processes, or to the Dask
+    ``cluster`` named (``swarm.pool``); either gives the same run folders and results."""
     path = config_path(path)
     study, base = load_study(path)
     runs = expand(study)
     varying = [k for k in {**study.grid, **{k: 0 for e in study.list for k in e}}]
-    # validate every run's config before starting anything
-    for o in runs:
-        load_mission_config(base, [f"{k}={_flat(v)}" for k, v in o.items()])
+    # validate every run's config before starting anything; the workers get them built
+    cfgs = [load_mission_config(base, [f"{k}={_flat(v)}" for k, v in o.items()]) for o in runs]
     ids = [run_id(o, varying) for o in runs]
     out.mkdir(parents=True, exist_ok=True)
     (out / "study.yaml").write_text(Path(path).read_text())
     results: dict[str, dict] = {}
-    todo = []
-    for rid, o in zip(ids, runs):
+    todo = {}
+    for rid, cfg in zip(ids, cfgs):
         s = _done(out / "runs" / rid)
         if s is not None:
             results[rid] = s
         else:
-            todo.append((rid, o))
+            todo[rid] = (rid, cfg, simulate)
     if on_progress:
         on_progress(len(results), len(runs), skipped=len(results))
     if todo:
-        with child_blas_threads(1) if jobs > 1 else contextlib.nullcontext(), \
-                ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(_run_one, str(base), o, str(out / "runs" / rid), simulate): rid
-                       for rid, o in todo}
-            for fut in as_completed(futures):
-                results[futures[fut]] = fut.result()
-                if on_progress:
-                    on_progress(len(results), len(runs))
+        (out / "runs").mkdir(exist_ok=True)
+
+        def finished(rid, result):
+            summary, files = result
+            _store(out / "runs" / rid, files)
+            results[rid] = summary
+            if on_progress:
+                on_progress(len(results), len(runs))
+
+        with executor(jobs, cluster) as pool:
+            run_all(pool, _run_one, todo, finished)
     rows = [_row(rid, o, results[rid], varying) for rid, o in zip(ids, runs)]
     write_results(rows, out, varying)
     from swarm.report import load_run, plot_comparison
@@ -171,31 +213,32 @@ def write_results(rows: list[dict], out: Path, varying: list[str]) -> None:
     write_table(rows, ["run", *varying, *RESULT_COLUMNS[1:]], out / "results", cell)
 
 
-def _scale_one(config: str, overrides: list[str], run, n: int, seed: int) -> dict:
-    """One run of ``swarm scale`` (in a spawned process with ``jobs`` > 1)."""
+def _scale_one(cfg, run, n: int, seed: int) -> dict:
+    """One run of ``swarm scale`` (in a worker process with ``jobs`` > 1 or a cluster)."""
     from swarm.build import build
 
-    return run(build(load_mission_config(Path(config), overrides)), n, seed)
+    return run(build(cfg), n, seed)
 
 
 def scale(config: Path, vehicles: list[int], mode: str, seeds: list[int], run, overrides: list[str] = (),
-          on_progress=None, jobs: int = 1) -> list[dict]:
+          on_progress=None, jobs: int = 1, cluster: str | None = None) -> list[dict]:
     """Time to reach the plume-error thresholds for N = each of ``vehicles``.
 
     N rovers and N drones per run (``mode`` pairs, sections or free); the median over
     ``seeds``. Efficiency at 0.37: T(1) / (N T(N)), with T(1) from the first N given.
     ``run(setup, n, seed) -> summary`` runs one mission (the fast simulator, or the runtime:
     the composition root chooses); with ``jobs`` > 1 the runs go to that many spawned
-    processes, so ``run`` must be picklable (a module-level function or a partial of one).
+    processes, with ``cluster`` to a Dask cluster (``swarm.pool``), so ``run`` must be
+    picklable (a module-level function or a partial of one).
     """
     import statistics
 
     def sets(n, seed):
         return [*overrides, f"seed={seed}", f"swarm.mode={mode}", f"swarm.ugvs={n}", f"swarm.uavs={n}"]
 
-    todo = [(n, seed) for n in vehicles for seed in seeds]
-    for n, seed in todo:  # every config is checked before the first mission starts
-        load_mission_config(config, sets(n, seed))
+    # every config is checked before the first mission starts
+    todo = {(n, seed): (load_mission_config(config, sets(n, seed)), run, n, seed)
+            for n in vehicles for seed in seeds}
     summaries: dict[tuple[int, int], dict] = {}
 
     def done(key, summary):
@@ -203,15 +246,12 @@ def scale(config: Path, vehicles: list[int], mode: str, seeds: list[int], run, o
         if on_progress:
             on_progress(len(summaries), len(todo))
 
-    if jobs <= 1:
-        for n, seed in todo:
-            done((n, seed), _scale_one(str(config), sets(n, seed), run, n, seed))
+    if jobs <= 1 and cluster is None:  # here, in this process (the runtime's missions)
+        for key, args in todo.items():
+            done(key, _scale_one(*args))
     else:
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(_scale_one, str(config), sets(n, seed), run, n, seed): (n, seed)
-                       for n, seed in todo}
-            for fut in as_completed(futures):
-                done(futures[fut], fut.result())
+        with executor(jobs, cluster) as pool:
+            run_all(pool, _scale_one, todo, done)
     table = []
     for n in vehicles:
         runs = [summaries[(n, seed)] for seed in seeds]

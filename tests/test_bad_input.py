@@ -1,5 +1,7 @@
 """Every bad input: one line naming the key or file and what was expected, exit 2, no run folder."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from PIL import Image
@@ -143,3 +145,32 @@ def test_out_dir_that_is_not_empty(capsys, tmp_path):
     code = main(["sim", "configs/sim/random.yaml", "--set", "beams=5", "-q", "--out", str(out)])
     assert code == 2 and "not an empty folder" in capsys.readouterr().err
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--cluster", "sched:8786"], "expected local:N"),
+    (["--cluster", "local:0"], "at least one worker"),
+    (["--cluster", "local:2", "--jobs", "2"], "give one"),
+    (["--jobs", "0"], "expected a count >= 1"),
+])
+def test_bad_parallel_flags_of_a_study(capsys, tmp_path, args, expected):
+    out = tmp_path / "study"
+    code = main(["study", "configs/studies/thesis_r.yaml", *args, "-q", "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and expected in err, err
+    assert not out.exists()
+
+
+def test_a_cluster_without_dask_says_what_to_install(tmp_path):
+    import subprocess
+    import sys
+
+    # a real process in which dask.distributed cannot be imported
+    code = ("import sys; sys.modules['distributed'] = None; from swarm.cli import main; "
+            f"sys.exit(main(['scale', 'configs/sim/random.yaml', '--cluster', 'local:2', '--out', {str(tmp_path / 's')!r}]))")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                       cwd=Path(__file__).resolve().parents[1])
+    assert p.returncode == 2
+    assert p.stderr.strip() == ("swarm: error: distributed is not installed (--cluster runs on dask.distributed): "
+                                "pip install 'plume-swarm[cluster]'")
+    assert not (tmp_path / "s").exists()

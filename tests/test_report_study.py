@@ -1,5 +1,6 @@
 """swarm report, swarm study and swarm scale, as a user runs them."""
 
+import contextlib
 import csv
 import json
 import subprocess
@@ -104,6 +105,64 @@ def test_a_tiny_study_with_two_jobs_writes_its_table_and_resumes(tmp_path):
     again = {d.name: (d / "summary.json").stat().st_mtime_ns for d in (out / "runs").iterdir()}
     assert again[victim] != first[victim]
     assert all(again[k] == first[k] for k in first if k != victim)
+    # the same study on a local Dask cluster of 2 workers: the same table and run folders
+    # (apart from the wall times), with the same progress display
+    dask_out = tmp_path / "dask"
+    p = subprocess.run([*cmd[:5], "--cluster", "local:2", "--out", str(dask_out)],
+                       cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "runs 0/4" in p.stderr and "runs 4/4" in p.stderr
+    assert _without_wall_times(dask_out / "results.csv") == _without_wall_times(out / "results.csv")
+    for run in (out / "runs").iterdir():
+        assert (dask_out / "runs" / run.name / "beams.csv").read_bytes() == (run / "beams.csv").read_bytes()
+        assert (dask_out / "runs" / run.name / "estimate.npy").read_bytes() == (run / "estimate.npy").read_bytes()
+
+
+def _without_wall_times(results_csv):
+    return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in csv.DictReader(open(results_csv))]
+
+
+def test_a_worker_killed_mid_study_loses_only_its_run(tmp_path):
+    """Two identical missions (they differ in name only) on a local cluster of 2 workers;
+    one worker is killed while its run is half-way. The scheduler runs it again, and the
+    study ends complete, the re-run run equal to the other."""
+    import os
+    import signal
+
+    import psutil
+
+    study = tmp_path / "twins.yaml"
+    study.write_text(f"name: twins\nbase: {REPO / 'configs/sim/random.yaml'}\nset: {{beams: 250}}\n"
+                     "list:\n  - {name: a}\n  - {name: b}\n")
+    out, scratch = tmp_path / "study", tmp_path / "scratch"
+    scratch.mkdir()  # the workers' temporary run folders, where the test can see them
+    proc = subprocess.Popen([sys.executable, "-m", "swarm.cli", "study", str(study), "--cluster", "local:2",
+                             "--out", str(out)], cwd=REPO, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "TMPDIR": str(scratch)})
+    victim = None
+    try:
+        deadline = time.monotonic() + 120
+        while victim is None and time.monotonic() < deadline and proc.poll() is None:
+            for worker in psutil.Process(proc.pid).children(recursive=True):
+                with contextlib.suppress(psutil.Error):
+                    beams = [f.path for f in worker.open_files() if f.path.endswith("beams.csv")]
+                    if beams and Path(beams[0]).read_text().count("\n") > 50:  # mid-run
+                        victim = worker
+                        break
+            time.sleep(0.05)
+        assert victim is not None, "no worker was seen in the middle of a run"
+        victim.send_signal(signal.SIGKILL)
+        _, err = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "runs 2/2" in err
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert len(rows) == 2 and all(r["beams"] == "250" for r in rows)
+    a, b = sorted((out / "runs").iterdir())
+    assert (a / "beams.csv").read_bytes() == (b / "beams.csv").read_bytes()
+    assert sorted(p.name for p in (out / "runs").iterdir()) == [a.name, b.name]  # no partial copies
 
 
 def test_scale_runs_for_1_and_2_in_parallel(tmp_path):
