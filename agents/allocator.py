@@ -8,6 +8,7 @@ measurements and failures back into the core. Handling is idempotent by (sensor,
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 
 import numpy as np
@@ -74,6 +75,9 @@ class AllocatorAgent(Agent):
         self._stopped = False
         self.readings = 0
         """Distinct valid readings heard of (live or replayed): all of them are in the estimate."""
+        self._estimate_due: tuple | None = None
+        """(beam, time_s, plume error) of the estimate not yet published; None if it was."""
+        self._estimate_sent = -math.inf
 
     async def wait_for_agents(self, stop: asyncio.Event) -> None:
         want = {self.keys.alive(role, aid) for role, aid in self.expected}
@@ -149,10 +153,23 @@ class AllocatorAgent(Agent):
             self.close()
         return self.summary()
 
+    def _publish_estimate(self) -> None:
+        """The estimate as it stands (float32, 4 bytes a voxel: 15.7 kB for the 20 x 20 x 10
+        world). Sent at most every ``runtime.estimate_period_s`` of wall time, and once at the
+        end: after every beam it was most of the mission's bytes on the wire
+        (docs/benchmarks.md, bytes on the wire); zlib would save only a tenth of it."""
+        if self._estimate_due is None:
+            return
+        beam, t, err = self._estimate_due
+        x = self.mission.estimate.astype("<f4").tobytes()
+        self.publish(self.keys.estimate(), protocol.Estimate(beam, t, len(self.mission.estimate), x, err))
+        self._estimate_due, self._estimate_sent = None, time.monotonic()
+
     def _stop_mission(self) -> None:
         if self._stopped:
             return
         self._stopped = True
+        self._publish_estimate()  # the final one, if the last beams' went unsent
         self.publish(self.keys.control(), protocol.Control(
             "stop", self.clock.epoch_s if np.isfinite(self.clock.epoch_s) else 0.0, self.speedup,
             self.clock.now_s()))
@@ -417,8 +434,10 @@ class AllocatorAgent(Agent):
         self.tally.beam(rec, reading, pattern, msg.ugv_id, msg.uav_id)
         err = self.tally.plume_error
         self.views[msg.ugv_id].pos_m, self.views[msg.uav_id].pos_m = np.array(msg.ugv_m), np.array(msg.uav_m)
-        x = self.mission.estimate.astype("<f4").tobytes()
-        self.publish(self.keys.estimate(), protocol.Estimate(rec.beam, t, len(self.mission.estimate), x, err))
+        self._estimate_due = (rec.beam, t, err)
+        period = self.setup.cfg.runtime.estimate_period_s
+        if time.monotonic() - self._estimate_sent >= period:
+            self._publish_estimate()
         if self.on_progress:
             self.on_progress(rec.beam, self.setup.cfg.beams, err, t)
         if rec.beam % max(1, self.setup.cfg.beams // 10) == 0:

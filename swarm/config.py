@@ -218,6 +218,9 @@ class RuntimeConfig(_Strict):
     """Simulated drivers and the mission clock run this many times faster than real time."""
     state_rate_hz: PosFloat = 10.0
     """Vehicle state publications per second (wall clock)."""
+    estimate_period_s: NonNegFloat = 5.0
+    """The allocator publishes the estimate at most this often (wall seconds), and at the end;
+    0: after every beam."""
     startup_timeout_s: PosFloat = 30.0
     """How long the allocator waits for every agent to come alive (wall clock)."""
     task_timeout_s: PosFloat = 600.0

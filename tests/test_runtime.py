@@ -149,6 +149,31 @@ def _free_port():
     return free_port()
 
 
+@pytest.mark.parametrize("period_s, expected", [(1000.0, "the first and the final"), (0.0, "one per beam")])
+async def test_the_estimate_is_broadcast_at_most_every_period_and_at_the_end(tmp_path, period_s, expected):
+    setup = setup_of("pair", "beams=12", f"runtime.estimate_period_s={period_s}")
+    port = _free_port()
+    conf = zenoh_config("peer", listen=[f"tcp/127.0.0.1:{port}"])
+    heard = []
+    task = asyncio.create_task(run_local(setup, tmp_path / "run", speedup=100, conf=conf))
+    await asyncio.sleep(0.3)  # the mission's session listens; the watcher connects to it
+    watcher = zenoh.open(zenoh_config("peer", connect=[f"tcp/127.0.0.1:{port}"]))
+    try:
+        sub = watcher.declare_subscriber(
+            "swarm/pair/estimate", lambda s: heard.append(protocol.decode(protocol.Estimate, s.payload.to_bytes())))
+        summary = await task
+        await asyncio.sleep(0.2)
+        sub.undeclare()
+    finally:
+        watcher.close()
+    assert summary["beams"] == 12
+    assert heard[-1].beams == 12 and heard[-1].n_state == setup.world.n_state  # the final estimate
+    if expected == "one per beam":
+        assert [e.beams for e in heard] == list(range(13 - len(heard), 13)) and len(heard) >= 10
+    else:
+        assert [e.beams for e in heard] == [1, 12]
+
+
 @pytest.fixture
 async def pair_bus():
     """pair.yaml's Setup, a Bus on a peer session of its own, and the mission's keys."""
