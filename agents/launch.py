@@ -18,7 +18,6 @@ import sys
 import time
 from pathlib import Path
 
-from agents.allocator import AllocatorAgent
 from agents.base import MissionClock
 from agents.drivers.simulated import SimDriver
 from agents.sensor import SensorAgent
@@ -169,6 +168,10 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
             cfg.sensor.noise_std, rng, cfg.sensor.spec, cfg.sensor.background_ppm, cfg.time.dwell_s)
         return SensorAgent(aid, ugvs[aid], bus, keys, tdlas, cfg.time.dwell_s, clock, log_dir)
     if role == "allocator":
+        # imported here: the allocator brings the estimate and scipy, which the vehicle and
+        # sensor processes (they import this module) do without (docs/benchmarks.md)
+        from agents.allocator import AllocatorAgent
+
         mission = make_mission(setup)
         return AllocatorAgent(bus, keys, setup, mission, run, [a for a in agent_list(setup) if a[0] != "allocator"],
                               clock, speedup or cfg.runtime.speedup, log_dir, on_progress,

@@ -20,11 +20,17 @@ than the sensor range.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
 from swarm.world import World
+
+# scipy.sparse is imported where it is used: every agent process imports this module, and a
+# vehicle agent never needs scipy (nor a sensor without a simulated instrument); keeping it
+# out holds such a process under 80 MB (docs/benchmarks.md, agent processes)
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 TRAVERSALS = ("bresenham", "exact")
 _CHUNK = 8192
@@ -172,6 +178,8 @@ def beam_rows(world: World, ugv_m: np.ndarray, uav_m: np.ndarray, traversal: str
         raise ValueError(f"traversal {traversal!r}, expected one of {TRAVERSALS}")
     if len(ugv) <= _CHUNK:
         return BeamRows(*_rows_chunk(world, ugv, uav, traversal, max_range_m))
+    import scipy.sparse as sp
+
     parts = [_rows_chunk(world, ugv[i:i + _CHUNK], uav[i:i + _CHUNK], traversal, max_range_m)
              for i in range(0, len(ugv), _CHUNK)]
     rows = sp.vstack([p[0] for p in parts], format="csr")
@@ -180,6 +188,8 @@ def beam_rows(world: World, ugv_m: np.ndarray, uav_m: np.ndarray, traversal: str
 
 
 def _rows_chunk(world, ugv, uav, traversal, max_range_m):
+    import scipy.sparse as sp
+
     length = np.linalg.norm(uav - ugv, axis=1)
     if traversal == "bresenham":
         voxels, mask = bresenham_voxels(world.voxel_of(ugv), world.voxel_of(uav))

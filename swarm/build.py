@@ -11,11 +11,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from swarm.config import PLUMES, MissionConfig
 from swarm.errors import InputError
-from swarm.estimate import Reconstruction, SmoothReconstruction
 from swarm.mission import BatteryBudget, Mission
 from swarm.plan.cost import CostWeights
 from swarm.sensors import SPECS, noise_std_ppm_m
@@ -23,6 +24,9 @@ from swarm.plan.paths import GridGraph
 from swarm.plan.patterns import PatternSpec
 from swarm.plan.strategies import BeamPlanner, Orderer, PatternPlanner, RandomPlanner, Travel
 from swarm.world import MAP_PIXEL_M, World, build_world, load_map_png, load_plume_npy
+
+if TYPE_CHECKING:
+    from swarm.estimate import Reconstruction, SmoothReconstruction
 
 
 @dataclass(frozen=True)
@@ -75,11 +79,6 @@ def start_cells(world: World, cfg: MissionConfig) -> list[np.ndarray]:
         raise InputError(f"swarm: {sw.ugvs} rovers and {sw.uavs} drones need {n} start cells, "
                          f"but the map has room for only {len(cells)}")
     return cells
-
-
-def _reachable(graph: GridGraph, node: int) -> np.ndarray:
-    d = graph.distances([node])[0]
-    return np.isfinite(d).reshape(graph.shape)
 
 
 def section_masks(shape_yx: tuple[int, int], n: int) -> list[np.ndarray]:
@@ -149,11 +148,12 @@ def build(cfg: MissionConfig, planners: bool = True) -> Setup:
     g0 = GridGraph(world.ugv_free, world.voxel_m)
     a0 = GridGraph(world.uav_free, world.voxel_m)
     c0 = cells[0]
-    ugv_free = world.ugv_free & _reachable(g0, g0.node((c0[1], c0[0])))
-    uav_free = world.uav_free & _reachable(a0, a0.node((layer, c0[1], c0[0])))
+    ugv_free = world.ugv_free & g0.reachable(g0.node((c0[1], c0[0])))
+    uav_free = world.uav_free & a0.reachable(a0.node((layer, c0[1], c0[0])))
     world = replace(world, ugv_free=ugv_free, uav_free=uav_free)
-    ugv_graph = GridGraph(ugv_free, world.voxel_m)
-    uav_graph = GridGraph(uav_free, world.voxel_m)
+    # all of it reachable (the usual case): the same graph, not built a second time
+    ugv_graph = g0 if np.array_equal(ugv_free, g0.free) else GridGraph(ugv_free, world.voxel_m)
+    uav_graph = a0 if np.array_equal(uav_free, a0.free) else GridGraph(uav_free, world.voxel_m)
     sw = cfg.swarm
     ugv_ids, uav_ids = vehicle_ids(cfg)
     ugvs = {u: world.centre_m([cells[i][0], cells[i][1], 0]) for i, u in enumerate(ugv_ids)}
@@ -242,6 +242,8 @@ def battery_budget(cfg: MissionConfig, uavs: dict) -> BatteryBudget | None:
 
 def make_reconstruction(setup: Setup) -> Reconstruction | SmoothReconstruction:
     """The shared estimate the mission core adds every valid beam to."""
+    from swarm.estimate import Reconstruction, SmoothReconstruction  # scipy: not for every agent
+
     cfg = setup.cfg
     rc = cfg.reconstruction
     if rc.method == "smooth":

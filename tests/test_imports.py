@@ -94,3 +94,36 @@ def test_the_exempt_modules_may_do_what_they_are_for():
     assert violations("swarm/cli.py", "from sim.fastsim import FastSim") == []
     assert violations("agents/launch.py", "from sim.tdlas import SimTDLAS") == []
     assert violations("swarm/mission/core.py", "from swarm.estimate import Reconstruction") == []
+
+
+def test_a_vehicle_or_sensor_agent_process_imports_no_scipy():
+    """Their process must fit a small companion computer (docs/benchmarks.md: 80 MB); scipy
+    alone would add some 27 MB. A real process, as ``run_processes`` spawns one: the
+    launcher's module, the mission built without planners, a rover, a drone and a field
+    sensor (no simulated instrument) made on a session."""
+    import subprocess
+    import sys
+
+    code = """
+import asyncio, sys
+from agents.launch import make_agent
+from swarm import protocol
+from swarm.build import build
+from swarm.bus import Bus, open_session, zenoh_config
+from swarm.config import load_mission_config
+
+async def main():
+    setup = build(load_mission_config('configs/missions/pair.yaml'), planners=False)
+    session = open_session(zenoh_config('peer'))
+    try:
+        bus = Bus(session, asyncio.get_running_loop())
+        for role, aid in (('ugv', 'ugv0'), ('uav', 'uav0'), ('sensor', 'tdlas_ugv0')):
+            make_agent(role, aid, setup, bus, protocol.Keys('pair'), None)
+    finally:
+        session.close()
+asyncio.run(main())
+print(sorted(m for m in sys.modules if m.split('.')[0] in ('scipy', 'ortools', 'rerun', 'matplotlib')))
+"""
+    p = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip() == "[]"

@@ -78,3 +78,24 @@ def test_distance_rows_survive_cache_eviction(open_world, monkeypatch):
     d = g.distances(nodes[:4])  # overflows the cache while two rows are cached
     ref = dijkstra(g.adj, indices=nodes[:4])
     np.testing.assert_array_equal(d, ref)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([(7, 9), (4, 5, 6)]), st.floats(0.0, 0.5))
+def test_the_graph_is_scipys_csr_and_reachable_is_dijkstras(seed, shape, density):
+    """The adjacency is built without scipy (vehicle agents do without it): the same arrays,
+    in the same order, as scipy's CSR from the same edges; and the breadth-first reachable
+    set is the set at a finite Dijkstra distance."""
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(seed)
+    free = rng.random(shape) >= density
+    g = GridGraph(free, 1.0)
+    coo = g.adj.tocoo()
+    ref = sp.csr_matrix((coo.data, (coo.row, coo.col)), shape=g.adj.shape)  # scipy's own ordering
+    assert g._indptr == ref.indptr.tolist() and g._indices == ref.indices.tolist()
+    assert g._weights == ref.data.tolist()
+    nodes = np.flatnonzero(free.ravel())
+    if len(nodes):
+        start = int(rng.choice(nodes))
+        assert (g.reachable(start).ravel() == np.isfinite(dijkstra(g.adj, indices=start))).all()

@@ -17,9 +17,12 @@ pattern centre). The lowest K wins.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
+
+if TYPE_CHECKING:  # annotations only (a vehicle agent imports this module: swarm/beams.py)
+    import scipy.sparse as sp
 
 
 @dataclass(frozen=True)

@@ -12,9 +12,9 @@ import heapq
 import itertools
 import math
 
+from collections import deque
+
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import dijkstra
 
 from swarm.beams import exact_segments
 
@@ -54,15 +54,50 @@ class GridGraph:
             rows.append(src)
             cols.append(dst)
             wts.append(np.full(src.size, self.cell_m * math.sqrt(sum(o * o for o in off))))
-        self.adj = sp.csr_matrix((np.concatenate(wts), (np.concatenate(rows), np.concatenate(cols))),
-                                 shape=(n, n))
-        self._indptr = self.adj.indptr.tolist()
-        self._indices = self.adj.indices.tolist()
-        self._weights = self.adj.data.tolist()
+        # CSR by hand, in scipy's canonical order (rows, then columns ascending): the vehicle
+        # agents walk this graph with A* and need no scipy (docs/benchmarks.md, agent
+        # processes); scipy's matrix is made only for Dijkstra (``adj``)
+        src, dst, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(wts)
+        order = np.lexsort((dst, src))
+        self._csr = (np.concatenate([[0], np.cumsum(np.bincount(src, minlength=n))]), dst[order], w[order])
+        self._adj = None
+        # A* reads Python lists (faster than indexing arrays); their entries share one int
+        # object per node and one float per move length, not one per edge (3-D: 100 000
+        # edges, 6 MB less per graph in every agent process)
+        node_ids, lengths = list(range(n)), {}
+        self._indptr = self._csr[0].tolist()
+        self._indices = [node_ids[i] for i in self._csr[1].tolist()]
+        self._weights = [lengths.setdefault(x, x) for x in self._csr[2].tolist()]
         self._coords = coords.tolist()
         self._cache: dict[tuple[int, int], tuple[list[int], float]] = {}
         self._smooth_cache: dict[tuple[int, int], list[int]] = {}
         self._dist_rows: dict[int, np.ndarray] = {}
+
+    @property
+    def adj(self):
+        """The adjacency as a scipy.sparse CSR matrix (n, n) of move lengths, metres."""
+        if self._adj is None:
+            import scipy.sparse as sp
+
+            n = self.free.size
+            indptr, indices, lengths = self._csr
+            self._adj = sp.csr_matrix((lengths, indices, indptr), shape=(n, n))
+        return self._adj
+
+    def reachable(self, start: int) -> np.ndarray:
+        """Free cells reachable from node ``start`` (a bool array of the grid's shape):
+        those at a finite geodesic distance, found by a breadth-first walk."""
+        seen = np.zeros(self.free.size, dtype=bool)
+        seen[start] = True
+        todo = deque([start])
+        indptr, indices = self._indptr, self._indices
+        while todo:
+            u = todo.popleft()
+            for v in indices[indptr[u]:indptr[u + 1]]:
+                if not seen[v]:
+                    seen[v] = True
+                    todo.append(v)
+        return seen.reshape(self.shape)
 
     def node(self, idx) -> int:
         """Flat node number of an index tuple in array order ([iz,] iy, ix)."""
@@ -153,6 +188,8 @@ class GridGraph:
             if len(self._dist_rows) + len(missing) > _MAX_ROWS:
                 self._dist_rows.clear()
                 missing = sorted(set(sources))
+            from scipy.sparse.csgraph import dijkstra
+
             rows = dijkstra(self.adj, directed=True, indices=np.asarray(missing))
             self._dist_rows.update(zip(missing, rows))
         return np.stack([self._dist_rows[s] for s in sources])

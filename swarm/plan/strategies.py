@@ -9,9 +9,9 @@ an argmin, never a loop over voxels.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
 from swarm.beams import beam_rows
 from swarm.plan.cost import CostWeights, candidate_costs, voxel_weights
@@ -19,6 +19,9 @@ from swarm.plan.order import tsp_order
 from swarm.plan.paths import GridGraph
 from swarm.plan.patterns import PatternSpec, place
 from swarm.world import World
+
+if TYPE_CHECKING:  # imported where used (a vehicle agent imports this module: swarm/beams.py)
+    import scipy.sparse as sp
 
 
 @dataclass(frozen=True)
@@ -145,6 +148,8 @@ class _Candidates:
         self._anchor_of = self._anchor_of.ravel()
         n_groups = len(used)
         self.singletons = n_groups == len(self.group)
+        import scipy.sparse as sp
+
         self.groups = None if self.singletons else sp.csr_matrix(
             (np.ones(len(self.group)), (self.group, np.arange(len(self.group)))),
             shape=(n_groups, len(self.group)))
