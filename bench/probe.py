@@ -89,7 +89,7 @@ class Probe(threading.Thread):
         self.mission, self.observe, self.period_s = mission, observe, period_s
         self.procs: dict = {}
         self.samples: list[tuple[float, dict, dict]] = []  # (wall s, {pid: tcp}, {pid: status})
-        self.peak: dict[int, dict] = {}  # pid -> last status seen (VmHWM is the peak)
+        self.peak: dict[int, dict] = {}  # pid -> the status with the highest VmHWM seen
         self.payload: dict[str, list[tuple[float, int]]] = defaultdict(list)  # kind -> [(wall s, bytes)]
         self.stop = threading.Event()
         self._lock = threading.Lock()
@@ -121,7 +121,8 @@ class Probe(threading.Thread):
                     s = proc_status(p.pid)
                     if s:
                         status[p.pid] = s
-                        self.peak[p.pid] = s
+                        if s["hwm_mib"] >= self.peak.get(p.pid, {}).get("hwm_mib", 0):  # not a zombie's 0
+                            self.peak[p.pid] = s
                 self.samples.append((t, tcp, status))
                 self.stop.wait(self.period_s)
         finally:
@@ -145,12 +146,12 @@ def run_probed(config: str, sets: list[str], out: Path, speedup: float, observe:
     """One multi-process mission of ``config`` with ``--set`` overrides ``sets``, probed.
 
     Returns (summary, probe, mission start and end, wall s): the start from the
-    allocator's ``started`` event, the end from its ``time_limited`` event, else when
-    ``run_processes`` returned."""
+    allocator's ``started`` event, the end from its ``time_limited`` event, else the last
+    beam's."""
     from agents.launch import run_processes
     from swarm.build import build
     from swarm.config import load_mission_config
-    from swarm.runlog import read_events
+    from swarm.runlog import read_beams, read_events
 
     setup = build(load_mission_config(Path(config), sets))
     probe = Probe(setup.cfg.name, observe=observe)
@@ -162,6 +163,10 @@ def run_probed(config: str, sets: list[str], out: Path, speedup: float, observe:
             probe.join(10)
     started = read_events(out / "events.jsonl", "started")
     t_start = started[0]["wall_s"] if started else probe.samples[0][0]
-    ended = read_events(out / "events.jsonl", "time_limited")  # else: the beams were done
-    t_end = ended[0]["wall_s"] if ended else max(s[0] for s in probe.samples)
+    ended = read_events(out / "events.jsonl", "time_limited")
+    if ended:
+        t_end = ended[0]["wall_s"]
+    else:  # the beams were done: the last one's wall time
+        rows = read_beams(out / "beams.csv")
+        t_end = started[0]["epoch_s"] + float(rows[-1]["time_s"]) / started[0]["speedup"]
     return summary, probe, t_start, t_end

@@ -56,18 +56,21 @@ class GridGraph:
             wts.append(np.full(src.size, self.cell_m * math.sqrt(sum(o * o for o in off))))
         # CSR by hand, in scipy's canonical order (rows, then columns ascending): the vehicle
         # agents walk this graph with A* and need no scipy (docs/benchmarks.md, agent
-        # processes); scipy's matrix is made only for Dijkstra (``adj``)
+        # processes); scipy's matrix is made from it only for Dijkstra (``adj``)
         src, dst, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(wts)
         order = np.lexsort((dst, src))
-        self._csr = (np.concatenate([[0], np.cumsum(np.bincount(src, minlength=n))]), dst[order], w[order])
+        dst, w = dst[order], w[order]
         self._adj = None
-        # A* reads Python lists (faster than indexing arrays); their entries share one int
-        # object per node and one float per move length, not one per edge (3-D: 100 000
-        # edges, 6 MB less per graph in every agent process)
-        node_ids, lengths = list(range(n)), {}
-        self._indptr = self._csr[0].tolist()
-        self._indices = [node_ids[i] for i in self._csr[1].tolist()]
-        self._weights = [lengths.setdefault(x, x) for x in self._csr[2].tolist()]
+        # A* reads Python lists (faster than indexing arrays). Their entries share one int
+        # object per node and one float per move length instead of one per edge (3-D: 100 000
+        # edges, some 6 MB less per graph in every agent process), and are made one at a time
+        # (a .tolist() of the whole array would be freed, but not given back to the system)
+        node_ids = list(range(n))
+        uniq, code = np.unique(w, return_inverse=True)
+        lengths = uniq.tolist()
+        self._indptr = np.concatenate([[0], np.cumsum(np.bincount(src, minlength=n))]).tolist()
+        self._indices = [node_ids[i] for i in map(int, dst)]
+        self._weights = [lengths[c] for c in map(int, code.ravel())]
         self._coords = coords.tolist()
         self._cache: dict[tuple[int, int], tuple[list[int], float]] = {}
         self._smooth_cache: dict[tuple[int, int], list[int]] = {}
@@ -80,8 +83,7 @@ class GridGraph:
             import scipy.sparse as sp
 
             n = self.free.size
-            indptr, indices, lengths = self._csr
-            self._adj = sp.csr_matrix((lengths, indices, indptr), shape=(n, n))
+            self._adj = sp.csr_matrix((self._weights, self._indices, self._indptr), shape=(n, n))
         return self._adj
 
     def reachable(self, start: int) -> np.ndarray:
