@@ -37,7 +37,7 @@ import math
 
 import numpy as np
 
-from swarm.beams import beam_rows
+from swarm.beams import beam_column
 from swarm.sensors import SPECS, samples_per_reading
 from swarm.world import World
 
@@ -83,12 +83,9 @@ class SimTDLAS:
     def column(self, ugv_m, uav_m) -> tuple[float | None, float]:
         """The true column between two positions, ppm·m, background included (None without
         line of sight or beyond the mission's range), and the beam's length, m."""
-        rows = beam_rows(self.world, np.asarray(ugv_m, float)[None], np.asarray(uav_m, float)[None],
-                         self.traversal, self.max_range_m)
-        length = float(rows.length_m[0])
-        if not rows.valid[0]:
+        value, length = beam_column(self.world, ugv_m, uav_m, self.truth, self.traversal, self.max_range_m)
+        if value is None:
             return None, length
-        value = float((rows.rows @ self.truth)[0])
         if self.background_ppm:
             value += self.background_ppm * length
         return value, length

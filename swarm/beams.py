@@ -187,9 +187,51 @@ def beam_rows(world: World, ugv_m: np.ndarray, uav_m: np.ndarray, traversal: str
     return BeamRows(rows, cat[0], cat[1], cat[2])
 
 
+def beam_column(world: World, ugv_m, uav_m, x, traversal: str = "bresenham",
+                max_range_m: float = 100.0) -> tuple[float | None, float]:
+    """The column of ``x`` along one beam and the beam's length, m: the value
+    ``beam_rows(...).rows @ x`` gives, to the bit, without scipy (a simulated sensor agent
+    measures with it in a process that otherwise needs no scipy).
+
+    Parameters
+    ----------
+    world : World
+    ugv_m, uav_m : (3,) float
+        The beam's ends, mission frame, metres.
+    x : (n_state,) float
+        A field on the state voxels (the true plume, for a simulated sensor).
+    traversal, max_range_m : as :func:`beam_rows`
+
+    Returns
+    -------
+    column : float or None
+        Sum over the crossed voxels of (length in the voxel x value), in voxel order and
+        accumulated one product at a time as scipy's CSR product does; None without line
+        of sight or beyond ``max_range_m``.
+    length_m : float
+    """
+    ugv = np.asarray(ugv_m, dtype=np.float64).reshape(1, 3)
+    uav = np.asarray(uav_m, dtype=np.float64).reshape(1, 3)
+    weight, cols, _, valid, _, length = _entries(world, ugv, uav, traversal, max_range_m)
+    if not valid[0]:
+        return None, float(length[0])
+    total = 0.0
+    for w, c in zip(weight.tolist(), cols.tolist()):
+        total += w * float(x[c])
+    return total, float(length[0])
+
+
 def _rows_chunk(world, ugv, uav, traversal, max_range_m):
     import scipy.sparse as sp
 
+    weight, cols, indptr, valid, n_vox, length = _entries(world, ugv, uav, traversal, max_range_m)
+    rows = sp.csr_matrix((weight, cols, indptr), shape=(len(ugv), world.n_state))
+    return rows, valid, n_vox, length
+
+
+def _entries(world, ugv, uav, traversal, max_range_m):
+    """The CSR arrays (lengths, state columns, row pointers) of a batch of beams, and
+    their validity, voxel counts and lengths."""
     length = np.linalg.norm(uav - ugv, axis=1)
     if traversal == "bresenham":
         voxels, mask = bresenham_voxels(world.voxel_of(ugv), world.voxel_of(uav))
@@ -205,5 +247,4 @@ def _rows_chunk(world, ugv, uav, traversal, max_range_m):
     keep = mask & valid[:, None]
     counts = keep.sum(axis=1)
     indptr = np.concatenate([[0], np.cumsum(counts)])
-    rows = sp.csr_matrix((weight[keep], cols[keep], indptr), shape=(len(ugv), world.n_state))
-    return rows, valid, n_vox, length
+    return weight[keep], cols[keep], indptr, valid, n_vox, length

@@ -171,3 +171,25 @@ def test_state_vector_excludes_partly_filled_voxels():
     w = build_world(heights, (20, 20, 10), 1.0)
     assert w.occupied[0, 10, 5] and not w.occupied[1, 10, 5]
     assert w.n_state == 20 * 20 * 10 - 1
+
+
+def test_one_beams_column_is_the_sparse_products_to_the_bit(busy_world):
+    """beam_column (a sensor agent's, without scipy) against beam_rows(...).rows @ x: equal
+    floats, not merely close, for both traversals, valid and blocked beams alike."""
+    from swarm.beams import beam_column
+
+    rng = np.random.default_rng(7)
+    x = rng.random(busy_world.n_state) * 1000
+    lo, hi = np.array([0.5, 0.5, 0.5]), np.array([19.5, 19.5, 9.5])
+    ugv, uav = rng.uniform(lo, hi, (200, 3)), rng.uniform(lo, hi, (200, 3))
+    ugv[:, 2] = 0.5
+    for traversal in ("bresenham", "exact"):
+        rows = beam_rows(busy_world, ugv, uav, traversal, max_range_m=18.0)
+        ref = rows.rows @ x
+        for i in range(len(ugv)):
+            value, length = beam_column(busy_world, ugv[i], uav[i], x, traversal, max_range_m=18.0)
+            assert length == rows.length_m[i]
+            assert (value is not None) == bool(rows.valid[i])
+            if value is not None:
+                assert value == ref[i]
+        assert 0 < rows.valid.sum() < len(ugv)  # both kinds were checked

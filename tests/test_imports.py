@@ -99,8 +99,8 @@ def test_the_exempt_modules_may_do_what_they_are_for():
 def test_a_vehicle_or_sensor_agent_process_imports_no_scipy():
     """Their process must fit a small companion computer (docs/benchmarks.md: 80 MB); scipy
     alone would add some 27 MB. A real process, as ``run_processes`` spawns one: the
-    launcher's module, the mission built without planners, a rover, a drone and a field
-    sensor (no simulated instrument) made on a session."""
+    launcher's module, the mission built without planners, a rover, a drone, a field
+    sensor (no instrument) and a simulated one, which takes a reading, made on a session."""
     import subprocess
     import sys
 
@@ -108,7 +108,7 @@ def test_a_vehicle_or_sensor_agent_process_imports_no_scipy():
 import asyncio, sys
 from agents.launch import make_agent
 from swarm import protocol
-from swarm.build import build
+from swarm.build import build, load_truth
 from swarm.bus import Bus, open_session, zenoh_config
 from swarm.config import load_mission_config
 
@@ -119,6 +119,9 @@ async def main():
         bus = Bus(session, asyncio.get_running_loop())
         for role, aid in (('ugv', 'ugv0'), ('uav', 'uav0'), ('sensor', 'tdlas_ugv0')):
             make_agent(role, aid, setup, bus, protocol.Keys('pair'), None)
+        simulated = make_agent('sensor', 'tdlas_ugv0', setup, bus, protocol.Keys('pair'), None,
+                               truth=load_truth(setup))
+        assert simulated.tdlas.read([5.5, 5.5, 0.5], [12.5, 9.5, 4.5])[0] > 0
     finally:
         session.close()
 asyncio.run(main())
