@@ -9,7 +9,7 @@ BIN    := $(VENV)/bin
 RUN_STAMP  := $(VENV)/.installed-all
 STAMP      := $(VENV)/.installed
 
-.PHONY: demo sim-demo test bench soak scenarios clean
+.PHONY: demo sim-demo test bench soak fleet scenarios clean
 
 # --no-compile: pip would byte-compile every installed file (opencv, vtk and the rest of the
 # test extra), most of which the suite never imports; Python compiles what it imports on first
@@ -47,6 +47,13 @@ bench: $(RUN_STAMP)
 
 soak: $(RUN_STAMP)
 	$(BIN)/python bench/soak.py
+
+# 16 pairs in 49 agent processes complete a mission (peak RSS and CPU per agent process),
+# then the bytes on the wire at 1, 4 and 16 pairs in real time (docs/benchmarks.md): about
+# 30 minutes on 2 cores
+fleet: $(RUN_STAMP)
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python bench/agent_memory.py
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python bench/wire.py
 
 scenarios: $(RUN_STAMP)
 	$(BIN)/swarm scenarios generate
