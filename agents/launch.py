@@ -260,17 +260,18 @@ def free_port() -> int:
 
 def _agent_process(role: str, aid: str, cfg_data: dict, endpoint: str, out_dir: str,
                    speedup: float | None, resume: bool = False, certs: str | None = None,
-                   launcher_pid: int | None = None) -> None:
+                   launcher_pid: int | None = None, zenoh_cfg: tuple[str, ...] = ()) -> None:
     """Entry point of one spawned agent process (``certs``: a mutual-TLS client with its
-    own certificate from that folder; ``launcher_pid``: it ends when that process dies)."""
+    own certificate from that folder; ``launcher_pid``: it ends when that process dies;
+    ``zenoh_cfg``: more Zenoh ``KEY:VALUE`` settings)."""
     if launcher_pid is not None:
         end_with_launcher(launcher_pid)
     from swarm.security import tls_settings
 
     cfg = validate(MissionConfig, cfg_data, "config")
     settings = {"transport/link": tls_settings(Path(certs), aid, router=False)} if certs else None
-    conf = zenoh_config("client", connect=[endpoint], cfg=[f"transport/link/tx/lease:{LEASE_MS}"],
-                        settings=settings)
+    conf = zenoh_config("client", connect=[endpoint], settings=settings,
+                        cfg=[f"transport/link/tx/lease:{LEASE_MS}", *zenoh_cfg])
     code = asyncio.run(run_agent(role, aid, cfg, conf, Path(out_dir), speedup=speedup, own_folder=False,
                                  resume=resume))
     raise SystemExit(code)
@@ -321,7 +322,7 @@ QUICK_DEATH_S, QUICK_RESTARTS = 5.0, 2
 
 
 def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_start=None,
-                  secure: bool = False) -> dict:
+                  secure: bool = False, zenoh_cfg: tuple[str, ...] = ()) -> dict:
     """A router here and each agent in its own spawned process (Zenoh clients).
 
     ``secure``: a mission CA and one certificate per agent in ``out_dir/certs``; the router
@@ -331,7 +332,9 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_
     Like a service manager, it restarts an agent process that dies (non-zero exit, killed):
     a vehicle or sensor agent joins the mission in progress, the allocator resumes it and
     rebuilds the estimate from the sensors' logs. ``on_start(procs)`` is called once every
-    process is started (tests use it to kill and freeze agents)."""
+    process is started (tests use it to kill and freeze agents). ``zenoh_cfg``: Zenoh
+    ``KEY:VALUE`` settings for the router and every agent (bench/wire.py turns shared
+    memory off, which a radio link does not have)."""
     import json
 
     cfg = setup.cfg
@@ -349,7 +352,8 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_
                     "access_control": security.acl_policy(protocol.Keys(cfg.name), list(setup.ugvs),
                                                           list(setup.uavs), {sensor_id(u): u for u in setup.ugvs})}
     endpoint = f"{'tls' if secure else 'tcp'}/127.0.0.1:{free_port()}"
-    router = open_session(zenoh_config("router", listen=[endpoint], cfg=[f"transport/link/tx/lease:{LEASE_MS}"],
+    router = open_session(zenoh_config("router", listen=[endpoint],
+                                       cfg=[f"transport/link/tx/lease:{LEASE_MS}", *zenoh_cfg],
                                        settings=settings))
     ctx = multiprocessing.get_context("spawn")
     data = cfg.model_dump(mode="json")
@@ -361,7 +365,8 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_
     def spawn(role: str, aid: str, resume: bool = False):
         started[(role, aid)] = time.monotonic()
         p = ctx.Process(target=_agent_process, args=(role, aid, data, endpoint, str(out_dir), speedup, resume,
-                                                     None if certs is None else str(certs), os.getpid()),
+                                                     None if certs is None else str(certs), os.getpid(),
+                                                     tuple(zenoh_cfg)),
                         name=f"swarm-{role}-{aid}")
         with child_blas_threads():  # the agents share the machine: no BLAS thread per core each
             p.start()

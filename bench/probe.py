@@ -84,9 +84,10 @@ def proc_status(pid: int) -> dict:
 class Probe(threading.Thread):
     """Samples a running ``run_processes`` mission (started from its ``on_start`` hook)."""
 
-    def __init__(self, mission: str, observe: bool = True, period_s: float = 0.5):
+    def __init__(self, mission: str, observe: bool = True, period_s: float = 0.5, zenoh_cfg=()):
         super().__init__(daemon=True)
         self.mission, self.observe, self.period_s = mission, observe, period_s
+        self.zenoh_cfg = tuple(zenoh_cfg)
         self.procs: dict = {}
         self.samples: list[tuple[float, dict, dict]] = []  # (wall s, {pid: tcp}, {pid: status})
         self.peak: dict[int, dict] = {}  # pid -> the status with the highest VmHWM seen
@@ -109,7 +110,8 @@ class Probe(threading.Thread):
         if self.observe:
             from swarm.bus import open_session, zenoh_config
 
-            session = open_session(zenoh_config("client", connect=[f"tcp/127.0.0.1:{self.port}"]))
+            session = open_session(zenoh_config("client", connect=[f"tcp/127.0.0.1:{self.port}"],
+                                                cfg=list(self.zenoh_cfg)))
             sub = session.declare_subscriber(f"swarm/{self.mission}/**", self._on_sample)
         me = os.getpid()
         try:
@@ -142,7 +144,14 @@ class Probe(threading.Thread):
         return inside[0], inside[-1]
 
 
-def run_probed(config: str, sets: list[str], out: Path, speedup: float, observe: bool = True):
+NO_SHM = ("transport/shared_memory/enabled:false",)
+"""Zenoh 1.x sends messages over 3 KiB between processes of one host through shared memory
+(``transport/shared_memory/transport_optimization``), where no socket sees them; hosts on a
+radio link have none, so the probed missions turn it off."""
+
+
+def run_probed(config: str, sets: list[str], out: Path, speedup: float, observe: bool = True,
+               zenoh_cfg: tuple[str, ...] = NO_SHM):
     """One multi-process mission of ``config`` with ``--set`` overrides ``sets``, probed.
 
     Returns (summary, probe, mission start and end, wall s): the start from the
@@ -154,9 +163,9 @@ def run_probed(config: str, sets: list[str], out: Path, speedup: float, observe:
     from swarm.runlog import read_beams, read_events
 
     setup = build(load_mission_config(Path(config), sets))
-    probe = Probe(setup.cfg.name, observe=observe)
+    probe = Probe(setup.cfg.name, observe=observe, zenoh_cfg=zenoh_cfg)
     try:
-        summary = run_processes(setup, out, speedup, on_start=probe.start_on)
+        summary = run_processes(setup, out, speedup, on_start=probe.start_on, zenoh_cfg=zenoh_cfg)
     finally:
         probe.stop.set()
         if probe.is_alive():

@@ -18,6 +18,10 @@ link carries in the field), and reports, per N, the median over ``--repeats`` ru
   payload, bytes per beam;
 - the framing overhead of a vehicle's link: the bytes its socket sent over the payload
   bytes it published.
+
+Zenoh's shared memory is off (``--shm`` leaves it on): between processes of one host it
+carries every message over 3 KiB (the estimate) past the sockets, which hosts on a radio
+link cannot do.
 """
 
 from __future__ import annotations
@@ -38,11 +42,13 @@ KINDS = ("state", "goal", "status", "task", "measurement", "estimate", "control"
 ROLES = ("ugv", "uav", "sensor", "allocator")
 
 
-def one_run(config: str, n: int, mission_s: float, speedup: float, observe: bool, out: Path) -> dict:
+def one_run(config: str, n: int, mission_s: float, speedup: float, observe: bool, out: Path,
+            shm: bool = False) -> dict:
     # a long start-up allowance: 49 processes importing at once on a small machine take a while
     sets = [f"swarm.ugvs={n}", f"swarm.uavs={n}", f"max_mission_time_s={mission_s}", "beams=100000",
             "runtime.startup_timeout_s=600"]
-    summary, probe, t0, t1 = run_probed(config, sets, out, speedup, observe=observe)
+    summary, probe, t0, t1 = run_probed(config, sets, out, speedup, observe=observe,
+                                        **({"zenoh_cfg": ()} if shm else {}))
     first, last = probe.window(t0 + 1.0, t1)  # from just after the start to the end
     dt = last[0] - first[0]
     roles = probe.roles()
@@ -117,19 +123,21 @@ def main() -> None:
     ap.add_argument("--speedup", type=float, default=1.0, help="mission clock / real time (default 1: the field)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-observer", action="store_true", help="no client subscribed to everything")
+    ap.add_argument("--shm", action="store_true",
+                    help="leave Zenoh's shared memory on (one host only: messages over 3 KiB then bypass the sockets)")
     args = ap.parse_args()
     import os
     import platform
 
     print(f"# bench/wire.py: {args.config}, {args.mission_s:.0f} s of mission time at speedup {args.speedup:g}, "
-          f"observer {'off' if args.no_observer else 'on'}; {platform.processor() or platform.machine()}, "
+          f"observer {'off' if args.no_observer else 'on'}, shared memory {'on' if args.shm else 'off'}; {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f} at start, {time.strftime('%Y-%m-%d %H:%M')}")
     for n in [int(x) for x in args.pairs.split(",")]:
         runs = []
         for k in range(args.repeats):
             with tempfile.TemporaryDirectory(prefix="wire-") as tmp:
                 runs.append(one_run(args.config, n, args.mission_s, args.speedup, not args.no_observer,
-                                    Path(tmp) / "run"))
+                                    Path(tmp) / "run", args.shm))
         print(report(n, runs), flush=True)
 
 
