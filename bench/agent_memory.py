@@ -52,11 +52,11 @@ def one_run(config: str, n: int, beams: int, speedup: float, out: Path) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--config", default="configs/missions/pairs4.yaml")
-    ap.add_argument("--pairs", type=int, default=16)
-    ap.add_argument("--beams", type=int, default=400)
-    ap.add_argument("--speedup", type=float, default=5.0)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--config", default="configs/missions/pairs4.yaml", help="mission config (default pairs4.yaml)")
+    ap.add_argument("--pairs", type=int, default=16, help="rover-drone pairs (default 16: 49 agent processes)")
+    ap.add_argument("--beams", type=int, default=400, help="beams the mission must complete (default 400)")
+    ap.add_argument("--speedup", type=float, default=5.0, help="mission clock / real time (default 5)")
+    ap.add_argument("--repeats", type=int, default=3, help="missions; medians reported (default 3)")
     args = ap.parse_args()
     print(f"# bench/agent_memory.py: {args.pairs} pairs of {args.config}, {args.beams} beams at speedup "
           f"{args.speedup:g}, --processes; {platform.machine()}, {os.cpu_count()} cores, load "

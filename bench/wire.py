@@ -43,10 +43,10 @@ ROLES = ("ugv", "uav", "sensor", "allocator")
 
 
 def one_run(config: str, n: int, mission_s: float, speedup: float, observe: bool, out: Path,
-            shm: bool = False) -> dict:
+            shm: bool = False, extra: list[str] = ()) -> dict:
     # a long start-up allowance: 49 processes importing at once on a small machine take a while
     sets = [f"swarm.ugvs={n}", f"swarm.uavs={n}", f"max_mission_time_s={mission_s}", "beams=100000",
-            "runtime.startup_timeout_s=600"]
+            "runtime.startup_timeout_s=600", *extra]
     summary, probe, t0, t1 = run_probed(config, sets, out, speedup, observe=observe,
                                         **({"zenoh_cfg": ()} if shm else {}))
     first, last = probe.window(t0 + 1.0, t1)  # from just after the start to the end
@@ -117,12 +117,14 @@ def report(n: int, runs: list[dict]) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--config", default="configs/missions/pairs4.yaml")
-    ap.add_argument("--pairs", default="1,4,16")
+    ap.add_argument("--config", default="configs/missions/pairs4.yaml", help="mission config (default pairs4.yaml)")
+    ap.add_argument("--pairs", default="1,4,16", help="comma-separated pair counts (default 1,4,16)")
     ap.add_argument("--mission-s", type=float, default=60.0, help="mission time per run (default 60 s)")
     ap.add_argument("--speedup", type=float, default=1.0, help="mission clock / real time (default 1: the field)")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=3, help="runs per pair count; medians reported (default 3)")
     ap.add_argument("--no-observer", action="store_true", help="no client subscribed to everything")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a config key, e.g. runtime.estimate_period_s=0 (every beam)")
     ap.add_argument("--shm", action="store_true",
                     help="leave Zenoh's shared memory on (one host only: messages over 3 KiB then bypass the sockets)")
     args = ap.parse_args()
@@ -130,6 +132,7 @@ def main() -> None:
     import platform
 
     print(f"# bench/wire.py: {args.config}, {args.mission_s:.0f} s of mission time at speedup {args.speedup:g}, "
+          f"{' '.join('--set ' + s for s in args.set)}{', ' if args.set else ''}"
           f"observer {'off' if args.no_observer else 'on'}, shared memory {'on' if args.shm else 'off'}; {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f} at start, {time.strftime('%Y-%m-%d %H:%M')}")
     for n in [int(x) for x in args.pairs.split(",")]:
@@ -137,7 +140,7 @@ def main() -> None:
         for k in range(args.repeats):
             with tempfile.TemporaryDirectory(prefix="wire-") as tmp:
                 runs.append(one_run(args.config, n, args.mission_s, args.speedup, not args.no_observer,
-                                    Path(tmp) / "run", args.shm))
+                                    Path(tmp) / "run", args.shm, args.set))
         print(report(n, runs), flush=True)
 
 
