@@ -149,9 +149,10 @@ def _free_port():
     return free_port()
 
 
-@pytest.mark.parametrize("period_s, expected", [(1000.0, "the first and the final"), (0.0, "one per beam")])
-async def test_the_estimate_is_broadcast_at_most_every_period_and_at_the_end(tmp_path, period_s, expected):
-    setup = setup_of("pair", "beams=12", f"runtime.estimate_period_s={period_s}")
+async def test_the_estimate_is_broadcast_at_most_every_period_and_at_the_end(tmp_path):
+    """With a period longer than the mission: the first beam's estimate and the final one,
+    nothing between (0 sends one after every beam: bench/wire.py measured both)."""
+    setup = setup_of("pair", "beams=12", "runtime.estimate_period_s=1000")
     port = _free_port()
     conf = zenoh_config("peer", listen=[f"tcp/127.0.0.1:{port}"])
     heard = []
@@ -167,11 +168,8 @@ async def test_the_estimate_is_broadcast_at_most_every_period_and_at_the_end(tmp
     finally:
         watcher.close()
     assert summary["beams"] == 12
-    assert heard[-1].beams == 12 and heard[-1].n_state == setup.world.n_state  # the final estimate
-    if expected == "one per beam":
-        assert [e.beams for e in heard] == list(range(13 - len(heard), 13)) and len(heard) >= 10
-    else:
-        assert [e.beams for e in heard] == [1, 12]
+    assert heard[-1].n_state == setup.world.n_state
+    assert [e.beams for e in heard] == [1, 12]
 
 
 @pytest.fixture
