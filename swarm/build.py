@@ -190,8 +190,11 @@ def make_planner(cfg: MissionConfig, world: World, travel: Travel, where: str = 
             if rc.method != "smooth":
                 raise InputError("strategy.kind: info plans with the smooth reconstruction's "
                                  "posterior, expected reconstruction.method: smooth")
+            from swarm.sensors import sweep_window_s
+
             return InfoPlanner(world, travel, rc.traversal, cfg.sensor.beam_range_m, speeds,
-                               rc.length_m, batch=s.n, seed=cfg.seed)
+                               rc.length_m, batch=s.n, seed=cfg.seed, sweep_window_s=sweep_window_s(cfg),
+                               track_rate_dps=cfg.sensor.track_rate_dps)
         if s.kind == "random":
             return RandomPlanner(world, rc.traversal, cfg.sensor.beam_range_m)
         if s.kind == "pattern":
