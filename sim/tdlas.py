@@ -37,7 +37,7 @@ import math
 
 import numpy as np
 
-from swarm.beams import beam_column
+from swarm.beams import beam_columns
 from swarm.sensors import SPECS, samples_per_reading
 from swarm.world import World
 
@@ -83,9 +83,11 @@ class SimTDLAS:
     def column(self, ugv_m, uav_m) -> tuple[float | None, float]:
         """The true column between two positions, ppm·m, background included (None without
         line of sight or beyond the mission's range), and the beam's length, m."""
-        value, length = beam_column(self.world, ugv_m, uav_m, self.truth, self.traversal, self.max_range_m)
-        if value is None:
+        beam = beam_columns(self.world, ugv_m, uav_m, self.truth, self.traversal, self.max_range_m)
+        length = float(beam.length_m[0])
+        if not beam.valid[0]:
             return None, length
+        value = float(beam.column[0])
         if self.background_ppm:
             value += self.background_ppm * length
         return value, length
@@ -104,12 +106,12 @@ class SimTDLAS:
         every device reading is a beam of its own). Invalid as :meth:`read`; without line
         of sight at any sample, ``no_line_of_sight``."""
         uav = np.asarray(uav_samples_m, float).reshape(-1, 3)
-        rows = beam_rows(self.world, np.repeat(np.asarray(ugv_m, float)[None], len(uav), axis=0), uav,
-                         self.traversal, self.max_range_m)
-        if not rows.valid.all():
+        beams = beam_columns(self.world, np.repeat(np.asarray(ugv_m, float)[None], len(uav), axis=0), uav,
+                             self.truth, self.traversal, self.max_range_m)
+        if not beams.valid.all():
             return None, "no_line_of_sight"
-        columns = rows.rows @ self.truth + self.background_ppm * rows.length_m
-        return self._reading(columns, rows.length_m)
+        columns = beams.column + self.background_ppm * beams.length_m
+        return self._reading(columns, beams.length_m)
 
     def _reading(self, columns: np.ndarray, lengths: np.ndarray) -> tuple[float | None, str | None]:
         """The mean of device readings of true ``columns`` (k,) over beams of ``lengths`` (k,)."""

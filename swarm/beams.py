@@ -187,38 +187,49 @@ def beam_rows(world: World, ugv_m: np.ndarray, uav_m: np.ndarray, traversal: str
     return BeamRows(rows, cat[0], cat[1], cat[2])
 
 
-def beam_column(world: World, ugv_m, uav_m, x, traversal: str = "bresenham",
-                max_range_m: float = 100.0) -> tuple[float | None, float]:
-    """The column of ``x`` along one beam and the beam's length, m: the value
-    ``beam_rows(...).rows @ x`` gives, to the bit, without scipy (a simulated sensor agent
-    measures with it in a process that otherwise needs no scipy).
+def beam_columns(world: World, ugv_m, uav_m, x, traversal: str = "bresenham",
+                 max_range_m: float = 100.0) -> BeamColumns:
+    """The columns of ``x`` along a batch of beams: the values ``beam_rows(...).rows @ x``
+    gives, to the bit, without scipy (a simulated sensor agent measures with it, in a
+    process that otherwise needs no scipy).
 
     Parameters
     ----------
     world : World
-    ugv_m, uav_m : (3,) float
-        The beam's ends, mission frame, metres.
+    ugv_m, uav_m : (B, 3) or (3,) float
+        The beams' ends, mission frame, metres.
     x : (n_state,) float
         A field on the state voxels (the true plume, for a simulated sensor).
     traversal, max_range_m : as :func:`beam_rows`
 
     Returns
     -------
-    column : float or None
-        Sum over the crossed voxels of (length in the voxel x value), in voxel order and
-        accumulated one product at a time as scipy's CSR product does; None without line
-        of sight or beyond ``max_range_m``.
-    length_m : float
+    BeamColumns
+        ``column`` (B,): per beam, the sum over its crossed voxels of (length in the voxel x
+        value), in voxel order and accumulated one product at a time as scipy's CSR product
+        does (0 for an invalid beam, as its empty row gives); ``valid`` and ``length_m`` as
+        :func:`beam_rows`.
     """
-    ugv = np.asarray(ugv_m, dtype=np.float64).reshape(1, 3)
-    uav = np.asarray(uav_m, dtype=np.float64).reshape(1, 3)
-    weight, cols, _, valid, _, length = _entries(world, ugv, uav, traversal, max_range_m)
-    if not valid[0]:
-        return None, float(length[0])
-    total = 0.0
-    for w, c in zip(weight.tolist(), cols.tolist()):
-        total += w * float(x[c])
-    return total, float(length[0])
+    ugv = np.asarray(ugv_m, dtype=np.float64).reshape(-1, 3)
+    uav = np.asarray(uav_m, dtype=np.float64).reshape(-1, 3)
+    weight, cols, indptr, valid, _, length = _entries(world, ugv, uav, traversal, max_range_m)
+    w, c, ptr = weight.tolist(), cols.tolist(), indptr.tolist()
+    column = np.zeros(len(ugv))
+    for i in range(len(ugv)):
+        total = 0.0
+        for k in range(ptr[i], ptr[i + 1]):
+            total += w[k] * float(x[c[k]])
+        column[i] = total
+    return BeamColumns(column, valid, length)
+
+
+@dataclass(frozen=True)
+class BeamColumns:
+    """A batch of beams' columns of a field (:func:`beam_columns`)."""
+
+    column: np.ndarray
+    valid: np.ndarray
+    length_m: np.ndarray
 
 
 def _rows_chunk(world, ugv, uav, traversal, max_range_m):

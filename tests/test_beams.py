@@ -173,10 +173,11 @@ def test_state_vector_excludes_partly_filled_voxels():
     assert w.n_state == 20 * 20 * 10 - 1
 
 
-def test_one_beams_column_is_the_sparse_products_to_the_bit(busy_world):
-    """beam_column (a sensor agent's, without scipy) against beam_rows(...).rows @ x: equal
-    floats, not merely close, for both traversals, valid and blocked beams alike."""
-    from swarm.beams import beam_column
+def test_beam_columns_are_the_sparse_products_to_the_bit(busy_world):
+    """beam_columns (a sensor agent's, without scipy) against beam_rows(...).rows @ x: equal
+    floats, not merely close, for both traversals, valid and blocked beams, one beam at a
+    time and in a batch."""
+    from swarm.beams import beam_columns
 
     rng = np.random.default_rng(7)
     x = rng.random(busy_world.n_state) * 1000
@@ -186,10 +187,10 @@ def test_one_beams_column_is_the_sparse_products_to_the_bit(busy_world):
     for traversal in ("bresenham", "exact"):
         rows = beam_rows(busy_world, ugv, uav, traversal, max_range_m=18.0)
         ref = rows.rows @ x
-        for i in range(len(ugv)):
-            value, length = beam_column(busy_world, ugv[i], uav[i], x, traversal, max_range_m=18.0)
-            assert length == rows.length_m[i]
-            assert (value is not None) == bool(rows.valid[i])
-            if value is not None:
-                assert value == ref[i]
+        batch = beam_columns(busy_world, ugv, uav, x, traversal, max_range_m=18.0)
+        assert (batch.column == ref).all() and (batch.valid == rows.valid).all()
+        assert (batch.length_m == rows.length_m).all()
+        for i in range(0, len(ugv), 7):
+            one = beam_columns(busy_world, ugv[i], uav[i], x, traversal, max_range_m=18.0)
+            assert one.column[0] == ref[i] and one.valid[0] == rows.valid[i]
         assert 0 < rows.valid.sum() < len(ugv)  # both kinds were checked

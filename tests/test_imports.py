@@ -122,6 +122,7 @@ async def main():
         simulated = make_agent('sensor', 'tdlas_ugv0', setup, bus, protocol.Keys('pair'), None,
                                truth=load_truth(setup))
         assert simulated.tdlas.read([5.5, 5.5, 0.5], [12.5, 9.5, 4.5])[0] > 0
+        assert simulated.tdlas.read_window([5.5, 5.5, 0.5], [[12.5, 9.5, 4.5], [12.5, 10.5, 4.5]])[0] > 0
     finally:
         session.close()
 asyncio.run(main())
