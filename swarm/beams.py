@@ -20,11 +20,17 @@ than the sensor range.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
 from swarm.world import World
+
+# scipy.sparse is imported where it is used: every agent process imports this module, and a
+# vehicle agent never needs scipy (nor a sensor without a simulated instrument); keeping it
+# out holds such a process under 80 MB (docs/benchmarks.md, agent processes)
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 TRAVERSALS = ("bresenham", "exact")
 _CHUNK = 8192
@@ -172,6 +178,8 @@ def beam_rows(world: World, ugv_m: np.ndarray, uav_m: np.ndarray, traversal: str
         raise ValueError(f"traversal {traversal!r}, expected one of {TRAVERSALS}")
     if len(ugv) <= _CHUNK:
         return BeamRows(*_rows_chunk(world, ugv, uav, traversal, max_range_m))
+    import scipy.sparse as sp
+
     parts = [_rows_chunk(world, ugv[i:i + _CHUNK], uav[i:i + _CHUNK], traversal, max_range_m)
              for i in range(0, len(ugv), _CHUNK)]
     rows = sp.vstack([p[0] for p in parts], format="csr")
@@ -179,7 +187,62 @@ def beam_rows(world: World, ugv_m: np.ndarray, uav_m: np.ndarray, traversal: str
     return BeamRows(rows, cat[0], cat[1], cat[2])
 
 
+def beam_columns(world: World, ugv_m, uav_m, x, traversal: str = "bresenham",
+                 max_range_m: float = 100.0) -> BeamColumns:
+    """The columns of ``x`` along a batch of beams: the values ``beam_rows(...).rows @ x``
+    gives, to the bit, without scipy (a simulated sensor agent measures with it, in a
+    process that otherwise needs no scipy).
+
+    Parameters
+    ----------
+    world : World
+    ugv_m, uav_m : (B, 3) or (3,) float
+        The beams' ends, mission frame, metres.
+    x : (n_state,) float
+        A field on the state voxels (the true plume, for a simulated sensor).
+    traversal, max_range_m : as :func:`beam_rows`
+
+    Returns
+    -------
+    BeamColumns
+        ``column`` (B,): per beam, the sum over its crossed voxels of (length in the voxel x
+        value), in voxel order and accumulated one product at a time as scipy's CSR product
+        does (0 for an invalid beam, as its empty row gives); ``valid`` and ``length_m`` as
+        :func:`beam_rows`.
+    """
+    ugv = np.asarray(ugv_m, dtype=np.float64).reshape(-1, 3)
+    uav = np.asarray(uav_m, dtype=np.float64).reshape(-1, 3)
+    weight, cols, indptr, valid, _, length = _entries(world, ugv, uav, traversal, max_range_m)
+    w, c, ptr = weight.tolist(), cols.tolist(), indptr.tolist()
+    column = np.zeros(len(ugv))
+    for i in range(len(ugv)):
+        total = 0.0
+        for k in range(ptr[i], ptr[i + 1]):
+            total += w[k] * float(x[c[k]])
+        column[i] = total
+    return BeamColumns(column, valid, length)
+
+
+@dataclass(frozen=True)
+class BeamColumns:
+    """A batch of beams' columns of a field (:func:`beam_columns`)."""
+
+    column: np.ndarray
+    valid: np.ndarray
+    length_m: np.ndarray
+
+
 def _rows_chunk(world, ugv, uav, traversal, max_range_m):
+    import scipy.sparse as sp
+
+    weight, cols, indptr, valid, n_vox, length = _entries(world, ugv, uav, traversal, max_range_m)
+    rows = sp.csr_matrix((weight, cols, indptr), shape=(len(ugv), world.n_state))
+    return rows, valid, n_vox, length
+
+
+def _entries(world, ugv, uav, traversal, max_range_m):
+    """The CSR arrays (lengths, state columns, row pointers) of a batch of beams, and
+    their validity, voxel counts and lengths."""
     length = np.linalg.norm(uav - ugv, axis=1)
     if traversal == "bresenham":
         voxels, mask = bresenham_voxels(world.voxel_of(ugv), world.voxel_of(uav))
@@ -195,5 +258,4 @@ def _rows_chunk(world, ugv, uav, traversal, max_range_m):
     keep = mask & valid[:, None]
     counts = keep.sum(axis=1)
     indptr = np.concatenate([[0], np.cumsum(counts)])
-    rows = sp.csr_matrix((weight[keep], cols[keep], indptr), shape=(len(ugv), world.n_state))
-    return rows, valid, n_vox, length
+    return weight[keep], cols[keep], indptr, valid, n_vox, length

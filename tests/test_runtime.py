@@ -166,6 +166,29 @@ def _free_port():
     return free_port()
 
 
+async def test_the_estimate_is_broadcast_at_most_every_period_and_at_the_end(tmp_path):
+    """With a period longer than the mission: the first beam's estimate and the final one,
+    nothing between (0 sends one after every beam: bench/wire.py measured both)."""
+    setup = setup_of("pair", "beams=12", "runtime.estimate_period_s=1000")
+    port = _free_port()
+    conf = zenoh_config("peer", listen=[f"tcp/127.0.0.1:{port}"])
+    heard = []
+    task = asyncio.create_task(run_local(setup, tmp_path / "run", speedup=100, conf=conf))
+    await asyncio.sleep(0.3)  # the mission's session listens; the watcher connects to it
+    watcher = zenoh.open(zenoh_config("peer", connect=[f"tcp/127.0.0.1:{port}"]))
+    try:
+        sub = watcher.declare_subscriber(
+            "swarm/pair/estimate", lambda s: heard.append(protocol.decode(protocol.Estimate, s.payload.to_bytes())))
+        summary = await task
+        await asyncio.sleep(0.2)
+        sub.undeclare()
+    finally:
+        watcher.close()
+    assert summary["beams"] == 12
+    assert heard[-1].n_state == setup.world.n_state
+    assert [e.beams for e in heard] == [1, 12]
+
+
 @pytest.fixture
 async def pair_bus():
     """pair.yaml's Setup, a Bus on a peer session of its own, and the mission's keys."""

@@ -12,9 +12,9 @@ import heapq
 import itertools
 import math
 
+from collections import deque
+
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import dijkstra
 
 from swarm.beams import exact_segments
 
@@ -54,15 +54,52 @@ class GridGraph:
             rows.append(src)
             cols.append(dst)
             wts.append(np.full(src.size, self.cell_m * math.sqrt(sum(o * o for o in off))))
-        self.adj = sp.csr_matrix((np.concatenate(wts), (np.concatenate(rows), np.concatenate(cols))),
-                                 shape=(n, n))
-        self._indptr = self.adj.indptr.tolist()
-        self._indices = self.adj.indices.tolist()
-        self._weights = self.adj.data.tolist()
+        # CSR by hand, in scipy's canonical order (rows, then columns ascending): the vehicle
+        # agents walk this graph with A* and need no scipy (docs/benchmarks.md, agent
+        # processes); scipy's matrix is made from it only for Dijkstra (``adj``)
+        src, dst, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(wts)
+        order = np.lexsort((dst, src))
+        dst, w = dst[order], w[order]
+        self._adj = None
+        # A* reads Python lists (faster than indexing arrays). Their entries share one int
+        # object per node and one float per move length instead of one per edge (3-D: 100 000
+        # edges, some 6 MB less per graph in every agent process), and are made one at a time
+        # (a .tolist() of the whole array would be freed, but not given back to the system)
+        node_ids = list(range(n))
+        uniq, code = np.unique(w, return_inverse=True)
+        lengths = uniq.tolist()
+        self._indptr = np.concatenate([[0], np.cumsum(np.bincount(src, minlength=n))]).tolist()
+        self._indices = [node_ids[i] for i in map(int, dst)]
+        self._weights = [lengths[c] for c in map(int, code.ravel())]
         self._coords = coords.tolist()
         self._cache: dict[tuple[int, int], tuple[list[int], float]] = {}
         self._smooth_cache: dict[tuple[int, int], list[int]] = {}
         self._dist_rows: dict[int, np.ndarray] = {}
+
+    @property
+    def adj(self):
+        """The adjacency as a scipy.sparse CSR matrix (n, n) of move lengths, metres."""
+        if self._adj is None:
+            import scipy.sparse as sp
+
+            n = self.free.size
+            self._adj = sp.csr_matrix((self._weights, self._indices, self._indptr), shape=(n, n))
+        return self._adj
+
+    def reachable(self, start: int) -> np.ndarray:
+        """Free cells reachable from node ``start`` (a bool array of the grid's shape):
+        those at a finite geodesic distance, found by a breadth-first walk."""
+        seen = np.zeros(self.free.size, dtype=bool)
+        seen[start] = True
+        todo = deque([start])
+        indptr, indices = self._indptr, self._indices
+        while todo:
+            u = todo.popleft()
+            for v in indices[indptr[u]:indptr[u + 1]]:
+                if not seen[v]:
+                    seen[v] = True
+                    todo.append(v)
+        return seen.reshape(self.shape)
 
     def node(self, idx) -> int:
         """Flat node number of an index tuple in array order ([iz,] iy, ix)."""
@@ -153,6 +190,8 @@ class GridGraph:
             if len(self._dist_rows) + len(missing) > _MAX_ROWS:
                 self._dist_rows.clear()
                 missing = sorted(set(sources))
+            from scipy.sparse.csgraph import dijkstra
+
             rows = dijkstra(self.adj, directed=True, indices=np.asarray(missing))
             self._dist_rows.update(zip(missing, rows))
         return np.stack([self._dist_rows[s] for s in sources])
