@@ -9,7 +9,7 @@ BIN    := $(VENV)/bin
 RUN_STAMP  := $(VENV)/.installed-all
 STAMP      := $(VENV)/.installed
 
-.PHONY: demo sim-demo test bench soak fleet scenarios clean
+.PHONY: demo sim-demo test bench soak fleet links scenarios clean
 
 # --no-compile: pip would byte-compile every installed file (opencv, vtk and the rest of the
 # test extra), most of which the suite never imports; Python compiles what it imports on first
@@ -26,6 +26,16 @@ $(STAMP): pyproject.toml | $(VENV)/bin/python
 	$(BIN)/python -m pip install -q --no-compile -e '.[test]'
 	touch $(STAMP)
 
+# Toxiproxy (Shopify's TCP fault-injection proxy) for the impaired-link tests and bench/links.py,
+# built from source with Go (about 30-50 s, once). Without Go it says so and the build goes on:
+# the tests that need the proxy then fail with one line saying what to install.
+TOXIPROXY := $(BIN)/toxiproxy-server
+$(TOXIPROXY): | $(VENV)/bin/python
+	@if command -v go >/dev/null; then \
+		GOBIN=$(abspath $(BIN)) go install github.com/Shopify/toxiproxy/v2/cmd/server@v2.11.0 && \
+		mv $(BIN)/server $(TOXIPROXY); \
+	else echo "make: go not found: install Go (apt-get install golang-go) to build $(TOXIPROXY) for the impaired-link tests" >&2; fi
+
 demo: $(RUN_STAMP)
 	$(BIN)/swarm run configs/missions/pairs2.yaml
 
@@ -38,7 +48,7 @@ sim-demo: $(RUN_STAMP)
 TEST_WORKERS ?= 4
 
 # One BLAS thread per worker: more workers than cores, and OpenBLAS' idle threads spin.
-test: $(STAMP)
+test: $(STAMP) $(TOXIPROXY)
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/python -m pytest -q -n $(TEST_WORKERS)
 
 bench: $(RUN_STAMP)
@@ -54,6 +64,9 @@ soak: $(RUN_STAMP)
 fleet: $(RUN_STAMP)
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python bench/agent_memory.py
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python bench/wire.py
+
+links: $(RUN_STAMP) $(TOXIPROXY)
+	$(BIN)/python bench/links.py
 
 scenarios: $(RUN_STAMP)
 	$(BIN)/swarm scenarios generate

@@ -78,3 +78,18 @@ def _fsync_dir(path: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def readings_published(run_dir: Path) -> int:
+    """Valid readings in every sensor's durable log of a run folder (``measurements/*.mlog``):
+    what the sensors published, to hold against the beams in the estimate."""
+    from swarm import protocol
+
+    n = 0
+    for path in sorted((Path(run_dir) / "measurements").glob("*.mlog")):
+        j = Journal(path)
+        try:
+            n += sum(protocol.decode(protocol.Measurement, r).valid for r in j.records)
+        finally:
+            j.close()
+    return n

@@ -327,8 +327,13 @@ QUICK_DEATH_S, QUICK_RESTARTS = 5.0, 2
 
 
 def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_start=None,
-                  secure: bool = False, zenoh_cfg: tuple[str, ...] = ()) -> dict:
+                  secure: bool = False, route=None, zenoh_cfg: tuple[str, ...] = ()) -> dict:
     """A router here and each agent in its own spawned process (Zenoh clients).
+
+    ``route(router_endpoint, agents) -> {agent id: endpoint}``: where each agent connects
+    instead of the router's endpoint, e.g. a proxy of its own in front of the router
+    (bench/links.py puts each agent's link through a Toxiproxy proxy); agents it leaves out
+    connect to the router.
 
     ``secure``: a mission CA and one certificate per agent in ``out_dir/certs``; the router
     accepts only mutual-TLS links and enforces the access-control policy of
@@ -360,6 +365,7 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_
     router = open_session(zenoh_config("router", listen=[endpoint],
                                        cfg=[f"transport/link/tx/lease:{LEASE_MS}", *zenoh_cfg],
                                        settings=settings))
+    connect = {aid: endpoint for _, aid in agent_list(setup)}
     ctx = multiprocessing.get_context("spawn")
     data = cfg.model_dump(mode="json")
     procs: dict = {}
@@ -369,7 +375,7 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_
 
     def spawn(role: str, aid: str, resume: bool = False):
         started[(role, aid)] = time.monotonic()
-        p = ctx.Process(target=_agent_process, args=(role, aid, data, endpoint, str(out_dir), speedup, resume,
+        p = ctx.Process(target=_agent_process, args=(role, aid, data, connect[aid], str(out_dir), speedup, resume,
                                                      None if certs is None else str(certs), os.getpid(),
                                                      tuple(zenoh_cfg)),
                         name=f"swarm-{role}-{aid}")
@@ -379,6 +385,8 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_
 
     restarts = {}
     try:
+        if route is not None:
+            connect.update(route(endpoint, agent_list(setup)))
         if cfg.runtime.driver == "mavlink" and cfg.runtime.emulate:
             for spec in emulator_specs(setup, speedup or cfg.runtime.speedup):
                 p = ctx.Process(target=_emulator_process, args=(spec, os.getpid()), name=f"px4-emulator-{spec['instance']}")

@@ -157,6 +157,8 @@ class VehicleAgent(Agent):
                 continue
             if self._move is not None:
                 self._move.cancel()
+            # with the allocator's events, the record that no vehicle flies a voided goal
+            self.event("goal", self.clock.now_s(), task_id=latest.task_id, sent_s=latest.time_s, swap=latest.swap)
             self._move = self.background.start(self._go(latest), f"move for task {latest.task_id}")
 
     def _halt(self) -> None:
@@ -232,6 +234,7 @@ class VehicleAgent(Agent):
             self._status(goal.task_id, "failed", f"{type(exc).__name__}: {exc}"[:120])
             return
         self.mode = "arrived"
+        self.event("arrived", self.clock.now_s(), task_id=goal.task_id)
         self._status(goal.task_id, "arrived")
 
     async def _battery_rule(self, goal: protocol.Goal) -> None:

@@ -30,10 +30,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from agents.journal import Journal  # noqa: E402
+from agents.journal import readings_published  # noqa: E402
 from agents.launch import run_processes  # noqa: E402
 from swarm.bus import LEASE_MS  # noqa: E402
-from swarm import protocol  # noqa: E402
 from swarm.build import build  # noqa: E402
 from swarm.config import load_mission_config  # noqa: E402
 from swarm.runlog import read_beams, read_events  # noqa: E402
@@ -125,11 +124,7 @@ def soak(pairs: int = 8, minutes: float = 60.0, speedup: float = 20.0, every_min
     inj.stop.set()
     inj.join(10)
 
-    published = 0
-    for path in (out / "measurements").glob("*.mlog"):
-        j = Journal(path)
-        published += sum(protocol.decode(protocol.Measurement, r).valid for r in j.records)
-        j.close()
+    published = readings_published(out)
     lost = read_events(out / "events.jsonl", "lost")
     taken = sum(e["tasks_voided"] for e in lost)
     resumes = [e["wall_s"] for e in read_events(out / "events.jsonl", "resumed")]

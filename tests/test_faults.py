@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from agents.journal import Journal
+from agents.journal import Journal, readings_published
 from agents.launch import run_processes
 from swarm import protocol
 from swarm.build import build
@@ -43,14 +43,7 @@ def after_beams(out, n, action, timeout_s=90):
     return t
 
 
-def valid_logged(out) -> int:
-    """Valid readings in every sensor's durable log."""
-    n = 0
-    for path in sorted((out / "measurements").glob("*.mlog")):
-        j = Journal(path)
-        n += sum(protocol.decode(protocol.Measurement, r).valid for r in j.records)
-        j.close()
-    return n
+valid_logged = readings_published
 
 
 def events(out, agent=None, event=None) -> list[dict]:
