@@ -134,7 +134,7 @@ def _first(events, after: float, **match) -> float | None:
     return None
 
 
-def timings(out: Path, faults: list[dict]) -> dict:
+def timings(out: Path, faults: list[dict], vehicles) -> dict:
     """Detection and recovery of each timed fault (wall seconds): ``detect_s`` from the fault
     to the allocator taking its vehicle out (a reset allocator: to the first vehicle holding
     for want of it), ``vehicle_detect_s`` to the cut-off agent's own vehicle holding,
@@ -146,7 +146,7 @@ def timings(out: Path, faults: list[dict]) -> dict:
         link, t0, t1 = f["link"], f["at"], f["restored"]
         r: dict = {}
         if link == "allocator":
-            gone = [t for v in ("ugv0", "ugv1", "uav0", "uav1")
+            gone = [t for v in vehicles
                     if (t := _first(read_events(out / "agents" / f"{v}.events.jsonl"), t0, event="allocator_gone"))]
             r["detect_s"] = min(gone) - t0 if gone else None
             backs = [e["wall_s"] for e in allocator if e["event"] == "back" and e["wall_s"] >= t0]
@@ -166,14 +166,15 @@ def timings(out: Path, faults: list[dict]) -> dict:
 
 
 def run_case(name: str, out: Path, beams: int = 30, speedup: float = 2.0, fault_after: int = 5,
-             zenoh_cfg: tuple[str, ...] = (), overrides: tuple[str, ...] = (), hold_scale: float = 1.0) -> dict:
-    """One mission of case ``name``; returns its report (see the module docstring).
-    ``hold_scale`` shortens the timed faults (a test's black-hole of 30 s x 0.1)."""
-    static, timed = CASES[name]
-    cfg = load_mission_config(REPO / "configs" / "missions" / "pairs2.yaml",
+             zenoh_cfg: tuple[str, ...] = (), overrides: tuple[str, ...] = (), mission: str = "pairs2",
+             toxics: tuple[Toxic, ...] | None = None, faults: tuple[Fault, ...] | None = None) -> dict:
+    """One mission of case ``name`` (or of ``toxics`` and ``faults`` given here) on
+    ``configs/missions/<mission>.yaml``; returns its report (see the module docstring)."""
+    static, timed = CASES[name] if toxics is None and faults is None else (toxics or (), faults or ())
+    cfg = load_mission_config(REPO / "configs" / "missions" / f"{mission}.yaml",
                               [f"name=links_{name}", f"beams={beams}", *overrides])
     setup = build(cfg)
-    faults: list[dict] = []
+    applied: list[dict] = []
     with Toxiproxy() as tp:
         def route(endpoint: str, agents) -> dict:
             upstream = endpoint.split("/", 1)[1]
@@ -198,9 +199,9 @@ def run_case(name: str, out: Path, beams: int = 30, speedup: float = 2.0, fault_
             t = f.toxic
             names = tp.add(t.link, t.kind, **t.attributes)
             at = time.time()
-            time.sleep(f.hold_s * hold_scale)
+            time.sleep(f.hold_s)
             tp.remove(t.link, *names)
-            faults.append({"link": t.link, "kind": t.kind, "at": at, "restored": time.time()})
+            applied.append({"link": t.link, "kind": t.kind, "at": at, "restored": time.time()})
 
         injector = threading.Thread(target=inject, daemon=True)
         t_wall = time.perf_counter()
@@ -217,9 +218,10 @@ def run_case(name: str, out: Path, beams: int = 30, speedup: float = 2.0, fault_
         "readings_equal_beams": published == summary["beams"] == summary["readings"],
         "mission_time_s": round(summary["mission_time_s"], 1), "wall_s": round(wall_s, 1),
         "vehicles_lost": summary["vehicles_lost"], "tasks_reassigned": summary["tasks_reassigned"],
-        "restarts": summary["restarts"], "faults_applied": len(faults) == len(timed),
+        "tasks_timed_out": len(read_events(out / "events.jsonl", "task_timed_out")),
+        "restarts": summary["restarts"], "faults_applied": len(applied) == len(timed),
         **stale_goals(out, [*setup.ugvs, *setup.uavs], speedup),
-        "timings": timings(out, faults),
+        "timings": timings(out, applied, [*setup.ugvs, *setup.uavs]),
     }
     report["fresh_goals"] = (report["goals_out_of_order"] == 0 and
                              all(v <= 2 * LEASE_MS / 1000 for v in report["longest_stale_goal_s"].values()))

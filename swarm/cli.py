@@ -374,6 +374,7 @@ def _cmd_certs(args) -> int:
 
 def _cmd_acl(args) -> int:
     from swarm import protocol, security
+    from swarm.bus import LEASE_MS
     from swarm.build import vehicle_ids
     from swarm.config import load_mission_config
 
@@ -383,7 +384,10 @@ def _cmd_acl(args) -> int:
     acl = security.acl_policy(protocol.Keys(cfg.name), ugvs, uavs, {protocol.sensor_id(u): u for u in ugvs})
     router = {"mode": "router", "listen": {"endpoints": [args.listen]},
               "scouting": {"multicast": {"enabled": False}},
-              "transport": {"link": security.tls_settings(Path(args.certs), security.ROUTER_ID, router=True)},
+              # the lease of `swarm router` (and of every agent), also for Eclipse's zenohd, whose
+              # default is 10 s: a cut-off agent is out of the plan within 2 s
+              "transport": {"link": {**security.tls_settings(Path(args.certs), security.ROUTER_ID, router=True),
+                                     "tx": {"lease": LEASE_MS}}},
               "access_control": acl}
     text = security.zenoh_json5(router)
     if args.out:

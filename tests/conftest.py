@@ -50,7 +50,8 @@ def interrupt_when(proc, ready, timeout_s: float = 60.0):
 # first, so the run ends with the short CPU-bound tests filling the gaps, not with a long wait
 # that started last. The rest keep pytest's order.
 _FIRST = ("test_mavlink_mission.py", "test_autopilot.py", "test_autopilot_gcs.py", "test_autopilot_mavsdk.py",
-          "test_mavlink_driver.py", "test_mavproxy.py", "test_runtime.py", "test_faults.py")
+          "test_mavlink_driver.py", "test_mavproxy.py", "test_runtime.py", "test_faults.py",
+          "test_impaired_links.py", "test_netns.py")
 
 
 def pytest_collection_modifyitems(items):

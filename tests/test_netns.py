@@ -33,7 +33,6 @@ MISSION = ["name=netns", "beams=12", "runtime.speedup=40"]
 pytestmark = [
     pytest.mark.skipif(os.geteuid() != 0, reason="network namespaces need root"),
     pytest.mark.skipif(shutil.which("ip") is None, reason="no `ip` (iproute2): apt-get install iproute2"),
-    pytest.mark.xdist_group("agent-processes"),  # one burst of agent start-ups at a time
 ]
 
 
