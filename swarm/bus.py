@@ -19,6 +19,11 @@ import zenoh
 from swarm.errors import InputError
 
 CONNECT_TIMEOUT_MS = 3000
+RECONNECT = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+"""How a session retries its connect endpoints, also after losing its link (``connect/retry``).
+Zenoh's default backs off from 1 s to 4 s: a drone whose radio link came back after 30 s
+of silence rejoined 4.0 s later; with at most 1 s between tries, 1.0 s later
+(docs/reliability.md, bench/links.py)."""
 LEASE_MS = 1500
 """Zenoh link lease of every agent and router session (ms): a frozen or cut-off agent's
 liveliness token goes within 2 s (Zenoh's default is 10 s). ``--cfg transport/link/tx/lease:MS``
@@ -54,6 +59,7 @@ def zenoh_config(mode: str = "peer", connect=(), listen=(), config_file: str | N
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
         conf.insert_json5("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))
         conf.insert_json5("connect/exit_on_failure", "true")
+        conf.insert_json5("connect/retry", json.dumps(RECONNECT))
     if listen or (mode == "peer" and not config_file):
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     for key, value in (settings or {}).items():

@@ -23,12 +23,14 @@ from pathlib import Path
 import pytest
 
 from agents.journal import readings_published
+from tests.conftest import THESIS
 
 REPO = Path(__file__).resolve().parents[1]
 SUBNET = "10.213.0"
 AGENTS = (("ugv", "ugv0"), ("ugv", "ugv1"), ("uav", "uav0"), ("uav", "uav1"),
           ("sensor", "tdlas_ugv0"), ("sensor", "tdlas_ugv1"))
-MISSION = ["name=netns", "beams=12", "runtime.speedup=40"]
+# the thesis planner: the cheapest allocator; the test is about the links, not the method
+MISSION = ["name=netns", "beams=12", "runtime.speedup=40", *THESIS]
 
 pytestmark = [
     pytest.mark.skipif(os.geteuid() != 0, reason="network namespaces need root"),
