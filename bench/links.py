@@ -234,25 +234,27 @@ def _median(values):
 
 
 def table(reports: list[dict]) -> str:
-    """The Markdown table of docs/reliability.md: medians over the runs of each case."""
+    """The Markdown table of docs/reliability.md: medians over the runs of each case; for
+    each timed fault (see :func:`timings`), its detection, from the restore to the vehicle
+    back in the plan (a reset allocator: every vehicle) and to its next goal."""
     by_case: dict[str, list[dict]] = {}
     for r in reports:
         by_case.setdefault(r["case"], []).append(r)
     clean = _median([r["mission_time_s"] for r in by_case.get("clean", [])])
     lines = ["| case | runs | completed | readings = beams | fresh goals | mission time, s | vs clean | "
-             "wall, s | detection, s | recovery, s |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "wall, s | fault: detected / back in the plan / at work, s |", "|---|---|---|---|---|---|---|---|---|"]
     for case, rs in by_case.items():
         mt = _median([r["mission_time_s"] for r in rs])
-        det, rec = [], []
-        for r in rs:
-            for tim in r["timings"].values():
-                det.append(tim.get("detect_s"))
-                rec.append(tim.get("recover_s"))
+        faults = []
+        for name in dict.fromkeys(k for r in rs for k in r["timings"]):
+            got = [r["timings"][name] for r in rs if name in r["timings"]]
+            d, b, w = (_median([g.get(k) for g in got]) for k in ("detect_s", "recover_s", "working_s"))
+            faults.append(f"{name}: {d} / {b}" + (f" / {w}" if w is not None else ""))
         cost = "" if clean in (None, 0) or mt is None else f"{100 * (mt / clean - 1):+.0f} %"
         lines.append(f"| {case} | {len(rs)} | {sum(r['completed'] for r in rs)}/{len(rs)} | "
                      f"{sum(r['readings_equal_beams'] for r in rs)}/{len(rs)} | "
                      f"{sum(r['fresh_goals'] for r in rs)}/{len(rs)} | {mt} | {cost} | "
-                     f"{_median([r['wall_s'] for r in rs])} | {_median(det) or ''} | {_median(rec) or ''} |")
+                     f"{_median([r['wall_s'] for r in rs])} | {'; '.join(faults)} |")
     return "\n".join(lines)
 
 
@@ -267,7 +269,11 @@ def main() -> int:
                     help="a Zenoh setting for the router and every agent (repeatable)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a mission config override")
     ap.add_argument("--json", metavar="FILE", help="append each run's report here, one JSON line each")
+    ap.add_argument("--table", metavar="FILE", help="only print the table of the reports in FILE (from --json)")
     args = ap.parse_args()
+    if args.table:
+        print(table([json.loads(line) for line in Path(args.table).read_text().splitlines() if line]))
+        return 0
     cases = args.cases.split(",")
     for c in cases:
         if c not in CASES:
