@@ -4,9 +4,10 @@ Toxiproxy proxy of its own.
     python bench/links.py [--cases clean,latency,...] [--runs 3] [--beams 30] [--speedup 2]
                           [--cfg KEY:VALUE ...] [--json FILE]
 
-Two rover-drone pairs (``configs/missions/pairs2.yaml``) in multi-process mode, a router and
-one spawned Zenoh client per agent (``agents.launch.run_processes``), each client connected
-to its own proxy in front of the router. The cases (:data:`CASES`):
+Two rover-drone pairs (``configs/missions/pairs2.yaml``, static beams: no sweeps) in
+multi-process mode, a router and one spawned Zenoh client per agent
+(``agents.launch.run_processes``), each client connected to its own proxy in front of the
+router. The cases (:data:`CASES`):
 
 - ``clean``: the proxies, no toxic;
 - ``latency``: 100 +/- 50 ms each way on every link;
@@ -171,8 +172,10 @@ def run_case(name: str, out: Path, beams: int = 30, speedup: float = 2.0, fault_
     """One mission of case ``name`` (or of ``toxics`` and ``faults`` given here) on
     ``configs/missions/<mission>.yaml``; returns its report (see the module docstring)."""
     static, timed = CASES[name] if toxics is None and faults is None else (toxics or (), faults or ())
+    # static beams: with sweeps a "beam" is also each reading taken while a drone flies, and
+    # 30 of them can come from one or two tasks of one pair
     cfg = load_mission_config(REPO / "configs" / "missions" / f"{mission}.yaml",
-                              [f"name=links_{name}", f"beams={beams}", *overrides])
+                              [f"name=links_{name}", f"beams={beams}", "strategy.sweep=false", *overrides])
     setup = build(cfg)
     applied: list[dict] = []
     with Toxiproxy() as tp:

@@ -29,8 +29,9 @@ REPO = Path(__file__).resolve().parents[1]
 SUBNET = "10.213.0"
 AGENTS = (("ugv", "ugv0"), ("ugv", "ugv1"), ("uav", "uav0"), ("uav", "uav1"),
           ("sensor", "tdlas_ugv0"), ("sensor", "tdlas_ugv1"))
-# the thesis planner: the cheapest allocator; the test is about the links, not the method
-MISSION = ["name=netns", "beams=12", "runtime.speedup=40", *THESIS]
+# the thesis planner, the cheapest allocator (the test is about the links, not the method),
+# and static beams: with sweeps one pair's readings in flight could be all 12 beams
+MISSION = ["name=netns", "beams=12", "runtime.speedup=40", "strategy.sweep=false", *THESIS]
 
 pytestmark = [
     pytest.mark.skipif(os.geteuid() != 0, reason="network namespaces need root"),
