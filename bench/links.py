@@ -23,8 +23,8 @@ says whether the mission completed, whether the readings published (valid record
 sensors' durable logs) equal the beams in the estimate, and whether any vehicle flew on to a
 goal the allocator had voided (:func:`stale_goals`, from the vehicles' and the allocator's
 events); and the detection and recovery times of the timed faults, mission and wall time.
-Bounded: every mission ends by its beams or by ``max_mission_time_s``; all traffic stays on
-127.0.0.1.
+Bounded: every mission ends by its beams or by :data:`MAX_MISSION_S` of mission time; all
+traffic stays on 127.0.0.1.
 """
 
 from __future__ import annotations
@@ -73,6 +73,9 @@ BANDWIDTH = Toxic("*", "bandwidth", {"rate": 16})  # KB/s: 128 kbit/s
 SLICER = Toxic("tdlas_ugv0", "slicer", {"average_size": 16, "size_variation": 8, "delay": 100})
 BLACKHOLE = Fault(Toxic("uav0", "timeout", {"timeout": 0}), 30.0)
 RESET = Fault(Toxic("allocator", "reset_peer", {"timeout": 0}), 0.5)
+
+MAX_MISSION_S = 900
+"""Every mission ends by then on its clock, done or not (a 30-beam one takes 90-180 s)."""
 
 CASES: dict[str, tuple[tuple[Toxic, ...], tuple[Fault, ...]]] = {
     "clean": ((), ()),
@@ -175,7 +178,8 @@ def run_case(name: str, out: Path, beams: int = 30, speedup: float = 2.0, fault_
     # static beams: with sweeps a "beam" is also each reading taken while a drone flies, and
     # 30 of them can come from one or two tasks of one pair
     cfg = load_mission_config(REPO / "configs" / "missions" / f"{mission}.yaml",
-                              [f"name=links_{name}", f"beams={beams}", "strategy.sweep=false", *overrides])
+                              [f"name=links_{name}", f"beams={beams}", "strategy.sweep=false",
+                               f"max_mission_time_s={MAX_MISSION_S}", *overrides])
     setup = build(cfg)
     applied: list[dict] = []
     with Toxiproxy() as tp:
