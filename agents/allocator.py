@@ -94,6 +94,7 @@ class AllocatorAgent(Agent):
         await self.claim()
         meas = self.subscribe(self.keys.measurement())
         status = [self.subscribe(self.keys.status(k)) for k in ("ugv", "uav")]
+        sensor_status = self.subscribe(self.keys.status("sensor"))
         states = [self.subscribe(self.keys.state(k), maxlen=8192) for k in ("ugv", "uav")]
         alive = self.bus.liveliness(self.keys.alive_all())
         self._entities.append(alive.subscriber)
@@ -130,6 +131,7 @@ class AllocatorAgent(Agent):
             bg.start(self._pump(meas, self._on_measurement, done), "measurement pump")
             for kind, inbox in zip(("ugv", "uav"), status):
                 bg.start(self._pump(inbox, self._on_status, done), f"{kind} status pump")
+            bg.start(self._pump(sensor_status, self._on_sensor_status, done), "sensor status pump")
             for kind, inbox in zip(("ugv", "uav"), states):
                 bg.start(self._pump(inbox, self._on_state, done), f"{kind} state pump")
             bg.start(self._pump(alive, self._on_alive, done), "liveliness pump")
@@ -307,6 +309,18 @@ class AllocatorAgent(Agent):
             self._dispatched.pop(msg.task_id, None)
             self._dispatch(self.mission.on_failed(msg.task_id, msg.time_s, msg.reason))
 
+    def _on_sensor_status(self, key, payload) -> None:
+        """A rover's sensor reports its device failed or reading again: the rover leaves the
+        mission or comes back, by the same path as a vehicle whose link is lost."""
+        msg = self.decode(protocol.Status, key, payload)
+        ugv = self.sensor_ugv.get(msg.id) if msg else None
+        if ugv is None or ugv not in self.views:
+            return
+        if msg.event == "unavailable":
+            self._lose(ugv, f"sensor {msg.id}: {msg.reason}")
+        elif msg.event == "available":
+            self._back(ugv, f"sensor {msg.id} reads again")
+
     def _on_measurement(self, key, payload) -> None:
         msg = self.decode(protocol.Measurement, key, payload)
         if msg is None or (msg.sensor, msg.seq) in self._seen:
@@ -318,7 +332,8 @@ class AllocatorAgent(Agent):
         self._dispatched.pop(msg.task_id)
         task = self.mission.task(msg.task_id)
         if not msg.valid:
-            self._dispatch(self.mission.on_failed(msg.task_id, msg.time_s, "no line of sight"))
+            self.tally.invalid(msg.cause or "no_line_of_sight")
+            self._dispatch(self.mission.on_failed(msg.task_id, msg.time_s, msg.cause or "no line of sight"))
             return
         self.readings += 1
         reading = Reading(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s, self.views[msg.uav_id].battery_s)
@@ -345,6 +360,7 @@ class AllocatorAgent(Agent):
             return
         self._seen.add((msg.sensor, msg.seq))
         if not msg.valid:
+            self.tally.invalid(msg.cause or "no_line_of_sight")
             return
         self.readings += 1
         reading = Reading(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s)

@@ -24,7 +24,8 @@ from agents.drivers.simulated import SimDriver
 from agents.sensor import SensorAgent
 from agents.vehicle import VehicleAgent
 from sim.kinematics import Battery, Motion
-from sim.tdlas import SimTDLAS
+from sim.tdlas import SimInstrument, SimTDLAS
+from sim.tdlas_device import run_emulator
 from swarm import protocol
 from swarm.protocol import sensor_id
 from swarm.build import Setup, build, load_truth, make_mission, sensor_rngs
@@ -106,7 +107,7 @@ def _emulator_process(spec: dict, launcher_pid: int) -> None:
 
     async def main():
         stop = asyncio.Event()
-        _install_sigint(stop)
+        stop_on_signals(stop)
         emu = await Px4Emulator(**spec).start()
         try:
             await emu.until(stop)
@@ -127,13 +128,25 @@ def agent_list(setup: Setup) -> list[tuple[str, str]]:
     return out
 
 
+def sim_tdlas(setup: Setup, truth, index: int) -> SimTDLAS:
+    """The simulated TDLAS of the mission's ``index``-th rover: its random stream
+    (:func:`swarm.build.sensor_rngs`), so the simulated sensor agent and the device emulator
+    of that rover draw the same gain error."""
+    cfg = setup.cfg
+    return SimTDLAS(setup.world, truth, cfg.reconstruction.traversal, cfg.sensor.model, cfg.sensor.beam_range_m,
+                    cfg.sensor.noise_std, sensor_rngs(cfg.seed, len(setup.ugvs))[index], cfg.sensor.spec,
+                    cfg.sensor.background_ppm, cfg.time.dwell_s)
+
+
 def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys, log_dir: Path | None,
                run: RunFolder | None = None, on_progress=None, speedup: float | None = None,
-               mavlink: str | None = None, truth=None):
+               mavlink: str | None = None, truth=None, tdlas_link: str | None = None):
     """One agent of the mission. ``mavlink``: a vehicle's autopilot link (default UDP
-    14540 + its instance on 127.0.0.1). ``truth``: the true plume, which only a sensor
-    (it then simulates its TDLAS) and the allocator (it scores the estimate) are given;
-    without it a sensor has no instrument and the allocator reports no plume error."""
+    14540 + its instance on 127.0.0.1). ``truth``: the true plume, which only a simulated
+    sensor (it then simulates its TDLAS) and the allocator (it scores the estimate) are
+    given; without it a simulated sensor has no instrument and the allocator reports no
+    plume error. ``tdlas_link``: with ``runtime.sensor: device``, the sensor's device link
+    (default ``runtime.tdlas_link``)."""
     cfg = setup.cfg
     clock = MissionClock()
     if role in ("ugv", "uav"):
@@ -162,11 +175,13 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
         ugvs = {sensor_id(u): u for u in setup.ugvs}
         if aid not in ugvs:
             raise InputError(f"--id {aid}: no sensor of that id; expected one of {', '.join(ugvs)}")
-        index = list(ugvs).index(aid)
-        rng = sensor_rngs(cfg.seed, len(ugvs))[index]
-        tdlas = None if truth is None else SimTDLAS(
-            setup.world, truth, cfg.reconstruction.traversal, cfg.sensor.model, cfg.sensor.beam_range_m,
-            cfg.sensor.noise_std, rng, cfg.sensor.spec, cfg.sensor.background_ppm, cfg.time.dwell_s)
+        if cfg.runtime.sensor == "device":
+            from agents.drivers.tdlas import TdlasDevice
+
+            tdlas = TdlasDevice(tdlas_link or cfg.runtime.tdlas_link, cfg.runtime.tdlas_parser,
+                                cfg.runtime.tdlas_timeout_s)
+        else:
+            tdlas = None if truth is None else SimInstrument(sim_tdlas(setup, truth, list(ugvs).index(aid)))
         return SensorAgent(aid, ugvs[aid], bus, keys, tdlas, cfg.time.dwell_s, clock, log_dir)
     if role == "allocator":
         mission = make_mission(setup)
@@ -176,11 +191,13 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
     raise InputError(f"agent role {role!r}, expected one of {', '.join(ROLES)}")
 
 
-async def _supervise(agents: list, stop: asyncio.Event, allocator=None, emulators=()):
+async def _supervise(agents: list, stop: asyncio.Event, allocator=None, emulators=(), watch=()):
     """Run agents until the allocator is done (or ``stop``); any agent's error, or a crash of
-    one of the in-process ``emulators``, stops all."""
+    one of the in-process ``emulators`` or of a ``watch`` task (running until ``stop``),
+    stops all."""
     tasks = {asyncio.create_task(a.run(stop)): a for a in agents}
     tasks.update({asyncio.create_task(emu.until(stop)): emu for emu in emulators})
+    tasks.update({t: t for t in watch})
     summary = None
     try:
         pending = set(tasks)
@@ -206,7 +223,8 @@ async def _supervise(agents: list, stop: asyncio.Event, allocator=None, emulator
             a.close()
 
 
-def _install_sigint(stop: asyncio.Event):
+def stop_on_signals(stop: asyncio.Event):
+    """Set ``stop`` on SIGINT and SIGTERM (Ctrl-C, systemd), where the loop can."""
     loop = asyncio.get_running_loop()
     try:
         loop.add_signal_handler(signal.SIGINT, stop.set)
@@ -215,29 +233,64 @@ def _install_sigint(stop: asyncio.Event):
         pass
 
 
+def simulates_sensors(cfg: MissionConfig) -> bool:
+    """Whether `swarm run` simulates the TDLAS, as a sensor or behind a device emulator."""
+    return cfg.runtime.sensor == "simulated" or cfg.runtime.emulate
+
+
+async def start_tdlas_emulators(setup: Setup, truth, bus: Bus, keys: protocol.Keys, speedup: float,
+                                stop: asyncio.Event, over: str) -> tuple[dict, list]:
+    """One TDLAS device emulator per rover (sim/tdlas_device) in this process, aimed from
+    the bus, each on a link of kind ``over`` (``tcp:127.0.0.1:0``: a free TCP port each;
+    ``pty``: a pseudo-terminal each). Returns (rover id -> the link its sensor reads, the
+    emulators' tasks, running until ``stop``)."""
+    links, tasks = {}, []
+    for i, ugv in enumerate(setup.ugvs):
+        ready = asyncio.get_running_loop().create_future()
+        tasks.append(asyncio.create_task(run_emulator(
+            sim_tdlas(setup, truth, i), ugv, over, bus, keys, speedup, stop,
+            on_ready=ready.set_result), name=f"tdlas emulator {ugv}"))
+        done, _ = await asyncio.wait([ready, tasks[-1]], return_when=asyncio.FIRST_COMPLETED)
+        if not ready.done():
+            tasks[-1].result()  # it failed to serve: raise why
+        links[ugv] = ready.result()
+    return links, tasks
+
+
 async def run_local(setup: Setup, out_dir: Path, speedup: float | None = None, on_progress=None,
-                    conf=None, view_url: str | None = None) -> dict:
-    """Every agent in this process on one embedded session; returns the summary."""
+                    conf=None, view_url: str | None = None, tdlas_over: str = "tcp:127.0.0.1:0",
+                    tdlas_links: dict | None = None) -> dict:
+    """Every agent in this process on one embedded session; returns the summary.
+
+    With ``runtime.sensor: device``: the sensors read ``tdlas_links`` (rover id -> link) if
+    given; else, with ``runtime.emulate``, one TDLAS emulator per rover started here on links
+    of kind ``tdlas_over`` (:func:`start_tdlas_emulators`); else ``runtime.tdlas_link``."""
     cfg = setup.cfg
-    truth = load_truth(setup, need=SIMULATED_SENSORS)
+    truth = load_truth(setup, need=SIMULATED_SENSORS if simulates_sensors(cfg) else None)
     run = RunFolder(out_dir, dump(cfg))
     run.record(setup.world, truth, cfg.name, live_url=view_url)
     stop = asyncio.Event()
-    _install_sigint(stop)
+    stop_on_signals(stop)
     session = open_session(conf or zenoh_config("peer"))
     bus = Bus(session, asyncio.get_running_loop())
     keys = protocol.Keys(cfg.name)
     summary = None
-    emulators = []
+    emulators, tdlas_tasks = [], []
+    links = dict(tdlas_links or {})
     try:
         if cfg.runtime.driver == "mavlink" and cfg.runtime.emulate:
             emulators = await start_emulators(setup, speedup or cfg.runtime.speedup)
+        if cfg.runtime.sensor == "device" and cfg.runtime.emulate and not links:
+            links, tdlas_tasks = await start_tdlas_emulators(setup, truth, bus, keys, speedup or cfg.runtime.speedup,
+                                                             stop, tdlas_over)
+        sensor_ugv = {sensor_id(u): u for u in setup.ugvs}
         agents = [make_agent(role, aid, setup, bus, keys, out_dir / "agents", run, on_progress, speedup,
-                             truth=truth if role in ("allocator", "sensor") else None)
+                             truth=truth if role in ("allocator", "sensor") else None,
+                             tdlas_link=links.get(sensor_ugv.get(aid)))
                   for role, aid in agent_list(setup)]
         allocator = agents[0]
         run.log.info("swarm run: %d agents in one process, speedup %.1f", len(agents), allocator.speedup)
-        summary = await _supervise(agents, stop, allocator, emulators)
+        summary = await _supervise(agents, stop, allocator, emulators, tdlas_tasks)
         return summary
     finally:
         for emu in emulators:
@@ -275,14 +328,15 @@ def _agent_process(role: str, aid: str, cfg_data: dict, endpoint: str, out_dir: 
 
 async def run_agent(role: str, aid: str, cfg: MissionConfig, conf, out_dir: Path | None,
                     speedup: float | None = None, own_folder: bool = True, mavlink: str | None = None,
-                    echo: bool = False, resume: bool = False) -> int:
+                    echo: bool = False, resume: bool = False, tdlas_link: str | None = None) -> int:
     """One agent until the mission stops. The allocator writes the run folder. Only the
-    allocator and a sensor load the true plume, if the config names one (a field mission
-    does not)."""
+    allocator and a simulated sensor load the true plume, if the config names one (a field
+    mission does not). ``tdlas_link``: a device sensor's link (default runtime.tdlas_link)."""
     setup = build(cfg, planners=role == "allocator")
-    truth = load_truth(setup) if role in ("allocator", "sensor") else None
+    sees_truth = role == "allocator" or (role == "sensor" and cfg.runtime.sensor == "simulated")
+    truth = load_truth(setup) if sees_truth else None
     stop = asyncio.Event()
-    _install_sigint(stop)
+    stop_on_signals(stop)
     session = open_session(conf)
     bus = Bus(session, asyncio.get_running_loop())
     keys = protocol.Keys(cfg.name)
@@ -293,7 +347,8 @@ async def run_agent(role: str, aid: str, cfg: MissionConfig, conf, out_dir: Path
             run = RunFolder(out_dir, dump(cfg)) if own_folder and not resume else \
                 RunFolder.open_existing(out_dir, resume=resume)
             run.record(setup.world, truth, cfg.name)
-        agent = make_agent(role, aid, setup, bus, keys, log_dir, run, speedup=speedup, mavlink=mavlink, truth=truth)
+        agent = make_agent(role, aid, setup, bus, keys, log_dir, run, speedup=speedup, mavlink=mavlink, truth=truth,
+                           tdlas_link=tdlas_link)
         if echo:  # an agent on its own computer: its log also goes to stderr (the journal)
             handler = logging.StreamHandler()
             handler.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
@@ -332,7 +387,10 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_
     import json
 
     cfg = setup.cfg
-    load_truth(setup, need=SIMULATED_SENSORS)  # each agent process loads it; checked here first
+    if cfg.runtime.sensor == "device" and cfg.runtime.emulate:
+        raise InputError("runtime.sensor: device with runtime.emulate: --processes starts no TDLAS "
+                         "emulators; run one `swarm tdlas` per rover and set runtime.emulate: false")
+    load_truth(setup, need=SIMULATED_SENSORS if simulates_sensors(cfg) else None)  # checked here first
     RunFolder.prepare(out_dir, dump(cfg))
     certs, settings = None, {}
     if secure:

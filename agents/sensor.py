@@ -5,17 +5,56 @@ arrival, holds for the dwell time, then measures between the two vehicles' lates
 poses, appends the reading to its durable log (fsync) and only then publishes it, numbered
 per sensor. The log answers queries (``Keys.log``), so that a restarted allocator rebuilds
 the estimate from it; a restarted sensor continues its numbering from it.
+
+Its instrument is one of two kinds behind one interface (:class:`Instrument`), chosen by
+the launcher from ``runtime.sensor``: the simulated TDLAS (``sim.tdlas.SimInstrument``) or
+a device (``agents.drivers.tdlas.TdlasDevice``). The agent watches the instrument's health:
+a device that fails (silent, garbage, checksum errors, stuck saturated) is one error line
+in the agent's log and a ``Status(unavailable)`` on the sensor's status key, which takes the
+rover out of the mission as a lost link would (its tasks are reassigned); ``available``
+when it reads again.
 """
 
 from __future__ import annotations
 
 import asyncio
-
-import numpy as np
+import time
+from typing import Protocol
 
 from agents.base import Agent, MissionClock
 from agents.journal import Journal
 from swarm import protocol
+
+
+HEALTH_PERIOD_S = 0.2
+"""Wall seconds between two looks at the instrument's health."""
+REPEAT_S = 1.0
+"""While the instrument is failed, its Status(unavailable) is sent again this often (wall
+seconds): an allocator that (re)starts later still hears it."""
+
+
+class Instrument(Protocol):
+    """What the sensor agent needs of its TDLAS."""
+
+    name: str
+    """What the log calls it (a device: its link)."""
+
+    async def start(self) -> "Instrument":
+        """Open it (a device: its link)."""
+
+    def health(self) -> str | None:
+        """None while it reads, else why not (``silent``, ``garbage``, ``checksum``,
+        ``saturated``)."""
+
+    def read(self, ugv_id: str, uav_id: str, ugv_m, uav_m, time_s: float,
+             wall_window: tuple[float, float]) -> tuple[float | None, str | None, tuple, tuple]:
+        """The beam reading between the vehicles' poses (m, as they report them) at mission
+        time ``time_s``, over the dwell ``wall_window`` (``time.monotonic`` seconds):
+        ``(value in ppm·m, None, ugv_m, uav_m)``, or ``(None, cause, ...)`` for an invalid
+        one; the poses the reading is reported at (a simulation may add pose errors)."""
+
+    async def close(self) -> None:
+        """Release it."""
 
 
 class SensorAgent(Agent):
@@ -23,17 +62,16 @@ class SensorAgent(Agent):
 
     Parameters
     ----------
-    tdlas : object with ``measure(ugv_m, uav_m) -> float | None``, or None
-        The instrument (here ``sim.tdlas.SimTDLAS``). None: no instrument is attached (a
-        field mission, which names no plume to simulate, before a device driver exists):
-        the agent runs, but takes no reading, and the allocator gives each task up after
-        ``runtime.task_timeout_s``.
+    tdlas : Instrument or None
+        The instrument. None: none is attached (a simulated sensor in a mission that names
+        no plume): the agent runs, but takes no reading, and the allocator gives each task
+        up after ``runtime.task_timeout_s``.
     dwell_s : float
         Mission seconds from both arrivals to the reading.
     """
 
-    def __init__(self, sid: str, ugv_id: str, bus, keys, tdlas, dwell_s: float, clock: MissionClock,
-                 log_dir=None):
+    def __init__(self, sid: str, ugv_id: str, bus, keys, tdlas: Instrument | None, dwell_s: float,
+                 clock: MissionClock, log_dir=None):
         super().__init__("sensor", sid, bus, keys, log_dir)
         self.ugv_id, self.tdlas, self.dwell_s, self.clock = ugv_id, tdlas, dwell_s, clock
         self.seq = 0
@@ -43,6 +81,8 @@ class SensorAgent(Agent):
         self._measuring: set[int] = set()
         self.journal: Journal | None = None
         self._warned = False
+        self.failed: str | None = None
+        """Why the instrument is failed now (None: it reads)."""
 
     def _begin(self, start: protocol.Control) -> None:
         """Join the mission that ``start`` began: its clock, and its measurement log."""
@@ -88,6 +128,9 @@ class SensorAgent(Agent):
         if self.tdlas is None:
             self.log.warning("no TDLAS instrument attached (the config names no plume to simulate): "
                              "no reading will be taken")
+        else:
+            await self.tdlas.start()
+            self.log.info("instrument: %s", self.tdlas.name)
         running = await self.mission_in_progress()
         if running is not None:
             self._begin(running)
@@ -97,6 +140,8 @@ class SensorAgent(Agent):
         self._stop = stop
         for inbox, handler in inboxes:
             self.background.start(self._pump(inbox, handler), f"{handler.__name__} pump")
+        if self.tdlas is not None:
+            self.background.start(self._watch(), "instrument health")
         try:
             await self.background.until(stop)
         finally:
@@ -104,6 +149,38 @@ class SensorAgent(Agent):
             self.close()
             if self.journal is not None:
                 self.journal.close()
+            if self.tdlas is not None:
+                await self.tdlas.close()
+
+    async def _watch(self) -> None:
+        """Report the instrument failed (Status unavailable) and reading again (available)."""
+        sent = 0.0
+        while True:
+            slept = time.monotonic()
+            await asyncio.sleep(HEALTH_PERIOD_S)
+            now = time.monotonic()
+            if now - slept > 2 * HEALTH_PERIOD_S:
+                # the event loop was held up (a long computation in this process: in one-process
+                # runs, the planner): what the device sent meanwhile is not read yet
+                continue
+            why = self.tdlas.health()
+            if why == self.failed and (why is None or now - sent < REPEAT_S):
+                continue
+            if why != self.failed:
+                if why is not None:
+                    self.log.error("TDLAS %s failed (%s): rover %s reported unavailable, its tasks "
+                                   "go to others", self.tdlas.name, why, self.ugv_id)
+                    self.event("device_failed", self.clock.now_s(), why=why)
+                else:
+                    self.log.warning("TDLAS %s reads again (was %s): rover %s reported available",
+                                     self.tdlas.name, self.failed, self.ugv_id)
+                    self.event("device_back", self.clock.now_s(), was=self.failed)
+                self.failed = why
+            sent = now
+            pos = self._poses.get(self.ugv_id, (0.0, 0.0, 0.0))
+            self.publish(self.keys.status("sensor", self.id), protocol.Status(
+                self.id, None, "available" if why is None else "unavailable", pos, self.clock.now_s(),
+                "" if why is None else f"TDLAS {why}", 0.0))
 
     async def _pump(self, inbox, handler) -> None:
         while True:
@@ -160,13 +237,19 @@ class SensorAgent(Agent):
         return self._poses[vid]
 
     async def _measure(self, t: protocol.Task) -> None:
+        t0 = time.monotonic()
         await self.clock.sleep(self.dwell_s)
+        t1 = time.monotonic()
         ugv_m, uav_m = await asyncio.gather(self._pose_now("ugv", t.ugv_id), self._pose_now("uav", t.uav_id))
-        value = self.tdlas.measure(np.array(ugv_m), np.array(uav_m))
+        time_s = self.clock.now_s()
+        value, cause, ugv_m, uav_m = self.tdlas.read(t.ugv_id, t.uav_id, ugv_m, uav_m, time_s, (t0, t1))
+        if cause is not None:
+            self.log.info("task %d: invalid reading (%s)", t.task_id, cause)
         self.seq += 1
-        msg = protocol.Measurement(self.id, self.seq, t.task_id, t.ugv_id, t.uav_id, ugv_m, uav_m,
+        msg = protocol.Measurement(self.id, self.seq, t.task_id, t.ugv_id, t.uav_id,
+                                   tuple(map(float, ugv_m)), tuple(map(float, uav_m)),
                                    0.0 if value is None else float(value), value is not None,
-                                   self.clock.now_s())
+                                   time_s, cause or "")
         payload = protocol.encode(msg)
         if self.journal is not None:
             self.journal.append(payload)  # on disk before anyone hears of it

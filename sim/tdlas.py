@@ -134,6 +134,30 @@ class SimTDLAS:
         return self.read(ugv_m, uav_m)[0]
 
 
+class SimInstrument:
+    """A simulated TDLAS as a sensor agent's instrument (``runtime.sensor: simulated``,
+    ``agents.sensor.Instrument``): each reading goes through :meth:`SimTDLAS.read`, as in
+    the fast simulator, so an invalid one carries its cause."""
+
+    name = "simulated"
+
+    def __init__(self, sensor: SimTDLAS):
+        self.sensor = sensor
+
+    async def start(self) -> "SimInstrument":
+        return self
+
+    def health(self) -> None:
+        return None
+
+    def read(self, ugv_id: str, uav_id: str, ugv_m, uav_m, time_s: float, wall_window=None):
+        value, cause = self.sensor.read(np.asarray(ugv_m, float), np.asarray(uav_m, float))
+        return value, cause, tuple(ugv_m), tuple(uav_m)
+
+    async def close(self) -> None:
+        pass
+
+
 def return_lost_probability(range_m: float, max_range_m: float) -> float:
     """Probability that one device reading's return is lost at ``range_m`` (module: 1/R^2
     return, speckle-distributed power, mean at the threshold at ``max_range_m``)."""

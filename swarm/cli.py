@@ -207,8 +207,14 @@ def _cmd_agent(args) -> int:
         from agents.drivers.mavlink import parse_link
 
         parse_link(args.mavlink)
+    if args.tdlas and (args.role != "sensor" or cfg.runtime.sensor != "device"):
+        raise InputError("--tdlas: only for a sensor agent of a config with runtime.sensor: device")
+    if args.role == "sensor" and cfg.runtime.sensor == "device":
+        from agents.drivers.tdlas import parse_link as tdlas_link
+
+        tdlas_link(args.tdlas or cfg.runtime.tdlas_link)
     code = asyncio.run(run_agent(args.role, args.id, cfg, conf, out, args.speedup, mavlink=args.mavlink,
-                                 echo=True))
+                                 echo=True, tdlas_link=args.tdlas))
     if args.role == "allocator":
         print(f"run folder: {out}")
     return code
@@ -440,6 +446,58 @@ def _cmd_autopilot(args) -> int:
     return 0
 
 
+def _cmd_tdlas(args) -> int:
+    import asyncio
+
+    from agents.launch import sim_tdlas, stop_on_signals
+    from sim.tdlas_device import FAULTS, run_emulator
+    from swarm import protocol
+    from swarm.build import build, load_truth
+    from swarm.bus import Bus, config_from_args, open_session
+    from swarm.config import SENSOR_SPECS, load_mission_config
+    from swarm.sensors import SPECS
+
+    if args.spec is not None and args.spec not in SENSOR_SPECS:
+        raise InputError(f"--spec {args.spec!r}: expected one of {', '.join(SENSOR_SPECS)}")
+    if args.fault is not None and args.fault not in FAULTS:
+        raise InputError(f"--fault {args.fault!r}: expected one of {', '.join(f for f in FAULTS if f)}")
+    for flag, value in (("--speedup", args.speedup), ("--fault-after-s", args.fault_after_s)):
+        if value is not None and not value > 0:
+            raise InputError(f"{flag} {value}: expected a positive number")
+    overrides = (args.set or []) + ([f"sensor.spec={args.spec}"] if args.spec else [])
+    cfg = load_mission_config(Path(args.config) if args.config else None, overrides)
+    setup = build(cfg, planners=False)
+    if args.ugv not in setup.ugvs:
+        raise InputError(f"--ugv {args.ugv}: no rover of that id in the config; expected one of "
+                         f"{', '.join(setup.ugvs)}")
+    truth = load_truth(setup, need="swarm tdlas")
+    sensor = sim_tdlas(setup, truth, list(setup.ugvs).index(args.ugv))
+    conf = config_from_args(args, default_mode="client" if args.connect else "peer")
+    speedup = args.speedup or cfg.runtime.speedup
+    period_ms = SPECS[cfg.sensor.spec].response_s / speedup * 1000
+
+    def ready(link: str) -> None:
+        print(f"emulated TDLAS ({cfg.sensor.spec}: a line every {period_ms:.1f} ms of wall time) on "
+              f"{args.ugv} of mission {cfg.name}; its sensor reads it with --tdlas {link}; Ctrl-C stops",
+              file=sys.stderr, flush=True)
+
+    async def main() -> int:
+        stop = asyncio.Event()
+        stop_on_signals(stop)
+        session = open_session(conf)
+        bus = Bus(session, asyncio.get_running_loop())
+        try:
+            return await run_emulator(sensor, args.ugv, args.link, bus, protocol.Keys(cfg.name), speedup, stop,
+                                      args.fault, args.fault_after_s or 1.0, on_ready=ready)
+        finally:
+            bus.close()
+            session.close()
+
+    lines = asyncio.run(main())
+    print(f"swarm tdlas: {lines} lines sent", file=sys.stderr)
+    return 0
+
+
 def _cmd_scenarios(args) -> int:
     from swarm.config import MAPS, PLUMES, SCENARIO_DIR
 
@@ -517,6 +575,9 @@ def parser() -> argparse.ArgumentParser:
     ag.add_argument("--mavlink", metavar="LINK",
                     help="vehicle agents with runtime.driver mavlink: the autopilot link, "
                          "udp:HOST:PORT or serial:DEVICE[:BAUD] (default udp:127.0.0.1:14540+instance)")
+    ag.add_argument("--tdlas", metavar="LINK",
+                    help="a sensor agent with runtime.sensor device: the TDLAS link, serial:DEVICE[:BAUD], "
+                         "tcp:HOST:PORT or udp:HOST:PORT (default runtime.tdlas_link)")
     add_zenoh_flags(ag)
     ag.set_defaults(func=_cmd_agent)
 
@@ -599,6 +660,36 @@ def parser() -> argparse.ArgumentParser:
                      help="fault drill: the physics task crashes after S s of vehicle time "
                           "(the emulator then exits with status 1)")
     apl.set_defaults(func=_cmd_autopilot)
+
+    td = sub.add_parser("tdlas", help="run one emulated TDLAS device, aimed from a mission's bus",
+                        description="A TDLAS device emulator (simulation, sim/tdlas_device.py): streams "
+                                    "the $TDLAS line format (docs/deploy.md, 'Wiring a TDLAS') at the "
+                                    "device's rate, one line per response time (divided by --speedup), "
+                                    "each a reading of the config's simulated plume along the beam from "
+                                    "rover --ugv to the drone of its current task. It learns that beam "
+                                    "from the mission's bus, as the rover's gimbal would: the rover's "
+                                    "tasks, both vehicles' arrival statuses and their state messages; "
+                                    "with no beam aimed it reports no return (NORET). A sensor agent with "
+                                    "runtime.sensor: device reads it (swarm agent sensor --tdlas LINK).")
+    td.add_argument("config", nargs="?", help="mission config YAML (default: every key's default)")
+    td.add_argument("--link", required=True, metavar="LINK",
+                    help="where to serve the lines: tcp:HOST:PORT (listen; port 0: any free port), "
+                         "udp:HOST:PORT (send datagrams to), pty (a new pseudo-terminal; its name is "
+                         "printed) or serial:DEVICE[:BAUD] (write to one end of a serial line)")
+    td.add_argument("--spec", metavar="SPEC",
+                    help="the device's datasheet: ideal, rlgd100, ici or u10 (default sensor.spec)")
+    td.add_argument("--ugv", default="ugv0", help="the rover that carries it (default ugv0)")
+    td.add_argument("--speedup", type=float, default=None,
+                    help="lines come this many times faster than the device's rate, as the mission "
+                         "clock runs (default runtime.speedup)")
+    td.add_argument("--fault", metavar="FAULT",
+                    help="fault drill: silent (never a line), stop (silent after --fault-after-s), "
+                         "garbage, checksum (a wrong checksum on every line) or saturated")
+    td.add_argument("--fault-after-s", type=float, default=None, metavar="S",
+                    help="with --fault stop: wall seconds of good lines first (default 1)")
+    td.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key")
+    add_zenoh_flags(td)
+    td.set_defaults(func=_cmd_tdlas)
 
     ce = sub.add_parser("certs", help="a mission CA and agent certificates (mutual TLS)",
                         description="`init DIR` creates DIR/ca.pem and ca.key; `issue DIR --agent ID` "

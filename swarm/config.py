@@ -226,10 +226,35 @@ class RuntimeConfig(_Strict):
     """Vehicle drivers: the kinematic simulation, or MAVLink autopilots over UDP (drone j is
     autopilot instance j, rover i instance uavs + i, listening on 14540 + instance)."""
     emulate: bool = True
-    """With driver mavlink: `swarm run` starts one PX4 emulator (sim/autopilot) per vehicle."""
+    """`swarm run` starts the emulators of what is not simulated: with driver mavlink one PX4
+    emulator (sim/autopilot) per vehicle, with sensor device one TDLAS emulator
+    (sim/tdlas_device) per rover."""
     link_timeout_s: PosFloat = 3.0
     """With driver mavlink: wall seconds without an autopilot HEARTBEAT after which the
     vehicle is reported unavailable and its tasks are reassigned (MAVSDK's default is 3 s)."""
+    sensor: Literal["simulated", "device"] = "simulated"
+    """The sensor agents' TDLAS: simulated from the config's plume (sim/tdlas), or a device
+    read through agents/drivers/tdlas over ``tdlas_link``."""
+    tdlas_link: str = "serial:/dev/ttyUSB0:115200"
+    """With sensor device: the device's link, ``serial:DEVICE[:BAUD]``, ``tcp:HOST:PORT`` (the
+    driver connects) or ``udp:HOST:PORT`` (the driver listens); ``swarm agent sensor
+    --tdlas LINK`` overrides it on one rover. `swarm run` with emulate gives each rover's
+    emulator a TCP port of its own instead."""
+    tdlas_parser: str = "plume-swarm"
+    """With sensor device: the line format's parser (swarm.tdlas_line.PARSERS)."""
+    tdlas_timeout_s: PosFloat = 2.0
+    """With sensor device: wall seconds without a valid line (or with only saturated ones)
+    after which the device is failed: its rover is reported unavailable and its tasks are
+    reassigned, until the device reads again."""
+
+    @field_validator("tdlas_parser")
+    @classmethod
+    def _parser(cls, v: str) -> str:
+        from swarm.tdlas_line import PARSERS
+
+        if v not in PARSERS:
+            raise ValueError(f"expected one of {', '.join(PARSERS)}")
+        return v
 
 
 class MissionConfig(_Strict):

@@ -8,6 +8,7 @@ key                                        message         from -> to
 ``swarm/<m>/<kind>/<id>/state``            VehicleState    vehicle -> all (rate, default 10 Hz)
 ``swarm/<m>/<kind>/<id>/goal``             Goal            allocator -> vehicle
 ``swarm/<m>/<kind>/<id>/status``           Status          vehicle -> allocator, sensors
+``swarm/<m>/sensor/<id>/status``           Status          sensor -> allocator (its device)
 ``swarm/<m>/task/<ugv_id>``                Task            allocator -> that rover's sensor
 ``swarm/<m>/measurement/<sensor>/<seq>``   Measurement     sensor -> allocator
 ``swarm/<m>/log/<sensor>/<seq>``           Measurement     sensor's log, queried (``?since=SEQ``)
@@ -33,8 +34,9 @@ from typing import Any
 import msgpack
 
 from swarm.errors import InputError
+from swarm.sensors import INVALID_CAUSES
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 MAX_COORD_M = 1e5
 MAX_STR = 128
@@ -204,7 +206,11 @@ STATUS_EVENTS = ("arrived", "failed", "unavailable", "available", "swapped")
 class Status:
     """A vehicle arrived at (within the arrival tolerance of) its goal, or gave it up; or it
     became unavailable (autopilot link lost: it holds, its tasks go elsewhere) or available
-    again; or a drone's battery swap is done. ``task_id`` is None when no task is concerned."""
+    again; or a drone's battery swap is done. ``task_id`` is None when no task is concerned.
+
+    A rover's sensor agent sends ``unavailable`` and ``available`` on its own status key
+    (``id``: the sensor's) when its TDLAS device fails (``reason``: why) and reads again:
+    the rover is out of the mission meanwhile, as if its own link were lost."""
 
     id: str
     task_id: int | None
@@ -241,7 +247,9 @@ class Task:
 
 @dataclass(frozen=True)
 class Measurement:
-    """A TDLAS reading between the vehicles' actual poses; ``valid`` False without DLOS."""
+    """A TDLAS reading between the vehicles' poses as they report them; ``valid`` False
+    when the reading is invalid, ``cause`` then says why (one of
+    ``swarm.sensors.INVALID_CAUSES``; empty for a valid reading)."""
 
     sensor: str
     seq: int
@@ -254,10 +262,12 @@ class Measurement:
     """The TDLAS reading: the methane column along the beam, ppm·m, ambient background included."""
     valid: bool
     time_s: float
+    cause: str = ""
 
     CHECKS = {"sensor": _vid, "seq": _int, "task_id": _int, "ugv_id": _vid, "uav_id": _vid,
               "ugv_m": _vec3, "uav_m": _vec3, "value": lambda v, n: _num(v, n, -1e9, 1e9),
-              "valid": _bool, "time_s": lambda v, n: _num(v, n, 0)}
+              "valid": _bool, "time_s": lambda v, n: _num(v, n, 0),
+              "cause": lambda v, n: _str(v, n, ("",) + INVALID_CAUSES)}
 
 
 @dataclass(frozen=True)

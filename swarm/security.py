@@ -160,7 +160,7 @@ def acl_policy(keys: Keys, ugvs: list[str], uavs: list[str], sensors: dict[str, 
                   liveliness_query=alive)
     for s, ugv in sensors.items():
         own_queryables = [keys.log(s), keys.clock("sensor", s)]
-        grant(s, put=[keys.measurement(s)],
+        grant(s, put=[keys.measurement(s), keys.status("sensor", s)],
               declare_subscriber=[keys.task(ugv), keys.status("ugv", ugv), keys.status("uav"), keys.control()],
               declare_queryable=own_queryables, reply=own_queryables,
               query=[keys.state("ugv"), keys.state("uav"), f"{r}/clock/**"],
@@ -168,7 +168,7 @@ def acl_policy(keys: Keys, ugvs: list[str], uavs: list[str], sensors: dict[str, 
     allocator_queryables = [keys.clock("allocator", "allocator")]
     grant("allocator", put=[keys.goal("ugv", "*"), keys.goal("uav", "*"), keys.task(), keys.estimate(), keys.control()],
           declare_subscriber=[keys.measurement(), keys.status("ugv"), keys.status("uav"),
-                              keys.state("ugv"), keys.state("uav")],
+                              keys.status("sensor"), keys.state("ugv"), keys.state("uav")],
           declare_queryable=allocator_queryables, reply=allocator_queryables,
           query=[f"{r}/log/**", f"{r}/clock/**"], liveliness_token=[keys.alive("allocator", "allocator")],
           declare_liveliness_subscriber=alive, liveliness_query=alive)

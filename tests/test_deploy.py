@@ -51,10 +51,17 @@ def test_the_field_mission_builds_for_real_autopilots():
 async def test_the_four_field_agents_start_with_no_plume_file_anywhere(tmp_path, monkeypatch):
     """field_pair.yaml names no plume: its allocator, rover, drone and sensor agents start as
     on the vehicles (Zenoh clients of a router, MAVLink to an autopilot each; emulated here),
-    the mission starts, both vehicles reach their first beam, and no plume is read."""
+    the mission starts, both vehicles reach their first beam, and no plume is read. The
+    sensor reads a TDLAS device (an emulator on a pseudo-terminal here, which no beam aims
+    at: it reports no return, and is healthy)."""
     import asyncio
     import os
     import shutil
+
+    import numpy as np
+
+    from sim.tdlas import SimTDLAS
+    from sim.tdlas_device import TdlasEmulator, serve_link
 
     import swarm.build
     from agents.launch import agent_list, autopilot_instance, emulator_specs, free_port, run_agent
@@ -89,9 +96,13 @@ async def test_the_four_field_agents_start_with_no_plume_file_anywhere(tmp_path,
     bus = Bus(observer, asyncio.get_running_loop())
     statuses = bus.subscribe("swarm/field_pair/*/*/status")
     emulators = [await Px4Emulator(**spec).start() for spec in specs]
+    device = TdlasEmulator(SimTDLAS(setup.world, np.zeros(setup.world.n_state), "bresenham", "matched", 100.0,
+                                    0.0, np.random.default_rng(0)), speedup=10.0)
+    tdlas_link, fds = await serve_link(device, "pty")
     out = tmp_path / "runs"
     agents = [asyncio.create_task(run_agent(role, aid, cfg, zenoh_config("client", connect=[endpoint]),
-                                            out / aid, mavlink=links.get(aid)))
+                                            out / aid, mavlink=links.get(aid),
+                                            tdlas_link=tdlas_link if role == "sensor" else None))
               for role, aid in agent_list(setup)]
     clocks, arrived = [], {}
     try:
@@ -115,6 +126,9 @@ async def test_the_four_field_agents_start_with_no_plume_file_anywhere(tmp_path,
         await asyncio.gather(*agents, return_exceptions=True)
         for emu in emulators:
             await emu.stop()
+        await device.close()
+        for fd in fds:
+            os.close(fd)
         bus.close()
         observer.close()
         router.close()

@@ -29,7 +29,7 @@ RULES = (
                   "swarm.security", "zenoh", "asyncio", "msgpack", "yaml", "pydantic"), (),
      "the algorithms know no config file, run folder, transport or event loop: they take "
      "built objects and return values"),
-    (("swarm/autopilot_modes.py", "swarm/errors.py"), ("swarm", "agents", "sim"), (),
+    (("swarm/autopilot_modes.py", "swarm/errors.py", "swarm/links.py"), ("swarm", "agents", "sim"), (),
      "leaf modules of facts import nothing of the project"),
 )
 

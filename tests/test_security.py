@@ -123,10 +123,10 @@ def test_swarm_acl_names_every_agent_of_the_mission():
     assert {s["id"] for s in acl["subjects"]} == {"allocator", "ugv0", "ugv1", "uav0", "uav1",
                                                   "tdlas_ugv0", "tdlas_ugv1"}
     assert acl["default_permission"] == "deny"
-    # only the allocator may publish goals and tasks; sensors only measurements
+    # only the allocator may publish goals and tasks; sensors only measurements and their status
     puts = {r["id"].split()[0]: r["key_exprs"] for r in acl["rules"] if r["messages"] == ["put"]}
     assert [a for a, k in puts.items() if any("/goal" in x or "/task/" in x for x in k)] == ["allocator"]
-    assert puts["tdlas_ugv1"] == ["swarm/pairs2/measurement/tdlas_ugv1/*"]
+    assert puts["tdlas_ugv1"] == ["swarm/pairs2/measurement/tdlas_ugv1/*", "swarm/pairs2/sensor/tdlas_ugv1/status"]
     json.dumps(acl)
 
 

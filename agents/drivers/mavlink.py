@@ -29,7 +29,8 @@ from typing import AsyncIterator
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from agents.drivers.base import DriverError, split_link  # noqa: E402
+from agents.drivers.base import DriverError  # noqa: E402
+from swarm.links import split_link  # noqa: E402
 from swarm.autopilot_modes import ARDUPILOT_GUIDED, MAIN_OFFBOARD, POSITION_YAW_MASK, px4_custom_mode  # noqa: E402
 from swarm.background import Background  # noqa: E402
 from swarm.errors import InputError, require  # noqa: E402

@@ -21,7 +21,7 @@ import logging
 import os
 import time
 
-from agents.drivers.base import split_link
+from swarm.links import split_link
 from swarm.background import stop_and_close
 from swarm.errors import InputError
 from swarm.tdlas_line import CAUSE_OF_STATUS, MAX_LINE_BYTES, PARSERS, DeviceReading, LineError
@@ -83,10 +83,29 @@ class TdlasDevice:
             transport, _ = await loop.create_datagram_endpoint(lambda: proto, local_addr=(self.where, self.number))
             self._closers.append(transport.close)
         else:
-            fd = _open_serial(self.where, self.number)
-            loop.add_reader(fd, self._serial_ready, fd)
-            self._closers += [lambda: loop.remove_reader(fd), lambda: os.close(fd)]
+            import termios
+
+            if getattr(termios, f"B{self.number}", None) is None:
+                raise InputError(f"TDLAS link serial:{self.where}:{self.number}: not a standard baud rate")
+            self._task = loop.create_task(self._serial())
         return self
+
+    async def _serial(self) -> None:
+        """Open the serial device, and keep trying while it is not there (a USB adapter not
+        plugged in yet): the device is silent meanwhile, as :meth:`health` reports."""
+        loop = asyncio.get_running_loop()
+        warned = False
+        while True:
+            try:
+                fd = _open_serial(self.where, self.number)
+                break
+            except OSError as exc:
+                if not warned:
+                    log.warning("TDLAS %s: cannot open (%s); trying again every second", self.link, exc.strerror)
+                    warned = True
+                await asyncio.sleep(1.0)
+        loop.add_reader(fd, self._serial_ready, fd)
+        self._closers += [lambda: loop.remove_reader(fd), lambda: os.close(fd)]
 
     async def _tcp(self) -> None:
         while True:
@@ -144,7 +163,18 @@ class TdlasDevice:
             self._last_unsaturated = now
         self.readings.append((now, r))
 
-    # -- what the sensor agent asks -----------------------------------------------------
+    # -- what the sensor agent asks (agents.sensor.Instrument) ---------------------------
+    @property
+    def name(self) -> str:
+        return self.link
+
+    def read(self, ugv_id: str, uav_id: str, ugv_m, uav_m, time_s: float,
+             wall_window: tuple[float, float]):
+        """A beam reading for the sensor agent: :meth:`reading` over the dwell's wall
+        window, at the poses the vehicles report."""
+        value, cause = self.reading(*wall_window)
+        return value, cause, ugv_m, uav_m
+
     def health(self) -> str | None:
         """None if the device is healthy, else why not: ``silent``, ``checksum``,
         ``garbage`` or ``saturated`` (module docstring)."""
@@ -184,21 +214,16 @@ class _Datagrams(asyncio.DatagramProtocol):
 
 
 def _open_serial(device: str, baud: int) -> int:
-    """A serial device opened raw, non-blocking, at ``baud``."""
+    """A serial device opened raw, non-blocking, at ``baud`` (a standard rate); OSError if
+    it cannot be opened."""
     import termios
     import tty
 
-    try:
-        fd = os.open(device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-    except OSError as exc:
-        raise InputError(f"TDLAS link serial:{device}: cannot open ({exc.strerror})") from None
+    fd = os.open(device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
     try:
         tty.setraw(fd)
         attrs = termios.tcgetattr(fd)
-        speed = getattr(termios, f"B{baud}", None)
-        if speed is None:
-            raise InputError(f"TDLAS link serial:{device}:{baud}: not a standard baud rate")
-        attrs[4] = attrs[5] = speed
+        attrs[4] = attrs[5] = getattr(termios, f"B{baud}")
         termios.tcsetattr(fd, termios.TCSANOW, attrs)
     except termios.error:
         pass  # not a terminal (a plain file or FIFO): read it as it is

@@ -18,3 +18,8 @@ runtime:
   emulate: false                              # real autopilots: no emulators
   link_timeout_s: 3
   task_timeout_s: 300
+  sensor: device                              # the rover's TDLAS, through agents/drivers/tdlas.py
+  tdlas_link: serial:/dev/ttyUSB0:115200      # on the rover's computer; or tcp:HOST:PORT, udp:HOST:PORT
+  tdlas_timeout_s: 2                          # no valid line for 2 s: the rover is out until it reads
+# sensor: {spec: rlgd100}                     # name your device's datasheet (swarm/sensors.py): the
+                                              # estimate's noise level follows from it
