@@ -46,10 +46,13 @@ class AllocatorAgent(Agent):
         A sensor that disappears takes its rover out of the mission with it.
     truth : (n_state,) or None
         Ground truth, for the plume error in simulated missions (None in the field).
+    poses : sim.gnss.PoseErrors or None
+        A simulated mission's pose errors, which its sensors added to the poses they
+        report: beams.csv then also gets the true ones (``true_of_reported``).
     """
 
     def __init__(self, bus, keys, setup, mission, run, expected, clock: MissionClock, speedup: float,
-                 log_dir=None, on_progress=None, sensor_ugv: dict | None = None, truth=None):
+                 log_dir=None, on_progress=None, sensor_ugv: dict | None = None, truth=None, poses=None):
         super().__init__("allocator", "allocator", bus, keys, log_dir)
         self.setup, self.mission, self.run_folder = setup, mission, run
         self.expected, self.clock, self.speedup = expected, clock, speedup
@@ -62,6 +65,7 @@ class AllocatorAgent(Agent):
         self._swaps: dict[int, float] = {}
         """Battery swaps ordered and not yet reported done: id -> mission time sent."""
         self.tally = RunTally(setup, mission, truth, run)
+        self.poses = poses
         if run is not None:  # the mission's events go to the run folder, for the crew
             self.events = run.events
         self.interrupted = False
@@ -430,7 +434,9 @@ class AllocatorAgent(Agent):
 
     def _row(self, msg: protocol.Measurement, reading: Reading, pattern: str, rec) -> None:
         t = msg.time_s
-        self.tally.beam(rec, reading, pattern, msg.ugv_id, msg.uav_id)
+        true_m = None if self.poses is None else (self.poses.true_of_reported(msg.ugv_id, msg.ugv_m, t),
+                                                  self.poses.true_of_reported(msg.uav_id, msg.uav_m, t))
+        self.tally.beam(rec, reading, pattern, msg.ugv_id, msg.uav_id, true_m)
         err = self.tally.plume_error
         self.views[msg.ugv_id].pos_m, self.views[msg.uav_id].pos_m = np.array(msg.ugv_m), np.array(msg.uav_m)
         x = self.mission.estimate.astype("<f4").tobytes()

@@ -23,6 +23,7 @@ from agents.base import MissionClock
 from agents.drivers.simulated import SimDriver
 from agents.sensor import SensorAgent
 from agents.vehicle import VehicleAgent
+from sim.gnss import pose_errors
 from sim.kinematics import Battery, Motion
 from sim.tdlas import SimInstrument, SimTDLAS
 from sim.tdlas_device import run_emulator
@@ -32,7 +33,7 @@ from swarm.build import Setup, build, load_truth, make_mission, sensor_rngs
 from swarm.bus import LEASE_MS, Bus, open_session, zenoh_config
 from swarm.config import MissionConfig, dump, validate
 from swarm.errors import InputError
-from swarm.runlog import RunFolder
+from swarm.runlog import RunFolder, beam_columns
 from swarm.threads import child_blas_threads
 
 ROLES = ("allocator", "ugv", "uav", "sensor")
@@ -181,13 +182,17 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
             tdlas = TdlasDevice(tdlas_link or cfg.runtime.tdlas_link, cfg.runtime.tdlas_parser,
                                 cfg.runtime.tdlas_timeout_s)
         else:
-            tdlas = None if truth is None else SimInstrument(sim_tdlas(setup, truth, list(ugvs).index(aid)))
+            tdlas = None if truth is None else SimInstrument(sim_tdlas(setup, truth, list(ugvs).index(aid)),
+                                                             pose_errors(setup) if cfg.pose_errors else None)
         return SensorAgent(aid, ugvs[aid], bus, keys, tdlas, cfg.time.dwell_s, clock, log_dir)
     if role == "allocator":
         mission = make_mission(setup)
+        # the true poses of a simulated mission's beams, for beams.csv (its sensors added the errors)
+        poses = pose_errors(setup) if truth is not None and cfg.runtime.sensor == "simulated" and cfg.pose_errors \
+            else None
         return AllocatorAgent(bus, keys, setup, mission, run, [a for a in agent_list(setup) if a[0] != "allocator"],
                               clock, speedup or cfg.runtime.speedup, log_dir, on_progress,
-                              {sensor_id(u): u for u in setup.ugvs}, truth=truth)
+                              {sensor_id(u): u for u in setup.ugvs}, truth=truth, poses=poses)
     raise InputError(f"agent role {role!r}, expected one of {', '.join(ROLES)}")
 
 
@@ -267,7 +272,7 @@ async def run_local(setup: Setup, out_dir: Path, speedup: float | None = None, o
     of kind ``tdlas_over`` (:func:`start_tdlas_emulators`); else ``runtime.tdlas_link``."""
     cfg = setup.cfg
     truth = load_truth(setup, need=SIMULATED_SENSORS if simulates_sensors(cfg) else None)
-    run = RunFolder(out_dir, dump(cfg))
+    run = RunFolder(out_dir, dump(cfg), columns=beam_columns(cfg))
     run.record(setup.world, truth, cfg.name, live_url=view_url)
     stop = asyncio.Event()
     stop_on_signals(stop)
@@ -344,8 +349,8 @@ async def run_agent(role: str, aid: str, cfg: MissionConfig, conf, out_dir: Path
     try:
         log_dir = out_dir / "agents" if out_dir is not None else None
         if role == "allocator":
-            run = RunFolder(out_dir, dump(cfg)) if own_folder and not resume else \
-                RunFolder.open_existing(out_dir, resume=resume)
+            run = RunFolder(out_dir, dump(cfg), columns=beam_columns(cfg)) if own_folder and not resume else \
+                RunFolder.open_existing(out_dir, resume=resume, columns=beam_columns(cfg))
             run.record(setup.world, truth, cfg.name)
         agent = make_agent(role, aid, setup, bus, keys, log_dir, run, speedup=speedup, mavlink=mavlink, truth=truth,
                            tdlas_link=tdlas_link)

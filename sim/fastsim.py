@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sim.gnss import pose_errors
 from sim.kinematics import Battery, Motion, Trajectory, Unreachable
 from sim.tdlas import SimTDLAS
 from swarm.build import Setup, load_truth, make_mission, seeded_rngs
@@ -92,6 +93,7 @@ class FastSim:
         self.sensor = SimTDLAS(setup.world, self.truth, cfg.reconstruction.traversal,
                                cfg.sensor.model, cfg.sensor.beam_range_m, cfg.sensor.noise_std,
                                sensor_rng, cfg.sensor.spec, cfg.sensor.background_ppm, cfg.time.dwell_s)
+        self.poses = pose_errors(setup)
         model = cfg.time.model
         self.ugv_motion = Motion(setup.world, setup.ugv_graph, model, cfg.ugv.speed_mps,
                                  cfg.ugv.accel_mps2, cfg.ugv.turn_rate_dps, ground=True)
@@ -226,7 +228,9 @@ class FastSim:
         ugv, uav = self.ugvs[task.ugv_id], self.uavs[task.uav_id]
         ugv.pos_m, ugv.heading_rad = ugv.pose_at(t)
         uav.pos_m, uav.heading_rad = uav.pose_at(t)
-        value, cause = self.sensor.read(ugv.pos_m, uav.pos_m) if ev.reached else (None, None)
+        # the beam's true ends, which the sensor measures between, and the reported ones
+        true_ugv, true_uav, ugv_m, uav_m = self.poses.beam(task.ugv_id, task.uav_id, ugv.pos_m, uav.pos_m, t)
+        value, cause = self.sensor.read(true_ugv, true_uav) if ev.reached else (None, None)
         if ev.reached:
             uav.battery.drain(t - uav.mark_s)  # flying the rest, hovering, measuring
             uav.mark_s = t
@@ -235,10 +239,11 @@ class FastSim:
                 self.tally.invalid(cause)
             new = self.mission.on_failed(ev.task_id, t, cause or "unreachable")
         else:
-            m = Reading(ev.task_id, tuple(ugv.pos_m), tuple(uav.pos_m), value, t, uav.battery.remaining_s)
+            m = Reading(ev.task_id, tuple(ugv_m), tuple(uav_m), value, t, uav.battery.remaining_s)
             rec, new = self.mission.on_measurement(m)
             if rec.valid:
-                self.tally.beam(rec, m, task.pattern, task.ugv_id, task.uav_id)
+                self.tally.beam(rec, m, task.pattern, task.ugv_id, task.uav_id,
+                                (true_ugv, true_uav) if self.poses.enabled else None)
                 if self.on_progress:
                     self.on_progress(rec.beam, self.cfg.beams, self.tally.plume_error, t)
         for d in new + self.mission.plan_ahead():

@@ -137,12 +137,14 @@ class SimTDLAS:
 class SimInstrument:
     """A simulated TDLAS as a sensor agent's instrument (``runtime.sensor: simulated``,
     ``agents.sensor.Instrument``): each reading goes through :meth:`SimTDLAS.read`, as in
-    the fast simulator, so an invalid one carries its cause."""
+    the fast simulator, so an invalid one carries its cause; with pose errors
+    (``sim.gnss.PoseErrors``) along the true line, reported at the reported poses, as the
+    fast simulator does."""
 
     name = "simulated"
 
-    def __init__(self, sensor: SimTDLAS):
-        self.sensor = sensor
+    def __init__(self, sensor: SimTDLAS, poses=None):
+        self.sensor, self.poses = sensor, poses
 
     async def start(self) -> "SimInstrument":
         return self
@@ -151,7 +153,12 @@ class SimInstrument:
         return None
 
     def read(self, ugv_id: str, uav_id: str, ugv_m, uav_m, time_s: float, wall_window=None):
-        value, cause = self.sensor.read(np.asarray(ugv_m, float), np.asarray(uav_m, float))
+        ugv_m, uav_m = np.asarray(ugv_m, float), np.asarray(uav_m, float)
+        if self.poses is not None:
+            true_ugv, true_uav, ugv_m, uav_m = self.poses.beam(ugv_id, uav_id, ugv_m, uav_m, time_s)
+        else:
+            true_ugv, true_uav = ugv_m, uav_m
+        value, cause = self.sensor.read(true_ugv, true_uav)
         return value, cause, tuple(ugv_m), tuple(uav_m)
 
     async def close(self) -> None:

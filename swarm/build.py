@@ -229,6 +229,13 @@ def sensor_rngs(seed: int, n: int) -> list[np.random.Generator]:
     return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2)[1].spawn(n)]
 
 
+def pose_rngs(seed: int, n_vehicles: int) -> list[np.random.Generator]:
+    """Two generators per vehicle (its GNSS error's, its hover jitter's; rovers then drones,
+    sim.gnss.PoseErrors), from a third stream of the config seed, so that the planner's and
+    the sensors' streams draw as they did before pose errors existed."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3)[2].spawn(2 * n_vehicles)]
+
+
 def battery_budget(cfg: MissionConfig, uavs: dict) -> BatteryBudget | None:
     """The drones' flight-time budget for the mission core's estimates (None: unlimited)."""
     u = cfg.uav

@@ -157,10 +157,19 @@ class StrategyConfig(_Strict):
         return v
 
 
+GNSS_KINDS = ("none", "rtk", "standard")
+"""``ugv.gnss`` / ``uav.gnss`` names; their figures live in sim.gnss.GNSS."""
+
+
 class UGVConfig(_Strict):
     speed_mps: PosFloat = 1.0
     accel_mps2: PosFloat = 0.5
     turn_rate_dps: PosFloat = 60.0
+    gnss: Literal["none", "rtk", "standard"] = "none"
+    """The rover's position fix (sim.gnss): none (exact), rtk (2 cm), standard (1.5 m
+    horizontal, correlated over minutes). Simulated: the reading is taken along the true
+    line and reported at the poses with this error. In the field (runtime.sensor: device)
+    nothing is added: the poses are the vehicles' own, and this key records what they carry."""
 
 
 class UAVConfig(_Strict):
@@ -173,6 +182,11 @@ class UAVConfig(_Strict):
     """Flight time kept in reserve for the way home."""
     swap_s: NonNegFloat = 120.0
     """Time on the ground to swap a battery."""
+    gnss: Literal["none", "rtk", "standard"] = "none"
+    """The drone's position fix, as ugv.gnss (standard: also 3 m vertical)."""
+    hover_jitter_m: NonNegFloat = 0.0
+    """Simulated: std per axis of the drone's true wander about the point it holds, m
+    (correlated over seconds, sim.gnss.JITTER_TAU_S)."""
 
 
 class TimeConfig(_Strict):
@@ -279,6 +293,12 @@ class MissionConfig(_Strict):
     time: TimeConfig = TimeConfig()
     swarm: SwarmConfig = SwarmConfig()
     runtime: RuntimeConfig = RuntimeConfig()
+
+    @property
+    def pose_errors(self) -> bool:
+        """Whether the simulation gives the vehicles pose errors (sim.gnss): GNSS other
+        than none, or hover jitter."""
+        return self.ugv.gnss != "none" or self.uav.gnss != "none" or self.uav.hover_jitter_m > 0
 
     @field_validator("name")
     @classmethod

@@ -35,6 +35,15 @@ BEAMS_NOTE = ("# units: value ppm·m (the TDLAS reading, ambient background incl
 BEAM_COLUMNS = ("beam", "time_s", "ugv_distance_m", "uav_distance_m", "value", "n_voxels",
                 "beam_length_m", "plume_error", "pattern", "ugv_x", "ugv_y", "ugv_z",
                 "uav_x", "uav_y", "uav_z", "ugv_id", "uav_id")
+TRUE_POSE_COLUMNS = ("true_ugv_x", "true_ugv_y", "true_ugv_z", "true_uav_x", "true_uav_y", "true_uav_z")
+"""beams.csv's columns of the true beam ends, where a simulation gives the vehicles pose
+errors (sim.gnss); ``ugv_x`` ... are then the reported poses, which the estimate uses."""
+
+
+def beam_columns(cfg) -> tuple[str, ...]:
+    """beams.csv's columns for a mission config: :data:`BEAM_COLUMNS`, then the true poses
+    when the simulation has pose errors (``cfg.pose_errors``)."""
+    return BEAM_COLUMNS + (TRUE_POSE_COLUMNS if cfg.pose_errors else ())
 
 
 class EventLog:
@@ -90,7 +99,7 @@ class RunFolder:
     """Writes one run's folder; create it only once the input has been validated."""
 
     def __init__(self, path: Path, config_yaml: str | None, logger_name: str = "swarm",
-                 resume: bool = False):
+                 resume: bool = False, columns: tuple[str, ...] = BEAM_COLUMNS):
         path = Path(path)
         if config_yaml is not None:
             RunFolder.prepare(path, config_yaml)
@@ -107,7 +116,7 @@ class RunFolder:
         self.log.addHandler(self._handler)
         appending = resume and (path / "beams.csv").exists()
         self._csv_file = open(path / "beams.csv", "a" if appending else "w", newline="")
-        self._csv = csv.DictWriter(self._csv_file, fieldnames=BEAM_COLUMNS)
+        self._csv = csv.DictWriter(self._csv_file, fieldnames=columns)
         if not appending:
             self._csv_file.write(BEAMS_NOTE + "\n")
             self._csv.writeheader()
@@ -145,10 +154,10 @@ class RunFolder:
         (path / "config.yaml").write_text(config_yaml)
 
     @classmethod
-    def open_existing(cls, path: Path, resume: bool = False) -> "RunFolder":
+    def open_existing(cls, path: Path, resume: bool = False, columns: tuple[str, ...] = BEAM_COLUMNS) -> "RunFolder":
         """Write into a folder :meth:`prepare` made (another process's); ``resume``: keep
         the beams a previous allocator wrote and append to them."""
-        return cls(path, None, resume=resume)
+        return cls(path, None, resume=resume, columns=columns)
 
     def beam(self, row: dict, estimate=None) -> None:
         """Append one beam row (and log it, with the current estimate, to the recording)."""

@@ -85,7 +85,7 @@ def _run_one(base: str, overrides: dict[str, Any], out: str, simulate) -> dict:
     """One run into the run folder ``out`` (child process): ``simulate(setup, run_folder)``."""
     from swarm.build import build
     from swarm.config import dump
-    from swarm.runlog import RunFolder
+    from swarm.runlog import RunFolder, beam_columns
 
     cfg = load_mission_config(Path(base), [f"{k}={_flat(v)}" for k, v in overrides.items()])
     setup = build(cfg)
@@ -94,7 +94,7 @@ def _run_one(base: str, overrides: dict[str, Any], out: str, simulate) -> dict:
         import shutil
 
         shutil.rmtree(folder)  # an unfinished earlier attempt
-    return simulate(setup, RunFolder(folder, dump(cfg)))
+    return simulate(setup, RunFolder(folder, dump(cfg), columns=beam_columns(cfg)))
 
 
 def _done(folder: Path) -> dict | None:

@@ -80,9 +80,11 @@ class RunTally:
             if self.time_to_error[thr] is None and err <= thr:
                 self.time_to_error[thr] = t_s
 
-    def beam(self, rec, reading, pattern: str, ugv_id: str, uav_id: str) -> dict:
+    def beam(self, rec, reading, pattern: str, ugv_id: str, uav_id: str, true_m=None) -> dict:
         """The row of a valid beam (``rec``: its :class:`swarm.mission.Recorded`, ``reading``:
-        its :class:`swarm.mission.Reading`), written to the run folder; returns it."""
+        its :class:`swarm.mission.Reading`, at the reported poses), written to the run
+        folder; returns it. ``true_m``: (rover, drone) true positions where a simulation
+        gives the vehicles pose errors (the ``true_*`` columns)."""
         t_s = reading.time_s
         err = self.error()
         self.plume_error = err
@@ -98,6 +100,9 @@ class RunTally:
             "uav_x": float(uav_m[0]), "uav_y": float(uav_m[1]), "uav_z": float(uav_m[2]),
             "ugv_id": ugv_id, "uav_id": uav_id,
         }
+        if true_m is not None:
+            for who, pos in zip(("ugv", "uav"), true_m):
+                row.update({f"true_{who}_{a}": round(float(c), 4) for a, c in zip("xyz", pos)})
         if self.run is not None:
             self.run.beam(row, self.mission.estimate)
         if self.on_beam is not None:

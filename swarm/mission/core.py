@@ -71,6 +71,8 @@ class Mission:
         self._refreshed_at = 0
         self.allocation = ALLOCATIONS[cfg.swarm.mode](self.fleet, setup.planners, setup.pairs, setup.travel,
                                                      cfg.time.dwell_s, self.battery)
+        self._free = {True: setup.travel.ugv_graph.free, False: setup.travel.uav_graph.free}
+        """The rovers' (ground: [iy, ix]) and the drones' ([iz, iy, ix]) free cells."""
         self.failures = 0
         self._consecutive_failures = 0
         self.reassigned = 0
@@ -123,7 +125,7 @@ class Mission:
         if t is None:
             raise KeyError(f"unknown or finished task {m.task_id}")
         ugv, uav = self.fleet.vehicles[t.task.ugv_id], self.fleet.vehicles[t.task.uav_id]
-        ugv.pos_m, uav.pos_m = np.asarray(m.ugv_m, float), np.asarray(m.uav_m, float)
+        ugv.pos_m, uav.pos_m = self._in_free_space(True, m.ugv_m), self._in_free_space(False, m.uav_m)
         self.fleet.finish(m.task_id)
         if m.uav_battery_s is not None:
             self.battery.sync(uav, t, float(m.uav_battery_s))
@@ -191,6 +193,23 @@ class Mission:
         self._refill()
         return swap + void, self._dispatch_idle()
 
+    def _in_free_space(self, ground: bool, pos_m) -> np.ndarray:
+        """A reported position as the core plans from it: itself, or, where it lies outside
+        the vehicle's free space (a GNSS fix metres off puts a rover into the map's border
+        or a drone into an obstacle, where no path starts), the centre of the nearest free
+        cell (a rover keeps its height). The beam's row is built from the position as
+        reported, not from this."""
+        pos = np.asarray(pos_m, float)
+        ix, iy, iz = self.world.voxel_of(pos)
+        free = self._free[ground]
+        if free[(iy, ix) if ground else (iz, iy, ix)]:
+            return pos
+        cells = np.argwhere(free)[:, ::-1]  # (x, y[, z]) indices
+        here = np.array([ix, iy] if ground else [ix, iy, iz])
+        best = cells[np.argmin(((cells - here) ** 2).sum(axis=1))]
+        centre = (best + 0.5) * self.world.voxel_m
+        return np.array([centre[0], centre[1], pos[2]]) if ground else centre
+
     def vehicle_back(self, vehicle_id: str, pos_m, time_s: float) -> list[Dispatch]:
         """A lost vehicle is available again at ``pos_m`` (m)."""
         self._clock(time_s)
@@ -198,7 +217,7 @@ class Mission:
             return []
         self.fleet.lost.discard(vehicle_id)
         v = self.fleet.vehicles[vehicle_id]
-        v.pos_m = np.asarray(pos_m, float)
+        v.pos_m = self._in_free_space(v.ground, pos_m)
         v.plan_pos_m, v.plan_free_s = v.pos_m.copy(), self.fleet.now_s
         self._refill()
         return self._dispatch_idle()
@@ -210,10 +229,10 @@ class Mission:
         v = self.fleet.vehicles[vehicle_id]
         if not v.idle or v.swap is not None:
             raise ValueError(f"place {vehicle_id}: only before start, while it has no task")
-        v.pos_m = np.asarray(pos_m, float)
+        v.pos_m = self._in_free_space(v.ground, pos_m)
         v.plan_pos_m = v.pos_m.copy()
         if not v.ground:
-            v.plan_airborne = bool(v.pos_m[2] > v.home_m[2] / 2)
+            v.plan_airborne = bool(float(pos_m[2]) > v.home_m[2] / 2)
             self.battery.place(v, battery_s)
 
     def skip_task_ids(self, below: int) -> None:
