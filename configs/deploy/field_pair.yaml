@@ -11,7 +11,10 @@ strategy: {kind: best_beam}
 cost: {c: 30}                                 # docs/results.md: the thesis' c = 3000 over-exploits
 swarm: {mode: pairs, ugvs: 1, uavs: 1, ugv_starts_m: [[1.5, 1.5]]}
 time: {model: kinematic}
-uav: {speed_mps: 2.0, flight_time_s: 1080, reserve_s: 180, swap_s: 300}
+ugv: {gnss: rtk}                              # what the vehicles' fixes carry (sim/gnss.py): the field's
+uav: {speed_mps: 2.0, flight_time_s: 1080, reserve_s: 180, swap_s: 300, gnss: rtk}
+                                              # poses are the autopilots' own; `swarm sim` of this
+                                              # file simulates these errors (a plain GPS: standard)
 runtime:
   speedup: 1                                  # real vehicles: real time
   driver: mavlink
