@@ -49,10 +49,13 @@ class AllocatorAgent(Agent):
     poses : sim.gnss.PoseErrors or None
         A simulated mission's pose errors, which its sensors added to the poses they
         report: beams.csv then also gets the true ones (``true_of_reported``).
+    plume : sim.leaks.MeanderingPlume or None
+        A simulated plume that moves (swarm.tally.RunTally).
     """
 
     def __init__(self, bus, keys, setup, mission, run, expected, clock: MissionClock, speedup: float,
-                 log_dir=None, on_progress=None, sensor_ugv: dict | None = None, truth=None, poses=None):
+                 log_dir=None, on_progress=None, sensor_ugv: dict | None = None, truth=None, poses=None,
+                 plume=None):
         super().__init__("allocator", "allocator", bus, keys, log_dir)
         self.setup, self.mission, self.run_folder = setup, mission, run
         self.expected, self.clock, self.speedup = expected, clock, speedup
@@ -64,7 +67,7 @@ class AllocatorAgent(Agent):
         self._dispatched: dict[int, float] = {}
         self._swaps: dict[int, float] = {}
         """Battery swaps ordered and not yet reported done: id -> mission time sent."""
-        self.tally = RunTally(setup, mission, truth, run)
+        self.tally = RunTally(setup, mission, truth, run, plume=plume)
         self.poses = poses
         if run is not None:  # the mission's events go to the run folder, for the crew
             self.events = run.events

@@ -25,6 +25,7 @@ from agents.sensor import SensorAgent
 from agents.vehicle import VehicleAgent
 from sim.gnss import pose_errors
 from sim.kinematics import Battery, Motion
+from sim.leaks import plume_over_time
 from sim.tdlas import SimInstrument, SimTDLAS
 from sim.tdlas_device import run_emulator
 from swarm import protocol
@@ -129,25 +130,27 @@ def agent_list(setup: Setup) -> list[tuple[str, str]]:
     return out
 
 
-def sim_tdlas(setup: Setup, truth, index: int) -> SimTDLAS:
+def sim_tdlas(setup: Setup, truth, index: int, plume=None) -> SimTDLAS:
     """The simulated TDLAS of the mission's ``index``-th rover: its random stream
     (:func:`swarm.build.sensor_rngs`), so the simulated sensor agent and the device emulator
-    of that rover draw the same gain error."""
+    of that rover draw the same gain error. ``plume``: the moving plume, if it moves
+    (``sim.leaks.plume_over_time``)."""
     cfg = setup.cfg
     return SimTDLAS(setup.world, truth, cfg.reconstruction.traversal, cfg.sensor.model, cfg.sensor.beam_range_m,
                     cfg.sensor.noise_std, sensor_rngs(cfg.seed, len(setup.ugvs))[index], cfg.sensor.spec,
-                    cfg.sensor.background_ppm, cfg.time.dwell_s)
+                    cfg.sensor.background_ppm, cfg.time.dwell_s, plume)
 
 
 def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys, log_dir: Path | None,
                run: RunFolder | None = None, on_progress=None, speedup: float | None = None,
-               mavlink: str | None = None, truth=None, tdlas_link: str | None = None):
+               mavlink: str | None = None, truth=None, tdlas_link: str | None = None, plume=None):
     """One agent of the mission. ``mavlink``: a vehicle's autopilot link (default UDP
     14540 + its instance on 127.0.0.1). ``truth``: the true plume, which only a simulated
     sensor (it then simulates its TDLAS) and the allocator (it scores the estimate) are
     given; without it a simulated sensor has no instrument and the allocator reports no
     plume error. ``tdlas_link``: with ``runtime.sensor: device``, the sensor's device link
-    (default ``runtime.tdlas_link``)."""
+    (default ``runtime.tdlas_link``). ``plume``: with the truth, the moving plume if it moves
+    (``sim.leaks.plume_over_time``: computed once per process, passed to each agent)."""
     cfg = setup.cfg
     clock = MissionClock()
     if role in ("ugv", "uav"):
@@ -182,7 +185,7 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
             tdlas = TdlasDevice(tdlas_link or cfg.runtime.tdlas_link, cfg.runtime.tdlas_parser,
                                 cfg.runtime.tdlas_timeout_s)
         else:
-            tdlas = None if truth is None else SimInstrument(sim_tdlas(setup, truth, list(ugvs).index(aid)),
+            tdlas = None if truth is None else SimInstrument(sim_tdlas(setup, truth, list(ugvs).index(aid), plume),
                                                              pose_errors(setup) if cfg.pose_errors else None)
         return SensorAgent(aid, ugvs[aid], bus, keys, tdlas, cfg.time.dwell_s, clock, log_dir)
     if role == "allocator":
@@ -192,7 +195,8 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
             else None
         return AllocatorAgent(bus, keys, setup, mission, run, [a for a in agent_list(setup) if a[0] != "allocator"],
                               clock, speedup or cfg.runtime.speedup, log_dir, on_progress,
-                              {sensor_id(u): u for u in setup.ugvs}, truth=truth, poses=poses)
+                              {sensor_id(u): u for u in setup.ugvs}, truth=truth, poses=poses,
+                              plume=plume if truth is not None else None)
     raise InputError(f"agent role {role!r}, expected one of {', '.join(ROLES)}")
 
 
@@ -250,10 +254,11 @@ async def start_tdlas_emulators(setup: Setup, truth, bus: Bus, keys: protocol.Ke
     ``pty``: a pseudo-terminal each). Returns (rover id -> the link its sensor reads, the
     emulators' tasks, running until ``stop``)."""
     links, tasks = {}, []
+    plume = plume_over_time(setup)
     for i, ugv in enumerate(setup.ugvs):
         ready = asyncio.get_running_loop().create_future()
         tasks.append(asyncio.create_task(run_emulator(
-            sim_tdlas(setup, truth, i), ugv, over, bus, keys, speedup, stop,
+            sim_tdlas(setup, truth, i, plume), ugv, over, bus, keys, speedup, stop,
             on_ready=ready.set_result), name=f"tdlas emulator {ugv}"))
         done, _ = await asyncio.wait([ready, tasks[-1]], return_when=asyncio.FIRST_COMPLETED)
         if not ready.done():
@@ -289,9 +294,10 @@ async def run_local(setup: Setup, out_dir: Path, speedup: float | None = None, o
             links, tdlas_tasks = await start_tdlas_emulators(setup, truth, bus, keys, speedup or cfg.runtime.speedup,
                                                              stop, tdlas_over)
         sensor_ugv = {sensor_id(u): u for u in setup.ugvs}
+        plume = plume_over_time(setup) if truth is not None else None
         agents = [make_agent(role, aid, setup, bus, keys, out_dir / "agents", run, on_progress, speedup,
                              truth=truth if role in ("allocator", "sensor") else None,
-                             tdlas_link=links.get(sensor_ugv.get(aid)))
+                             tdlas_link=links.get(sensor_ugv.get(aid)), plume=plume)
                   for role, aid in agent_list(setup)]
         allocator = agents[0]
         run.log.info("swarm run: %d agents in one process, speedup %.1f", len(agents), allocator.speedup)
@@ -353,7 +359,7 @@ async def run_agent(role: str, aid: str, cfg: MissionConfig, conf, out_dir: Path
                 RunFolder.open_existing(out_dir, resume=resume, columns=beam_columns(cfg))
             run.record(setup.world, truth, cfg.name)
         agent = make_agent(role, aid, setup, bus, keys, log_dir, run, speedup=speedup, mavlink=mavlink, truth=truth,
-                           tdlas_link=tdlas_link)
+                           tdlas_link=tdlas_link, plume=plume_over_time(setup) if truth is not None else None)
         if echo:  # an agent on its own computer: its log also goes to stderr (the journal)
             handler = logging.StreamHandler()
             handler.setFormatter(logging.Formatter("%(levelname)s %(message)s"))

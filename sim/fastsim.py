@@ -18,6 +18,7 @@ import numpy as np
 
 from sim.gnss import pose_errors
 from sim.kinematics import Battery, Motion, Trajectory, Unreachable
+from sim.leaks import plume_over_time
 from sim.tdlas import SimTDLAS
 from swarm.build import Setup, load_truth, make_mission, seeded_rngs
 from swarm.mission import Dispatch, Reading
@@ -90,9 +91,12 @@ class FastSim:
         self.on_progress, self.log = on_progress, log
         plan_rng, sensor_rng = seeded_rngs(cfg.seed, 2)
         self.mission = make_mission(setup, plan_rng)
+        self.plume = plume_over_time(setup)
+        """The plume of each moment, when it moves (scenario.wind); else None."""
         self.sensor = SimTDLAS(setup.world, self.truth, cfg.reconstruction.traversal,
                                cfg.sensor.model, cfg.sensor.beam_range_m, cfg.sensor.noise_std,
-                               sensor_rng, cfg.sensor.spec, cfg.sensor.background_ppm, cfg.time.dwell_s)
+                               sensor_rng, cfg.sensor.spec, cfg.sensor.background_ppm, cfg.time.dwell_s,
+                               self.plume)
         self.poses = pose_errors(setup)
         model = cfg.time.model
         self.ugv_motion = Motion(setup.world, setup.ugv_graph, model, cfg.ugv.speed_mps,
@@ -108,7 +112,7 @@ class FastSim:
         self._arrivals: dict[int, dict[str, float]] = {}
         self._heap: list[_Event] = []
         self._seq = itertools.count()
-        self.tally = RunTally(setup, self.mission, self.truth, run, on_beam)
+        self.tally = RunTally(setup, self.mission, self.truth, run, on_beam, self.plume)
         self.wall_s = 0.0
         self.interrupted = False
         self.time_limited = False
@@ -230,7 +234,7 @@ class FastSim:
         uav.pos_m, uav.heading_rad = uav.pose_at(t)
         # the beam's true ends, which the sensor measures between, and the reported ones
         true_ugv, true_uav, ugv_m, uav_m = self.poses.beam(task.ugv_id, task.uav_id, ugv.pos_m, uav.pos_m, t)
-        value, cause = self.sensor.read(true_ugv, true_uav) if ev.reached else (None, None)
+        value, cause = self.sensor.read(true_ugv, true_uav, t) if ev.reached else (None, None)
         if ev.reached:
             uav.battery.drain(t - uav.mark_s)  # flying the rest, hovering, measuring
             uav.mark_s = t

@@ -61,6 +61,17 @@ and carry each plume across the area and out through its downwind edge, as a rea
 leaves any survey area; leak_neutral passes the east side of T2, leak_stable runs through
 S2 (the plume ignores obstacles; their voxels are not in the state vector).
 
+Meander (``scenario.wind``): the wind's direction drifts about its mean as
+``toward(t) = toward + amplitude sin(2 pi t / period)`` (t the mission clock), and the leak
+plume follows it (:class:`MeanderingPlume`). Each momentary plume is this steady plume in
+the direction of the moment, quasi-steady: the gas takes seconds to cross the area, the
+direction drifts over minutes. They are computed once per mission at 1 degree steps
+across the amplitude (``MEANDER_STEP_DEG``) with ``MEANDER_SUB``^3 points per cell (about
+0.1 s each at 1 m cells; within a few per cent of the peak of the stored plume's 15^3,
+see above) and interpolated linearly between, scaled as the stored plume (divided by the
+mean direction's peak). The estimate is scored against the plume averaged over the mission
+so far (:meth:`MeanderingPlume.mean_until`, on a grid of a 120th of the period).
+
 References
 ----------
 Briggs, G. A. (1973). Diffusion estimation for small emissions. ATDL Contribution File
@@ -185,3 +196,83 @@ def leak_plume(name: str, shape: tuple[int, int, int], cell_m: float = 1.0) -> n
     c = c / c.max()
     c[c < FLOOR] = 0.0
     return np.round(c, DECIMALS)
+
+
+MEANDER_STEP_DEG = 1.0
+MEANDER_SUB = 5
+MEAN_STEPS_PER_PERIOD = 120
+
+
+def meander_deg(t_s, base_deg: float, amplitude_deg: float, period_s: float):
+    """The direction the wind blows toward at mission time ``t_s``, degrees CCW from east."""
+    return base_deg + amplitude_deg * np.sin(2.0 * math.pi * np.asarray(t_s, float) / period_s)
+
+
+class MeanderingPlume:
+    """A leak plume whose wind direction meanders (module docstring), on the state vector.
+
+    Parameters
+    ----------
+    table : (K, n_state) float
+        The plume at each of ``angles_deg``, ppm above background.
+    angles_deg : (K,) float
+        Evenly spaced wind directions, degrees.
+    base_deg, amplitude_deg, period_s : float
+        The meander: mean direction, amplitude (degrees) and period (s).
+    """
+
+    def __init__(self, table: np.ndarray, angles_deg: np.ndarray, base_deg: float, amplitude_deg: float,
+                 period_s: float):
+        self.table, self.angles = np.asarray(table, float), np.asarray(angles_deg, float)
+        self.base_deg, self.amplitude_deg, self.period_s = base_deg, amplitude_deg, period_s
+        self.dt_s = period_s / MEAN_STEPS_PER_PERIOD
+
+    def _weights(self, t_s) -> np.ndarray:
+        """(T, K) linear-interpolation weights of the table at times ``t_s`` (T,)."""
+        a = meander_deg(np.atleast_1d(t_s), self.base_deg, self.amplitude_deg, self.period_s)
+        k = len(self.angles)
+        u = np.clip((a - self.angles[0]) / (self.angles[1] - self.angles[0]) if k > 1 else 0 * a, 0, k - 1)
+        i = np.minimum(u.astype(int), max(k - 2, 0))
+        f = u - i
+        w = np.zeros((len(a), k))
+        w[np.arange(len(a)), i] = 1.0 - f
+        if k > 1:
+            w[np.arange(len(a)), i + 1] += f
+        return w
+
+    def at(self, t_s: float) -> np.ndarray:
+        """The plume of the moment ``t_s``, (n_state,)."""
+        return self._weights(t_s)[0] @ self.table
+
+    def mean_until(self, t_s: float) -> np.ndarray:
+        """The plume averaged over mission times [0, t_s] (the mean of the momentary plumes
+        on a grid of ``period / 120``; t = 0 alone for t_s below one step), (n_state,)."""
+        grid = np.arange(0.0, max(float(t_s), 0.0) + 1e-9, self.dt_s)
+        return self._weights(grid).mean(axis=0) @ self.table
+
+
+def meandering_plume(name: str, world, peak_ppm: float, amplitude_deg: float, period_s: float) -> MeanderingPlume:
+    """Leak ``name``'s plume with its wind meandering by ±``amplitude_deg`` over ``period_s``,
+    on ``world``'s state vector, in ppm above background (the stored plume's scale)."""
+    from dataclasses import replace
+
+    leak = LEAKS[name]
+    n = max(1, int(math.ceil(amplitude_deg / MEANDER_STEP_DEG)))
+    angles = leak.toward_deg + np.linspace(-n, n, 2 * n + 1) * MEANDER_STEP_DEG
+    cells = [cell_average(replace(leak, toward_deg=float(a)), world.shape, world.voxel_m, MEANDER_SUB)
+             for a in angles]
+    scale = cells[n].max()
+    table = []
+    for c in cells:
+        c = c / scale
+        c[c < FLOOR] = 0.0
+        table.append(peak_ppm * world.truth_state(c))
+    return MeanderingPlume(np.array(table), angles, leak.toward_deg, amplitude_deg, period_s)
+
+
+def plume_over_time(setup) -> MeanderingPlume | None:
+    """The mission's moving plume (``scenario.wind``), or None when it does not move."""
+    sc = setup.cfg.scenario
+    if sc.wind.meander_deg <= 0:
+        return None
+    return meandering_plume(sc.plume, setup.world, sc.peak_ppm, sc.wind.meander_deg, sc.wind.meander_period_s)

@@ -64,12 +64,15 @@ class SimTDLAS:
         Ambient concentration, ppm: adds ``background_ppm * length`` to every column.
     dwell_s : float
         Time the reading averages over, s.
+    plume : sim.leaks.MeanderingPlume or None
+        A plume that moves: a reading at mission time t sees ``plume.at(t)`` instead of
+        ``truth``.
     """
 
     def __init__(self, world: World, truth: np.ndarray, traversal: str, model: str,
                  max_range_m: float, noise_std: float, rng: np.random.Generator,
-                 spec: str = "ideal", background_ppm: float = 0.0, dwell_s: float = 1.0):
-        self.world, self.truth = world, truth
+                 spec: str = "ideal", background_ppm: float = 0.0, dwell_s: float = 1.0, plume=None):
+        self.world, self.truth, self.plume = world, truth, plume
         self.traversal = traversal if model == "matched" else "exact"
         self.max_range_m, self.noise_std, self.rng = max_range_m, noise_std, rng
         self.spec = SPECS[spec]
@@ -80,23 +83,24 @@ class SimTDLAS:
         if self.spec.accuracy > 0:
             self.gain = 1.0 + float(rng.uniform(-self.spec.accuracy, self.spec.accuracy))
 
-    def column(self, ugv_m, uav_m) -> tuple[float | None, float]:
-        """The true column between two positions, ppm·m, background included (None without
-        line of sight or beyond the mission's range), and the beam's length, m."""
+    def column(self, ugv_m, uav_m, time_s: float = 0.0) -> tuple[float | None, float]:
+        """The true column between two positions at mission time ``time_s``, ppm·m,
+        background included (None without line of sight or beyond the mission's range),
+        and the beam's length, m."""
         rows = beam_rows(self.world, np.asarray(ugv_m, float)[None], np.asarray(uav_m, float)[None],
                          self.traversal, self.max_range_m)
         length = float(rows.length_m[0])
         if not rows.valid[0]:
             return None, length
-        value = float((rows.rows @ self.truth)[0])
+        value = float((rows.rows @ (self.truth if self.plume is None else self.plume.at(time_s)))[0])
         if self.background_ppm:
             value += self.background_ppm * length
         return value, length
 
-    def read(self, ugv_m, uav_m) -> tuple[float | None, str | None]:
-        """One beam reading between two positions (metres): (value in ppm·m, None), or
-        (None, cause) for an invalid one (module docstring)."""
-        value, length = self.column(ugv_m, uav_m)
+    def read(self, ugv_m, uav_m, time_s: float = 0.0) -> tuple[float | None, str | None]:
+        """One beam reading between two positions (metres) at mission time ``time_s``:
+        (value in ppm·m, None), or (None, cause) for an invalid one (module docstring)."""
+        value, length = self.column(ugv_m, uav_m, time_s)
         if value is None:
             return None, "no_line_of_sight"
         spec = self.spec
@@ -158,7 +162,7 @@ class SimInstrument:
             true_ugv, true_uav, ugv_m, uav_m = self.poses.beam(ugv_id, uav_id, ugv_m, uav_m, time_s)
         else:
             true_ugv, true_uav = ugv_m, uav_m
-        value, cause = self.sensor.read(true_ugv, true_uav)
+        value, cause = self.sensor.read(true_ugv, true_uav, time_s)
         return value, cause, tuple(ugv_m), tuple(uav_m)
 
     async def close(self) -> None:

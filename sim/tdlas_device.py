@@ -13,7 +13,8 @@ was first aimed at a beam),
 ``saturated`` (stuck at SAT).
 
 On a mission's bus (:class:`BusAim`) it learns the beam as the rover's gimbal would: from
-the rover's tasks, its vehicles' arrivals and their state messages (the poses they report).
+the rover's tasks, its vehicles' arrivals and their state messages (the poses they report);
+and the mission clock from its start, for a plume that moves.
 :func:`serve_link` opens the link a driver reads (TCP, UDP, a pseudo-terminal or a serial
 device); :func:`run_emulator` is ``swarm tdlas``.
 """
@@ -63,9 +64,18 @@ class TdlasEmulator:
         self.lines_sent = 0
         self.first_aimed: float | None = None
         """When it was first aimed at a beam (``time.monotonic``), or None."""
+        self.clock: tuple[float, float] | None = None
+        """The mission clock, (epoch_s, speedup), once a start was heard: a plume that moves
+        is read as it is at that moment."""
         self._writers: list = []
         self._closers: list = []
         self._task: asyncio.Task | None = None
+
+    def mission_s(self) -> float:
+        """Mission time now (0 before the start)."""
+        if self.clock is None:
+            return 0.0
+        return max(0.0, (time.time() - self.clock[0]) * self.clock[1])
 
     def aim(self, ugv_m, uav_m) -> None:
         """The beam now runs between these poses (m); None, None: aimed at nothing."""
@@ -79,7 +89,7 @@ class TdlasEmulator:
             return bytes(self.sensor.rng.integers(33, 127, 24, dtype=np.uint8)) + b"\r\n"
         if self.fault == "saturated":
             return format_line(now_s, None, "SAT")
-        value, length = (None, 0.0) if self.beam is None else self.sensor.column(*self.beam)
+        value, length = (None, 0.0) if self.beam is None else self.sensor.column(*self.beam, self.mission_s())
         if value is None:
             out = format_line(now_s, None, "NORET")
         else:
@@ -225,7 +235,8 @@ class BusAim:
                                   (k.status("uav"), protocol.Status, self._status),
                                   (k.state("ugv", self.ugv_id), protocol.VehicleState, self._state),
                                   (k.state("uav"), protocol.VehicleState, self._state),
-                                  (k.measurement(self.sensor), protocol.Measurement, self._measured)):
+                                  (k.measurement(self.sensor), protocol.Measurement, self._measured),
+                                  (k.control(), protocol.Control, self._control)):
             inbox = self.bus.subscribe(key)
             self._inboxes.append(inbox)
             self.background.start(self._pump(inbox, cls, handler), f"aim: {key}")
@@ -262,6 +273,10 @@ class BusAim:
         self.poses[s.id] = s.pos_m
         if self.current is not None and s.id in (self.ugv_id, self.tasks.get(self.current)):
             self._aim()
+
+    def _control(self, c: protocol.Control) -> None:
+        if c.command == "start":
+            self.emu.clock = (c.epoch_s, c.speedup)
 
     def _measured(self, m: protocol.Measurement) -> None:
         if m.task_id == self.current:

@@ -34,6 +34,16 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
 
 
+class WindConfig(_Strict):
+    """The wind of the Gaussian leak plumes (sim/leaks.py): its direction meanders."""
+
+    meander_deg: Annotated[float, Field(ge=0, le=90, allow_inf_nan=False)] = 0.0
+    """Amplitude of the wind direction's drift about the leak's mean direction, degrees (0:
+    a steady plume)."""
+    meander_period_s: PosFloat = 600.0
+    """Period of the drift, s (mission clock)."""
+
+
 class ScenarioConfig(_Strict):
     map: str = "M0-0"
     """A thesis map name (M0-0 ... M2-2) or a path to a .png map."""
@@ -46,6 +56,15 @@ class ScenarioConfig(_Strict):
     peak_ppm: PosFloat = 1000.0
     """Concentration of the stored plume's peak, ppm above the ambient background: the
     stored plumes are unitless with peak 1 (docs/method.md §2); the truth is this times them."""
+    wind: WindConfig = WindConfig()
+
+    @model_validator(mode="after")
+    def _meander(self) -> "ScenarioConfig":
+        if self.wind.meander_deg > 0 and (self.plume is None or not self.plume.startswith("leak_")):
+            raise ValueError(f"wind.meander_deg {self.wind.meander_deg:g}: only the Gaussian leak plumes "
+                             f"(leak_unstable, leak_neutral, leak_stable) meander; expected 0 for plume "
+                             f"{self.plume}")
+        return self
 
     @field_validator("map")
     @classmethod
@@ -293,6 +312,11 @@ class MissionConfig(_Strict):
     time: TimeConfig = TimeConfig()
     swarm: SwarmConfig = SwarmConfig()
     runtime: RuntimeConfig = RuntimeConfig()
+
+    @property
+    def meander(self) -> bool:
+        """Whether the simulated plume moves (``scenario.wind.meander_deg`` > 0)."""
+        return self.scenario.wind.meander_deg > 0
 
     @property
     def pose_errors(self) -> bool:

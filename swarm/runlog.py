@@ -41,9 +41,12 @@ errors (sim.gnss); ``ugv_x`` ... are then the reported poses, which the estimate
 
 
 def beam_columns(cfg) -> tuple[str, ...]:
-    """beams.csv's columns for a mission config: :data:`BEAM_COLUMNS`, then the true poses
+    """beams.csv's columns for a mission config: :data:`BEAM_COLUMNS`, then the error
+    against the plume of the beam's moment when the plume moves (``plume_error_now``;
+    ``plume_error`` is then against its mean over the mission so far), then the true poses
     when the simulation has pose errors (``cfg.pose_errors``)."""
-    return BEAM_COLUMNS + (TRUE_POSE_COLUMNS if cfg.pose_errors else ())
+    return BEAM_COLUMNS + (("plume_error_now",) if cfg.meander else ()) + \
+        (TRUE_POSE_COLUMNS if cfg.pose_errors else ())
 
 
 class EventLog:

@@ -41,24 +41,36 @@ class RunTally:
         Where the rows go (and the estimate with each, for the recording).
     on_beam : callable(dict) or None
         Also called with each row.
+    plume : object with ``at(t_s)`` and ``mean_until(t_s)``, or None
+        A plume that moves (``sim.leaks.MeanderingPlume``): the error is then scored
+        against its mean over the mission so far, and each row also gets the error against
+        the plume of its moment (``plume_error_now``).
     """
 
-    def __init__(self, setup, mission, truth: np.ndarray | None = None, run=None, on_beam=None):
+    def __init__(self, setup, mission, truth: np.ndarray | None = None, run=None, on_beam=None, plume=None):
         self.cfg, self.mission, self.truth, self.run, self.on_beam = setup.cfg, mission, truth, run, on_beam
+        self.plume = plume if truth is not None else None
         self.ugv_ids, self.uav_ids = list(setup.ugvs), list(setup.uavs)
         self.odometers = {vid: 0.0 for vid in self.ugv_ids + self.uav_ids}
         """Vehicle id -> distance travelled as last reported, m."""
         self.battery_swaps = 0
         self.mission_time_s = 0.0
         """Mission time of the latest beam, s."""
-        self.plume_error = self.error()
+        self.plume_error = self.error(0.0)
         self.time_to_error: dict[float, float | None] = {t: None for t in ERROR_THRESHOLDS}
         self.readings_invalid: dict[str, int] = {}
         """Cause -> readings that did not enter the estimate (swarm.sensors.INVALID_CAUSES)."""
 
-    def error(self) -> float | None:
-        """The plume error of the current estimate (None without the truth)."""
-        return None if self.truth is None else plume_error(self.mission.estimate, self.truth)
+    def scored(self, t_s: float) -> np.ndarray | None:
+        """The truth the estimate is scored against at mission time ``t_s``: the plume, or
+        the moving plume's mean over [0, t_s] (None without the truth)."""
+        return self.truth if self.plume is None else self.plume.mean_until(t_s)
+
+    def error(self, t_s: float | None = None) -> float | None:
+        """The plume error of the current estimate at ``t_s`` (default: the latest beam's
+        time; None without the truth)."""
+        truth = self.scored(self.mission_time_s if t_s is None else t_s)
+        return None if truth is None else plume_error(self.mission.estimate, truth)
 
     def odometer(self, vehicle_id: str, distance_m: float) -> None:
         """A vehicle reports its odometer (at arrival, or after a swap), m."""
@@ -86,7 +98,7 @@ class RunTally:
         folder; returns it. ``true_m``: (rover, drone) true positions where a simulation
         gives the vehicles pose errors (the ``true_*`` columns)."""
         t_s = reading.time_s
-        err = self.error()
+        err = self.error(max(t_s, self.mission_time_s))
         self.plume_error = err
         self._at(t_s, err)
         ugv_m, uav_m = reading.ugv_m, reading.uav_m
@@ -100,6 +112,8 @@ class RunTally:
             "uav_x": float(uav_m[0]), "uav_y": float(uav_m[1]), "uav_z": float(uav_m[2]),
             "ugv_id": ugv_id, "uav_id": uav_id,
         }
+        if self.plume is not None:
+            row["plume_error_now"] = round(plume_error(self.mission.estimate, self.plume.at(t_s)), 6)
         if true_m is not None:
             for who, pos in zip(("ugv", "uav"), true_m):
                 row.update({f"true_{who}_{a}": round(float(c), 4) for a, c in zip("xyz", pos)})
@@ -119,12 +133,13 @@ class RunTally:
         run was interrupted. Also saves the final estimate into the run folder."""
         cfg, m = self.cfg, self.mission
         self.plume_error = self.error()
+        truth = self.scored(self.mission_time_s)
         std = m.recon.std() if hasattr(m.recon, "std") and m.measured else None
         if self.run is not None:
-            self.run.save_estimate(m.world, m.estimate, self.truth, std)
+            self.run.save_estimate(m.world, m.estimate, truth, std)
         coverage = None
-        if std is not None and self.truth is not None:
-            coverage = float(np.mean(np.abs(m.estimate - self.truth) <= 2.0 * std))
+        if std is not None and truth is not None:
+            coverage = float(np.mean(np.abs(m.estimate - truth) <= 2.0 * std))
         return {
             "name": cfg.name,
             "scenario": cfg.scenario.map if cfg.scenario.plume is None else f"{cfg.scenario.map}/{cfg.scenario.plume}",
