@@ -52,12 +52,13 @@ async def test_a_device_mission_completes_and_agrees_with_the_fast_simulator(tmp
 
 
 @pytest.mark.wall_clock
-@pytest.mark.parametrize("fault, after_s", [("stop", 1.5), ("saturated", None)])
+@pytest.mark.parametrize("fault, after_s", [("stop", 1.5), ("saturated", None), ("silent", None),
+                                            ("garbage", None), ("checksum", None)])
 async def test_a_failed_device_takes_its_rover_out_and_its_tasks_go_to_the_other_pair(tmp_path, fault, after_s):
     """Two pairs; rover ugv1's TDLAS goes silent 1.5 s of wall time (75 s of mission
-    time) after its first beam (``stop``), or
-    reads saturated from the start. Its sensor sends Status(unavailable), the allocator
-    takes ugv1 out (its tasks reassigned) and the other pair completes the mission."""
+    time) after its first beam (``stop``), or from the start reads saturated, is silent,
+    sends garbage or fails every checksum. Its sensor sends Status(unavailable), the
+    allocator takes ugv1 out (its tasks reassigned) and the other pair completes the mission."""
     overrides = ("beams=40", "swarm.ugvs=2", "swarm.uavs=2", "runtime.sensor=device", "runtime.tdlas_timeout_s=0.5")
     setup = setup_of(*overrides)
     truth = load_truth(setup)
@@ -86,9 +87,9 @@ async def test_a_failed_device_takes_its_rover_out_and_its_tasks_go_to_the_other
     assert summary["vehicles_lost"] == 1
     lost = read_events(out / "events.jsonl", "lost")
     assert [e["vehicle"] for e in lost] == ["ugv1"]
-    assert ("TDLAS silent" if fault == "stop" else "TDLAS saturated") in lost[0]["why"]
-    assert read_events(out / "agents" / "tdlas_ugv1.events.jsonl", "device_failed")[0]["why"] == \
-        ("silent" if fault == "stop" else "saturated")
+    why = {"stop": "silent"}.get(fault, fault)
+    assert f"TDLAS {why}" in lost[0]["why"]
+    assert read_events(out / "agents" / "tdlas_ugv1.events.jsonl", "device_failed")[0]["why"] == why
     rows = read_beams(out / "beams.csv")
     if fault == "stop":  # it measured before it fell silent; its queued tasks went to ugv0
         assert summary["tasks_reassigned"] >= 1
@@ -114,3 +115,16 @@ def test_the_field_config_uses_the_device_sensor_and_needs_no_plume():
     cfg = load_mission_config(REPO / "configs" / "deploy" / "field_pair.yaml")
     assert cfg.runtime.sensor == "device" and cfg.scenario.plume is None and not cfg.runtime.emulate
     assert cfg.runtime.tdlas_link.startswith("serial:")
+
+
+@pytest.mark.wall_clock(nice=5)
+async def test_the_simulated_sensor_agent_counts_invalid_readings_as_the_fast_simulator(tmp_path):
+    """A plume of 6000 ppm saturates the rlgd100 (9999 ppm·m) on beams through its core: the
+    runtime's simulated sensors read through SimTDLAS.read as the fast simulator does, and
+    the allocator counts each cause."""
+    overrides = ("beams=10", "strategy.kind=random", "sensor.spec=rlgd100", "scenario.peak_ppm=6000")
+    sim = FastSim(setup_of(*overrides)).run()
+    run = await run_local(setup_of(*overrides), tmp_path / "run", speedup=50)
+    assert sim["readings_invalid"].get("saturated", 0) >= 1
+    assert run["readings_invalid"] == sim["readings_invalid"]
+    assert run["failed_beams"] == sim["failed_beams"] == sum(sim["readings_invalid"].values())
