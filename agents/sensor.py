@@ -46,6 +46,9 @@ class Instrument(Protocol):
         """None while it reads, else why not (``silent``, ``garbage``, ``checksum``,
         ``saturated``)."""
 
+    def describe(self, why: str) -> str:
+        """``why`` in words, for the log (``no valid line for 2 s``)."""
+
     def read(self, ugv_id: str, uav_id: str, ugv_m, uav_m, time_s: float,
              wall_window: tuple[float, float]) -> tuple[float | None, str | None, tuple, tuple]:
         """The beam reading between the vehicles' poses (m, as they report them) at mission
@@ -168,8 +171,8 @@ class SensorAgent(Agent):
                 continue
             if why != self.failed:
                 if why is not None:
-                    self.log.error("TDLAS %s failed (%s): rover %s reported unavailable, its tasks "
-                                   "go to others", self.tdlas.name, why, self.ugv_id)
+                    self.log.error("TDLAS %s failed: %s (%s); rover %s reported unavailable, its tasks "
+                                   "go to others", self.tdlas.name, self.tdlas.describe(why), why, self.ugv_id)
                     self.event("device_failed", self.clock.now_s(), why=why)
                 else:
                     self.log.warning("TDLAS %s reads again (was %s): rover %s reported available",

@@ -156,6 +156,9 @@ class SimInstrument:
     def health(self) -> None:
         return None
 
+    def describe(self, why: str) -> str:
+        return why
+
     def read(self, ugv_id: str, uav_id: str, ugv_m, uav_m, time_s: float, wall_window=None):
         ugv_m, uav_m = np.asarray(ugv_m, float), np.asarray(uav_m, float)
         if self.poses is not None:

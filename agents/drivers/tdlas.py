@@ -188,6 +188,12 @@ class TdlasDevice:
             return "saturated"
         return None
 
+    def describe(self, why: str) -> str:
+        """A :meth:`health` answer in words."""
+        what = {"silent": "no valid line", "garbage": "only lines that are not readings",
+                "checksum": "only lines with a wrong checksum", "saturated": "only saturated readings"}
+        return f"{what.get(why, why)} for {self.timeout_s:g} s"
+
     def reading(self, t0_wall: float, t1_wall: float) -> tuple[float | None, str | None]:
         """The beam reading over wall times [t0, t1] (``time.monotonic``): (mean of the valid
         readings, ppm·m, None), or (None, cause): a saturated or below-range reading among
