@@ -135,3 +135,31 @@ def test_a_beam_without_return_reads_no_return(sensor_args):
     emu.aim(None, None)
     (value, cause), health, _ = asyncio.run(_run(emu, _tcp, fault_wait_s=0.0))
     assert (value, cause) == (None, "no_return") and health is None
+
+
+def test_lines_held_in_a_buffer_count_in_the_dwell_the_device_took_them():
+    """The event loop is held up (as a planner's computation in the same process holds it)
+    while the device sends: the lines are read late, but by their time stamps they belong
+    to the dwell in which they were taken."""
+    async def main():
+        master, slave = pty.openpty()
+        dev = await TdlasDevice(f"serial:{os.ttyname(slave)}:115200").start()
+        try:
+            await asyncio.sleep(0.1)
+            os.write(master, format_line(time.time(), 100.0))  # read at once: the offset
+            await asyncio.sleep(0.1)
+            t0 = time.monotonic()
+            for v in (10.0, 20.0, 30.0):  # the loop is blocked: nothing is read meanwhile
+                time.sleep(0.02)
+                os.write(master, format_line(time.time(), v))
+            time.sleep(0.02)
+            t1 = time.monotonic()
+            await asyncio.sleep(0.1)  # now they arrive, after the window
+            return dev.reading(t0, t1)
+        finally:
+            await dev.close()
+            os.close(master)
+            os.close(slave)
+
+    value, cause = asyncio.run(main())
+    assert cause is None and value == pytest.approx(20.0)

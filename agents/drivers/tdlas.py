@@ -5,12 +5,12 @@ with termios, no pyserial needed), ``tcp:HOST:PORT`` (the driver connects, and r
 after a drop), ``udp:HOST:PORT`` (the driver listens there for datagrams of one or more
 lines). Lines go through a pluggable parser (``swarm.tdlas_line.PARSERS``).
 
-The driver keeps the readings of the last minute with the wall time they arrived, and
-judges the device's health (:meth:`TdlasDevice.health`): ``silent`` (no valid line for
+The driver keeps the readings of the last minute with the time the device took them (its
+time stamps on our clock), and judges the device's health (:meth:`TdlasDevice.health`): ``silent`` (no valid line for
 ``timeout_s``, at start or mid-mission), ``garbage`` or ``checksum`` (lines arrive, none
 valid for ``timeout_s``), ``saturated`` (only saturated readings for ``timeout_s``, a
 stuck device or a plume beyond its range). A beam reading is the mean of the valid
-readings that arrived over the dwell (:meth:`TdlasDevice.reading`).
+readings the device took over the dwell (:meth:`TdlasDevice.reading`).
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ from swarm.tdlas_line import CAUSE_OF_STATUS, MAX_LINE_BYTES, PARSERS, DeviceRea
 
 log = logging.getLogger("swarm.tdlas")
 KEEP_S = 60.0
+CLOCK_JUMP_S = 5.0
 
 
 def parse_link(link: str) -> tuple[str, str, int]:
@@ -63,7 +64,11 @@ class TdlasDevice:
             raise InputError(f"TDLAS parser {parser!r}, expected one of {', '.join(PARSERS)}")
         self.link, self.parser, self.timeout_s = link, PARSERS[parser](), timeout_s
         self.readings: collections.deque[tuple[float, DeviceReading]] = collections.deque()
-        """(wall time of arrival, reading), the last :data:`KEEP_S` seconds."""
+        """(wall time the device took it, reading), the last :data:`KEEP_S` seconds: the
+        device's own clock mapped onto ours (:meth:`_taken_at`)."""
+        self._offsets: collections.deque[tuple[float, float]] = collections.deque()
+        """(arrival, arrival - device stamp) of the last :data:`KEEP_S` seconds, offsets
+        increasing: a sliding minimum."""
         self.errors = collections.Counter()
         """Lines rejected, by kind (checksum, garbage)."""
         self._last_line = self._last_valid = self._last_unsaturated = None
@@ -161,7 +166,24 @@ class TdlasDevice:
         self._last_valid = now
         if r.status != "SAT":
             self._last_unsaturated = now
-        self.readings.append((now, r))
+        self.readings.append((self._taken_at(r.time_s, now), r))
+
+    def _taken_at(self, device_s: float, arrived: float) -> float:
+        """When the device took a reading, on our clock (``time.monotonic``): its own time
+        stamp plus the smallest offset between arrival and stamp over the last minute (the
+        least delayed line; over a minute, so that a device clock that drifts is followed).
+        Lines that waited in a buffer (this process's event loop held up by a long
+        computation) still fall into the dwell in which they were taken. A device clock that
+        jumps back (a restart) by more than :data:`CLOCK_JUMP_S` starts anew."""
+        offset, q = arrived - device_s, self._offsets
+        if q and offset - q[0][1] > CLOCK_JUMP_S:
+            q.clear()
+        while q and q[-1][1] >= offset:
+            q.pop()
+        q.append((arrived, offset))
+        while q[0][0] < arrived - KEEP_S:
+            q.popleft()
+        return device_s + q[0][1]
 
     # -- what the sensor agent asks (agents.sensor.Instrument) ---------------------------
     @property
@@ -196,9 +218,9 @@ class TdlasDevice:
 
     def reading(self, t0_wall: float, t1_wall: float) -> tuple[float | None, str | None]:
         """The beam reading over wall times [t0, t1] (``time.monotonic``): (mean of the valid
-        readings, ppm·m, None), or (None, cause): a saturated or below-range reading among
-        them makes the whole invalid; none at all is ``device_silent``; only missed
-        returns, ``no_return``."""
+        readings the device took then, ppm·m, None), or (None, cause): a saturated or
+        below-range reading among them makes the whole invalid; none at all is
+        ``device_silent``; only missed returns, ``no_return``."""
         inside = [r for t, r in self.readings if t0_wall <= t <= t1_wall]
         if not inside:
             return None, "device_silent"
