@@ -38,6 +38,7 @@ def test_every_unit_runs_a_valid_swarm_command(unit):
         assert Path(args.config).name == "field_pair.yaml"
         assert args.connect, "agents on a vehicle are clients of the rover's router"
         assert (args.mavlink is not None) == (args.role in ("ugv", "uav"))
+        assert (args.tdlas is not None) == (args.role == "sensor")  # field_pair: runtime.sensor device
 
 
 def test_the_field_mission_builds_for_real_autopilots():
