@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from swarm.config import PLUMES, MissionConfig
+from swarm.config import LEAK_PLUMES, PLUMES, MissionConfig
 from swarm.errors import InputError
 from swarm.estimate import Reconstruction, SmoothReconstruction
 from swarm.mission import BatteryBudget, Mission
@@ -142,6 +142,10 @@ def build(cfg: MissionConfig, planners: bool = True) -> Setup:
     ``planners=False`` leaves the planners out (``Setup.planners`` empty): a vehicle or
     sensor agent needs the world and the vehicles, not the planner's candidates and
     priors, which cost seconds of start-up (and a restarted agent's rejoining)."""
+    sc = cfg.scenario
+    if sc.wind.meander_deg > 0 and sc.plume not in LEAK_PLUMES:
+        raise InputError(f"scenario.wind.meander_deg {sc.wind.meander_deg:g}: only the Gaussian leak plumes "
+                         f"({', '.join(LEAK_PLUMES)}) meander; expected 0 for plume {sc.plume}")
     world = load_world(cfg)
     layer = cfg.world.uav_min_layer
     cells = start_cells(world, cfg)

@@ -17,8 +17,9 @@ from swarm.errors import InputError
 from swarm.plan.patterns import PatternSpec
 
 MAPS = ("M0-0", "M1-1", "M0-2", "M2-0", "M2-2")
-PLUMES = ("centred", "side", "double", "layered", "layered_double",
-          "leak_unstable", "leak_neutral", "leak_stable")
+LEAK_PLUMES = ("leak_unstable", "leak_neutral", "leak_stable")
+"""The Gaussian leak plumes (sim/leaks.py): the plumes whose wind can meander."""
+PLUMES = ("centred", "side", "double", "layered", "layered_double") + LEAK_PLUMES
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 """The shipped configs: the repository's configs/, which the package carries as swarm/configs
 (a link in the source tree, package data in a wheel), so that an installed ``swarm`` finds
@@ -57,14 +58,7 @@ class ScenarioConfig(_Strict):
     """Concentration of the stored plume's peak, ppm above the ambient background: the
     stored plumes are unitless with peak 1 (docs/method.md §2); the truth is this times them."""
     wind: WindConfig = WindConfig()
-
-    @model_validator(mode="after")
-    def _meander(self) -> "ScenarioConfig":
-        if self.wind.meander_deg > 0 and (self.plume is None or not self.plume.startswith("leak_")):
-            raise ValueError(f"wind.meander_deg {self.wind.meander_deg:g}: only the Gaussian leak plumes "
-                             f"(leak_unstable, leak_neutral, leak_stable) meander; expected 0 for plume "
-                             f"{self.plume}")
-        return self
+    """Only the leak plumes meander (checked in swarm.build.build)."""
 
     @field_validator("map")
     @classmethod

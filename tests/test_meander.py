@@ -100,5 +100,5 @@ def build_rows(setup, ugv, uav, cfg):
 
 
 def test_only_leaks_meander():
-    with pytest.raises(InputError, match="only the Gaussian leak plumes"):
-        load_mission_config(None, ["scenario.wind.meander_deg=10"])
+    with pytest.raises(InputError, match="scenario.wind.meander_deg 10: only the Gaussian leak plumes"):
+        build(load_mission_config(None, ["scenario.wind.meander_deg=10"]))
