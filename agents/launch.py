@@ -179,6 +179,7 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
         ugvs = {sensor_id(u): u for u in setup.ugvs}
         if aid not in ugvs:
             raise InputError(f"--id {aid}: no sensor of that id; expected one of {', '.join(ugvs)}")
+        sweep = None
         if cfg.runtime.sensor == "device":
             from agents.drivers.tdlas import TdlasDevice
 
@@ -187,7 +188,11 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
         else:
             tdlas = None if truth is None else SimInstrument(sim_tdlas(setup, truth, list(ugvs).index(aid), plume),
                                                              pose_errors(setup) if cfg.pose_errors else None)
-        return SensorAgent(aid, ugvs[aid], bus, keys, tdlas, cfg.time.dwell_s, clock, log_dir)
+            if cfg.strategy.sweep:  # sweep readings from a device: not built (docs/deploy.md)
+                from swarm.sensors import SPECS, sweep_window_s
+
+                sweep = (sweep_window_s(cfg), SPECS[cfg.sensor.spec], cfg.sensor.track_rate_dps)
+        return SensorAgent(aid, ugvs[aid], bus, keys, tdlas, cfg.time.dwell_s, clock, log_dir, sweep)
     if role == "allocator":
         mission = make_mission(setup)
         # the true poses of a simulated mission's beams, for beams.csv (its sensors added the errors)

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import asdict, dataclass, fields
+from dataclasses import MISSING, asdict, dataclass, fields
 from typing import Any
 
 import msgpack
@@ -36,7 +36,7 @@ import msgpack
 from swarm.errors import InputError
 from swarm.sensors import INVALID_CAUSES
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 3
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 MAX_COORD_M = 1e5
 MAX_STR = 128
@@ -262,11 +262,15 @@ class Measurement:
     """The TDLAS reading: the methane column along the beam, ppm·m, ambient background included."""
     valid: bool
     time_s: float
+    sweep: bool = False
+    """A reading taken during the drone's flight (``strategy.sweep``): it adds a beam but
+    does not finish the task, whose own reading follows at the goal."""
     cause: str = ""
+    """Why the reading is invalid (``swarm.sensors.INVALID_CAUSES``); empty for a valid one."""
 
     CHECKS = {"sensor": _vid, "seq": _int, "task_id": _int, "ugv_id": _vid, "uav_id": _vid,
               "ugv_m": _vec3, "uav_m": _vec3, "value": lambda v, n: _num(v, n, -1e9, 1e9),
-              "valid": _bool, "time_s": lambda v, n: _num(v, n, 0),
+              "valid": _bool, "time_s": lambda v, n: _num(v, n, 0), "sweep": _bool,
               "cause": lambda v, n: _str(v, n, ("",) + INVALID_CAUSES)}
 
 
@@ -328,12 +332,16 @@ def decode(cls, payload: bytes):
     if data.get("type") != cls.__name__:
         raise InputError(f"type {data.get('type')!r}, expected {cls.__name__}")
     names = [f.name for f in fields(cls)]
+    defaults = {f.name: f.default for f in fields(cls) if f.default is not MISSING}
     extra = set(data) - set(names) - {"v", "type"}
     if extra:
         raise InputError(f"{cls.__name__}: unknown field {sorted(map(str, extra))[0]!r}")
     values: dict[str, Any] = {}
     for name in names:
         if name not in data:
+            if name in defaults:  # a field added since: older senders leave it out
+                values[name] = defaults[name]
+                continue
             raise InputError(f"{cls.__name__}.{name}: missing")
         values[name] = cls.CHECKS[name](data[name], f"{cls.__name__}.{name}")
     return cls(**values)
