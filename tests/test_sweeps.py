@@ -49,8 +49,8 @@ def _run(*overrides, spy=None):
     if spy is not None:
         read = sim.sensor.read_window
 
-        def recorded(ugv_m, samples):
-            out = read(ugv_m, samples)
+        def recorded(ugv_m, samples, time_s=0.0):
+            out = read(ugv_m, samples, time_s)
             spy.append((np.array(ugv_m), np.array(samples), out[0]))
             return out
 
