@@ -63,9 +63,12 @@ class Instrument(Protocol):
         ``(value in ppm·m, None, ugv_m, uav_m)``, or ``(None, cause, ...)`` for an invalid
         one; the poses the reading is reported at (a simulation may add pose errors)."""
 
-    def read_window(self, ugv_m, uav_samples_m, time_s: float) -> tuple[float | None, str | None]:
+    def read_window(self, ugv_id: str, uav_id: str, ugv_m, uav_samples_m, uav_mid_m,
+                    time_s: float) -> tuple[float | None, str | None, tuple, tuple]:
         """With sweeps (a simulated instrument only): the mean reading from the rover at
-        ``ugv_m`` over the drone's sample positions (k, 3) ending at mission time ``time_s``."""
+        ``ugv_m`` over the drone's sample positions (k, 3) of the window ending at mission
+        time ``time_s``, and the poses it is reported at (the rover's and ``uav_mid_m``,
+        the window's middle), as :meth:`read`."""
 
     async def close(self) -> None:
         """Release it."""
@@ -284,9 +287,10 @@ class SensorAgent(Agent):
                                                   end, end - 0.5 * window_s]])
                     moving = np.linalg.norm(at[-2] - at[0]) > 1e-3   # a stopped drone adds nothing
                     if moving and line_of_sight_rate_dps(rover, at[0], at[-2], window_s) <= track_dps:
-                        value, _ = self.tdlas.read_window(rover, at[1:-2], end)
+                        value, _, ugv_m, uav_m = self.tdlas.read_window(t.ugv_id, t.uav_id, rover, at[1:-2],
+                                                                        at[-1], end)
                         if value is not None:
-                            self._publish(t, tuple(rover), tuple(at[-1]), value, end, sweep=True)
+                            self._publish(t, ugv_m, uav_m, value, end, sweep=True)
                     end += window_s
                 del times[:-2], poses[:-2]   # the last two bracket the next window's start
         finally:

@@ -189,10 +189,17 @@ class SimInstrument:
         value, cause = self.sensor.read(true_ugv, true_uav, time_s)
         return value, cause, tuple(ugv_m), tuple(uav_m)
 
-    def read_window(self, ugv_m, uav_samples_m, time_s: float):
-        """A sweep reading (:meth:`SimTDLAS.read_window`), at the true positions: pose
-        errors are not applied to sweep readings yet."""
-        return self.sensor.read_window(ugv_m, uav_samples_m, time_s)
+    def read_window(self, ugv_id: str, uav_id: str, ugv_m, uav_samples_m, uav_mid_m, time_s: float):
+        """A sweep reading (:meth:`SimTDLAS.read_window`) along the true lines, reported at
+        the rover's and the window's middle drone position plus their GNSS errors at
+        ``time_s``, as the fast simulator reports them (a flying drone's jitter left out):
+        ``(value, cause, ugv_m, uav_m)``."""
+        value, cause = self.sensor.read_window(ugv_m, uav_samples_m, time_s)
+        ugv_m, uav_m = np.asarray(ugv_m, float), np.asarray(uav_mid_m, float)
+        if self.poses is not None:
+            ugv_m = ugv_m + self.poses.gnss_error(ugv_id, time_s)
+            uav_m = uav_m + self.poses.gnss_error(uav_id, time_s)
+        return value, cause, tuple(ugv_m), tuple(uav_m)
 
     async def close(self) -> None:
         pass
