@@ -47,10 +47,16 @@ class AllocatorAgent(Agent):
         A sensor that disappears takes its rover out of the mission with it.
     truth : (n_state,) or None
         Ground truth, for the plume error in simulated missions (None in the field).
+    poses : sim.gnss.PoseErrors or None
+        A simulated mission's pose errors, which its sensors added to the poses they
+        report: beams.csv then also gets the true ones (``true_of_reported``).
+    plume : sim.leaks.MeanderingPlume or None
+        A simulated plume that moves (swarm.tally.RunTally).
     """
 
     def __init__(self, bus, keys, setup, mission, run, expected, clock: MissionClock, speedup: float,
-                 log_dir=None, on_progress=None, sensor_ugv: dict | None = None, truth=None):
+                 log_dir=None, on_progress=None, sensor_ugv: dict | None = None, truth=None, poses=None,
+                 plume=None):
         super().__init__("allocator", "allocator", bus, keys, log_dir)
         self.setup, self.mission, self.run_folder = setup, mission, run
         self.expected, self.clock, self.speedup = expected, clock, speedup
@@ -62,7 +68,8 @@ class AllocatorAgent(Agent):
         self._dispatched: dict[int, float] = {}
         self._swaps: dict[int, float] = {}
         """Battery swaps ordered and not yet reported done: id -> mission time sent."""
-        self.tally = RunTally(setup, mission, truth, run)
+        self.tally = RunTally(setup, mission, truth, run, plume=plume)
+        self.poses = poses
         if run is not None:  # the mission's events go to the run folder, for the crew
             self.events = run.events
         self.interrupted = False
@@ -98,6 +105,7 @@ class AllocatorAgent(Agent):
         await self.claim()
         meas = self.subscribe(self.keys.measurement())
         status = [self.subscribe(self.keys.status(k)) for k in ("ugv", "uav")]
+        sensor_status = self.subscribe(self.keys.status("sensor"))
         states = [self.subscribe(self.keys.state(k), maxlen=8192) for k in ("ugv", "uav")]
         alive = self.bus.liveliness(self.keys.alive_all())
         self._entities.append(alive.subscriber)
@@ -134,6 +142,7 @@ class AllocatorAgent(Agent):
             bg.start(self._pump(meas, self._on_measurement, done), "measurement pump")
             for kind, inbox in zip(("ugv", "uav"), status):
                 bg.start(self._pump(inbox, self._on_status, done), f"{kind} status pump")
+            bg.start(self._pump(sensor_status, self._on_sensor_status, done), "sensor status pump")
             for kind, inbox in zip(("ugv", "uav"), states):
                 bg.start(self._pump(inbox, self._on_state, done), f"{kind} state pump")
             bg.start(self._pump(alive, self._on_alive, done), "liveliness pump")
@@ -324,6 +333,18 @@ class AllocatorAgent(Agent):
             self._dispatched.pop(msg.task_id, None)
             self._dispatch(self.mission.on_failed(msg.task_id, msg.time_s, msg.reason))
 
+    def _on_sensor_status(self, key, payload) -> None:
+        """A rover's sensor reports its device failed or reading again: the rover leaves the
+        mission or comes back, by the same path as a vehicle whose link is lost."""
+        msg = self.decode(protocol.Status, key, payload)
+        ugv = self.sensor_ugv.get(msg.id) if msg else None
+        if ugv is None or ugv not in self.views:
+            return
+        if msg.event == "unavailable":
+            self._lose(ugv, f"sensor {msg.id}: {msg.reason}")
+        elif msg.event == "available":
+            self._back(ugv, f"sensor {msg.id} reads again")
+
     def _on_measurement(self, key, payload) -> None:
         msg = self.decode(protocol.Measurement, key, payload)
         if msg is None or (msg.sensor, msg.seq) in self._seen:
@@ -337,7 +358,8 @@ class AllocatorAgent(Agent):
         self._dispatched.pop(msg.task_id)
         task = self.mission.task(msg.task_id)
         if not msg.valid:
-            self._dispatch(self.mission.on_failed(msg.task_id, msg.time_s, "no line of sight"))
+            self.tally.invalid(msg.cause or "no_line_of_sight")
+            self._dispatch(self.mission.on_failed(msg.task_id, msg.time_s, msg.cause or "no line of sight"))
             return
         self.readings += 1
         reading = Reading(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s, self.views[msg.uav_id].battery_s)
@@ -364,6 +386,7 @@ class AllocatorAgent(Agent):
             return
         self._seen.add((msg.sensor, msg.seq))
         if not msg.valid:
+            self.tally.invalid(msg.cause or "no_line_of_sight")
             return
         self.readings += 1
         reading = Reading(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s)
@@ -433,7 +456,9 @@ class AllocatorAgent(Agent):
 
     def _row(self, msg: protocol.Measurement, reading: Reading, pattern: str, rec) -> None:
         t = msg.time_s
-        self.tally.beam(rec, reading, pattern, msg.ugv_id, msg.uav_id)
+        true_m = None if self.poses is None else (self.poses.true_of_reported(msg.ugv_id, msg.ugv_m, t),
+                                                  self.poses.true_of_reported(msg.uav_id, msg.uav_m, t))
+        self.tally.beam(rec, reading, pattern, msg.ugv_id, msg.uav_id, true_m)
         err = self.tally.plume_error
         self.views[msg.ugv_id].pos_m, self.views[msg.uav_id].pos_m = np.array(msg.ugv_m), np.array(msg.uav_m)
         self._estimate_due = (rec.beam, t, err)

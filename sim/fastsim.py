@@ -21,7 +21,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sim.gnss import pose_errors
 from sim.kinematics import Battery, Motion, Trajectory, Unreachable
+from sim.leaks import plume_over_time
 from sim.tdlas import SimTDLAS
 from swarm.build import Setup, load_truth, make_mission, seeded_rngs
 from swarm.mission import Dispatch, Reading
@@ -97,9 +99,13 @@ class FastSim:
         self.on_progress, self.log = on_progress, log
         plan_rng, sensor_rng = seeded_rngs(cfg.seed, 2)
         self.mission = make_mission(setup, plan_rng)
+        self.plume = plume_over_time(setup)
+        """The plume of each moment, when it moves (scenario.wind); else None."""
         self.sensor = SimTDLAS(setup.world, self.truth, cfg.reconstruction.traversal,
                                cfg.sensor.model, cfg.sensor.beam_range_m, cfg.sensor.noise_std,
-                               sensor_rng, cfg.sensor.spec, cfg.sensor.background_ppm, cfg.time.dwell_s)
+                               sensor_rng, cfg.sensor.spec, cfg.sensor.background_ppm, cfg.time.dwell_s,
+                               self.plume)
+        self.poses = pose_errors(setup)
         model = cfg.time.model
         self.ugv_motion = Motion(setup.world, setup.ugv_graph, model, cfg.ugv.speed_mps,
                                  cfg.ugv.accel_mps2, cfg.ugv.turn_rate_dps, ground=True)
@@ -120,7 +126,7 @@ class FastSim:
         self.track_rate_dps = cfg.sensor.track_rate_dps
         self._heap: list[_Event] = []
         self._seq = itertools.count()
-        self.tally = RunTally(setup, self.mission, self.truth, run, on_beam)
+        self.tally = RunTally(setup, self.mission, self.truth, run, on_beam, self.plume)
         self.wall_s = 0.0
         self.interrupted = False
         self.time_limited = False
@@ -237,15 +243,19 @@ class FastSim:
                 > self.track_rate_dps:
             self.tally.invalid("lost_track")
             return
-        value, cause = self.sensor.read_window(rover, samples)
+        value, cause = self.sensor.read_window(rover, samples, ev.time_s)
         if value is None:
             self.tally.invalid(cause)
             return
         mid, _ = uav.pose_at(ev.time_s - 0.5 * w)
-        m = Reading(ev.task_id, tuple(rover), tuple(mid), value, ev.time_s)
+        # reported at the GNSS poses (sim/gnss.py; a flying drone's jitter is left out)
+        rep_rover = rover + self.poses.gnss_error(task.ugv_id, ev.time_s) if self.poses.enabled else rover
+        rep_mid = mid + self.poses.gnss_error(task.uav_id, ev.time_s) if self.poses.enabled else mid
+        m = Reading(ev.task_id, tuple(rep_rover), tuple(rep_mid), value, ev.time_s)
         rec = self.mission.record(m)
         if rec.valid:
-            self.tally.beam(rec, m, "sweep", task.ugv_id, task.uav_id)
+            self.tally.beam(rec, m, "sweep", task.ugv_id, task.uav_id,
+                            (rover, mid) if self.poses.enabled else None)
             if self.on_progress:
                 self.on_progress(rec.beam, self.cfg.beams, self.tally.plume_error, ev.time_s)
 
@@ -284,7 +294,9 @@ class FastSim:
         ugv, uav = self.ugvs[task.ugv_id], self.uavs[task.uav_id]
         ugv.pos_m, ugv.heading_rad = ugv.pose_at(t)
         uav.pos_m, uav.heading_rad = uav.pose_at(t)
-        value, cause = self.sensor.read(ugv.pos_m, uav.pos_m) if ev.reached else (None, None)
+        # the beam's true ends, which the sensor measures between, and the reported ones
+        true_ugv, true_uav, ugv_m, uav_m = self.poses.beam(task.ugv_id, task.uav_id, ugv.pos_m, uav.pos_m, t)
+        value, cause = self.sensor.read(true_ugv, true_uav, t) if ev.reached else (None, None)
         if ev.reached:
             uav.battery.drain(t - uav.mark_s)  # flying the rest, hovering, measuring
             uav.mark_s = t
@@ -293,10 +305,11 @@ class FastSim:
                 self.tally.invalid(cause)
             new = self.mission.on_failed(ev.task_id, t, cause or "unreachable")
         else:
-            m = Reading(ev.task_id, tuple(ugv.pos_m), tuple(uav.pos_m), value, t, uav.battery.remaining_s)
+            m = Reading(ev.task_id, tuple(ugv_m), tuple(uav_m), value, t, uav.battery.remaining_s)
             rec, new = self.mission.on_measurement(m)
             if rec.valid:
-                self.tally.beam(rec, m, task.pattern, task.ugv_id, task.uav_id)
+                self.tally.beam(rec, m, task.pattern, task.ugv_id, task.uav_id,
+                                (true_ugv, true_uav) if self.poses.enabled else None)
                 if self.on_progress:
                     self.on_progress(rec.beam, self.cfg.beams, self.tally.plume_error, t)
         for d in new + self.mission.plan_ahead():

@@ -64,12 +64,15 @@ class SimTDLAS:
         Ambient concentration, ppm: adds ``background_ppm * length`` to every column.
     dwell_s : float
         Time the reading averages over, s.
+    plume : sim.leaks.MeanderingPlume or None
+        A plume that moves: a reading at mission time t sees ``plume.at(t)`` instead of
+        ``truth``.
     """
 
     def __init__(self, world: World, truth: np.ndarray, traversal: str, model: str,
                  max_range_m: float, noise_std: float, rng: np.random.Generator,
-                 spec: str = "ideal", background_ppm: float = 0.0, dwell_s: float = 1.0):
-        self.world, self.truth = world, truth
+                 spec: str = "ideal", background_ppm: float = 0.0, dwell_s: float = 1.0, plume=None):
+        self.world, self.truth, self.plume = world, truth, plume
         self.traversal = traversal if model == "matched" else "exact"
         self.max_range_m, self.noise_std, self.rng = max_range_m, noise_std, rng
         self.spec = SPECS[spec]
@@ -80,10 +83,12 @@ class SimTDLAS:
         if self.spec.accuracy > 0:
             self.gain = 1.0 + float(rng.uniform(-self.spec.accuracy, self.spec.accuracy))
 
-    def column(self, ugv_m, uav_m) -> tuple[float | None, float]:
-        """The true column between two positions, ppm·m, background included (None without
-        line of sight or beyond the mission's range), and the beam's length, m."""
-        beam = beam_columns(self.world, ugv_m, uav_m, self.truth, self.traversal, self.max_range_m)
+    def column(self, ugv_m, uav_m, time_s: float = 0.0) -> tuple[float | None, float]:
+        """The true column between two positions at mission time ``time_s``, ppm·m,
+        background included (None without line of sight or beyond the mission's range),
+        and the beam's length, m."""
+        truth = self.truth if self.plume is None else self.plume.at(time_s)
+        beam = beam_columns(self.world, ugv_m, uav_m, truth, self.traversal, self.max_range_m)
         length = float(beam.length_m[0])
         if not beam.valid[0]:
             return None, length
@@ -92,22 +97,24 @@ class SimTDLAS:
             value += self.background_ppm * length
         return value, length
 
-    def read(self, ugv_m, uav_m) -> tuple[float | None, str | None]:
-        """One beam reading between two positions (metres): (value in ppm·m, None), or
-        (None, cause) for an invalid one (module docstring)."""
-        value, length = self.column(ugv_m, uav_m)
+    def read(self, ugv_m, uav_m, time_s: float = 0.0) -> tuple[float | None, str | None]:
+        """One beam reading between two positions (metres) at mission time ``time_s``:
+        (value in ppm·m, None), or (None, cause) for an invalid one (module docstring)."""
+        value, length = self.column(ugv_m, uav_m, time_s)
         if value is None:
             return None, "no_line_of_sight"
         return self._reading(np.full(self.samples, value), np.full(self.samples, length))
 
-    def read_window(self, ugv_m, uav_samples_m) -> tuple[float | None, str | None]:
+    def read_window(self, ugv_m, uav_samples_m, time_s: float = 0.0) -> tuple[float | None, str | None]:
         """One sweep reading: the mean of one device reading at each of the drone's sample
         positions (k, 3), m, from the rover at ``ugv_m`` (the laser tracks the drone, so
-        every device reading is a beam of its own). Invalid as :meth:`read`; without line
-        of sight at any sample, ``no_line_of_sight``."""
+        every device reading is a beam of its own), at mission time ``time_s`` (for a plume
+        that moves). Invalid as :meth:`read`; without line of sight at any sample,
+        ``no_line_of_sight``."""
         uav = np.asarray(uav_samples_m, float).reshape(-1, 3)
+        truth = self.truth if self.plume is None else self.plume.at(time_s)
         beams = beam_columns(self.world, np.repeat(np.asarray(ugv_m, float)[None], len(uav), axis=0), uav,
-                             self.truth, self.traversal, self.max_range_m)
+                             truth, self.traversal, self.max_range_m)
         if not beams.valid.all():
             return None, "no_line_of_sight"
         columns = beams.column + self.background_ppm * beams.length_m
@@ -150,6 +157,52 @@ class SimTDLAS:
     def measure(self, ugv_m, uav_m) -> float | None:
         """One reading (ppm·m), or None if it is invalid (:meth:`read` says why)."""
         return self.read(ugv_m, uav_m)[0]
+
+
+class SimInstrument:
+    """A simulated TDLAS as a sensor agent's instrument (``runtime.sensor: simulated``,
+    ``agents.sensor.Instrument``): each reading goes through :meth:`SimTDLAS.read`, as in
+    the fast simulator, so an invalid one carries its cause; with pose errors
+    (``sim.gnss.PoseErrors``) along the true line, reported at the reported poses, as the
+    fast simulator does."""
+
+    name = "simulated"
+
+    def __init__(self, sensor: SimTDLAS, poses=None):
+        self.sensor, self.poses = sensor, poses
+
+    async def start(self) -> "SimInstrument":
+        return self
+
+    def health(self) -> None:
+        return None
+
+    def describe(self, why: str) -> str:
+        return why
+
+    def read(self, ugv_id: str, uav_id: str, ugv_m, uav_m, time_s: float, wall_window=None):
+        ugv_m, uav_m = np.asarray(ugv_m, float), np.asarray(uav_m, float)
+        if self.poses is not None:
+            true_ugv, true_uav, ugv_m, uav_m = self.poses.beam(ugv_id, uav_id, ugv_m, uav_m, time_s)
+        else:
+            true_ugv, true_uav = ugv_m, uav_m
+        value, cause = self.sensor.read(true_ugv, true_uav, time_s)
+        return value, cause, tuple(ugv_m), tuple(uav_m)
+
+    def read_window(self, ugv_id: str, uav_id: str, ugv_m, uav_samples_m, uav_mid_m, time_s: float):
+        """A sweep reading (:meth:`SimTDLAS.read_window`) along the true lines, reported at
+        the rover's and the window's middle drone position plus their GNSS errors at
+        ``time_s``, as the fast simulator reports them (a flying drone's jitter left out):
+        ``(value, cause, ugv_m, uav_m)``."""
+        value, cause = self.sensor.read_window(ugv_m, uav_samples_m, time_s)
+        ugv_m, uav_m = np.asarray(ugv_m, float), np.asarray(uav_mid_m, float)
+        if self.poses is not None:
+            ugv_m = ugv_m + self.poses.gnss_error(ugv_id, time_s)
+            uav_m = uav_m + self.poses.gnss_error(uav_id, time_s)
+        return value, cause, tuple(ugv_m), tuple(uav_m)
+
+    async def close(self) -> None:
+        pass
 
 
 def return_lost_probability(range_m, max_range_m: float):

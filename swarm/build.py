@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from swarm.config import PLUMES, MissionConfig
+from swarm.config import LEAK_PLUMES, PLUMES, MissionConfig
 from swarm.errors import InputError
 from swarm.mission import BatteryBudget, Mission
 from swarm.plan.cost import CostWeights
@@ -141,6 +141,10 @@ def build(cfg: MissionConfig, planners: bool = True) -> Setup:
     ``planners=False`` leaves the planners out (``Setup.planners`` empty): a vehicle or
     sensor agent needs the world and the vehicles, not the planner's candidates and
     priors, which cost seconds of start-up (and a restarted agent's rejoining)."""
+    sc = cfg.scenario
+    if sc.wind.meander_deg > 0 and sc.plume not in LEAK_PLUMES:
+        raise InputError(f"scenario.wind.meander_deg {sc.wind.meander_deg:g}: only the Gaussian leak plumes "
+                         f"({', '.join(LEAK_PLUMES)}) meander; expected 0 for plume {sc.plume}")
     world = load_world(cfg)
     layer = cfg.world.uav_min_layer
     cells = start_cells(world, cfg)
@@ -230,6 +234,13 @@ def sensor_rngs(seed: int, n: int) -> list[np.random.Generator]:
     """One generator for each of the runtime's ``n`` sensors, spawned from the sensor's
     stream of :func:`seeded_rngs`."""
     return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2)[1].spawn(n)]
+
+
+def pose_rngs(seed: int, n_vehicles: int) -> list[np.random.Generator]:
+    """Two generators per vehicle (its GNSS error's, its hover jitter's; rovers then drones,
+    sim.gnss.PoseErrors), from a third stream of the config seed, so that the planner's and
+    the sensors' streams draw as they did before pose errors existed."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3)[2].spawn(2 * n_vehicles)]
 
 
 def battery_budget(cfg: MissionConfig, uavs: dict) -> BatteryBudget | None:

@@ -17,8 +17,9 @@ from swarm.errors import InputError
 from swarm.plan.patterns import PatternSpec
 
 MAPS = ("M0-0", "M1-1", "M0-2", "M2-0", "M2-2")
-PLUMES = ("centred", "side", "double", "layered", "layered_double",
-          "leak_unstable", "leak_neutral", "leak_stable")
+LEAK_PLUMES = ("leak_unstable", "leak_neutral", "leak_stable")
+"""The Gaussian leak plumes (sim/leaks.py): the plumes whose wind can meander."""
+PLUMES = ("centred", "side", "double", "layered", "layered_double") + LEAK_PLUMES
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 """The shipped configs: the repository's configs/, which the package carries as swarm/configs
 (a link in the source tree, package data in a wheel), so that an installed ``swarm`` finds
@@ -34,6 +35,16 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
 
 
+class WindConfig(_Strict):
+    """The wind of the Gaussian leak plumes (sim/leaks.py): its direction meanders."""
+
+    meander_deg: Annotated[float, Field(ge=0, le=90, allow_inf_nan=False)] = 0.0
+    """Amplitude of the wind direction's drift about the leak's mean direction, degrees (0:
+    a steady plume)."""
+    meander_period_s: PosFloat = 600.0
+    """Period of the drift, s (mission clock)."""
+
+
 class ScenarioConfig(_Strict):
     map: str = "M0-0"
     """A thesis map name (M0-0 ... M2-2) or a path to a .png map."""
@@ -46,6 +57,8 @@ class ScenarioConfig(_Strict):
     peak_ppm: PosFloat = 1000.0
     """Concentration of the stored plume's peak, ppm above the ambient background: the
     stored plumes are unitless with peak 1 (docs/method.md §2); the truth is this times them."""
+    wind: WindConfig = WindConfig()
+    """Only the leak plumes meander (checked in swarm.build.build)."""
 
     @field_validator("map")
     @classmethod
@@ -169,10 +182,19 @@ class StrategyConfig(_Strict):
         return v
 
 
+GNSS_KINDS = ("none", "rtk", "standard")
+"""``ugv.gnss`` / ``uav.gnss`` names; their figures live in sim.gnss.GNSS."""
+
+
 class UGVConfig(_Strict):
     speed_mps: PosFloat = 1.0
     accel_mps2: PosFloat = 0.5
     turn_rate_dps: PosFloat = 60.0
+    gnss: Literal["none", "rtk", "standard"] = "none"
+    """The rover's position fix (sim.gnss): none (exact), rtk (2 cm), standard (1.5 m
+    horizontal, correlated over minutes). Simulated: the reading is taken along the true
+    line and reported at the poses with this error. In the field (runtime.sensor: device)
+    nothing is added: the poses are the vehicles' own, and this key records what they carry."""
 
 
 class UAVConfig(_Strict):
@@ -185,6 +207,11 @@ class UAVConfig(_Strict):
     """Flight time kept in reserve for the way home."""
     swap_s: NonNegFloat = 120.0
     """Time on the ground to swap a battery."""
+    gnss: Literal["none", "rtk", "standard"] = "none"
+    """The drone's position fix, as ugv.gnss (standard: also 3 m vertical)."""
+    hover_jitter_m: NonNegFloat = 0.0
+    """Simulated: std per axis of the drone's true wander about the point it holds, m
+    (correlated over seconds, sim.gnss.JITTER_TAU_S)."""
 
 
 class TimeConfig(_Strict):
@@ -241,10 +268,35 @@ class RuntimeConfig(_Strict):
     """Vehicle drivers: the kinematic simulation, or MAVLink autopilots over UDP (drone j is
     autopilot instance j, rover i instance uavs + i, listening on 14540 + instance)."""
     emulate: bool = True
-    """With driver mavlink: `swarm run` starts one PX4 emulator (sim/autopilot) per vehicle."""
+    """`swarm run` starts the emulators of what is not simulated: with driver mavlink one PX4
+    emulator (sim/autopilot) per vehicle, with sensor device one TDLAS emulator
+    (sim/tdlas_device) per rover."""
     link_timeout_s: PosFloat = 3.0
     """With driver mavlink: wall seconds without an autopilot HEARTBEAT after which the
     vehicle is reported unavailable and its tasks are reassigned (MAVSDK's default is 3 s)."""
+    sensor: Literal["simulated", "device"] = "simulated"
+    """The sensor agents' TDLAS: simulated from the config's plume (sim/tdlas), or a device
+    read through agents/drivers/tdlas over ``tdlas_link``."""
+    tdlas_link: str = "serial:/dev/ttyUSB0:115200"
+    """With sensor device: the device's link, ``serial:DEVICE[:BAUD]``, ``tcp:HOST:PORT`` (the
+    driver connects) or ``udp:HOST:PORT`` (the driver listens); ``swarm agent sensor
+    --tdlas LINK`` overrides it on one rover. `swarm run` with emulate gives each rover's
+    emulator a TCP port of its own instead."""
+    tdlas_parser: str = "plume-swarm"
+    """With sensor device: the line format's parser (swarm.tdlas_line.PARSERS)."""
+    tdlas_timeout_s: PosFloat = 2.0
+    """With sensor device: wall seconds without a valid line (or with only saturated ones)
+    after which the device is failed: its rover is reported unavailable and its tasks are
+    reassigned, until the device reads again."""
+
+    @field_validator("tdlas_parser")
+    @classmethod
+    def _parser(cls, v: str) -> str:
+        from swarm.tdlas_line import PARSERS
+
+        if v not in PARSERS:
+            raise ValueError(f"expected one of {', '.join(PARSERS)}")
+        return v
 
 
 class MissionConfig(_Strict):
@@ -269,6 +321,17 @@ class MissionConfig(_Strict):
     time: TimeConfig = TimeConfig()
     swarm: SwarmConfig = SwarmConfig()
     runtime: RuntimeConfig = RuntimeConfig()
+
+    @property
+    def meander(self) -> bool:
+        """Whether the simulated plume moves (``scenario.wind.meander_deg`` > 0)."""
+        return self.scenario.wind.meander_deg > 0
+
+    @property
+    def pose_errors(self) -> bool:
+        """Whether the simulation gives the vehicles pose errors (sim.gnss): GNSS other
+        than none, or hover jitter."""
+        return self.ugv.gnss != "none" or self.uav.gnss != "none" or self.uav.hover_jitter_m > 0
 
     @field_validator("name")
     @classmethod

@@ -11,10 +11,18 @@ strategy: {kind: best_beam}
 cost: {c: 30}                                 # docs/results.md: the thesis' c = 3000 over-exploits
 swarm: {mode: pairs, ugvs: 1, uavs: 1, ugv_starts_m: [[1.5, 1.5]]}
 time: {model: kinematic}
-uav: {speed_mps: 2.0, flight_time_s: 1080, reserve_s: 180, swap_s: 300}
+ugv: {gnss: rtk}                              # what the vehicles' fixes carry (sim/gnss.py): the field's
+uav: {speed_mps: 2.0, flight_time_s: 1080, reserve_s: 180, swap_s: 300, gnss: rtk}
+                                              # poses are the autopilots' own; `swarm sim` of this
+                                              # file simulates these errors (a plain GPS: standard)
 runtime:
   speedup: 1                                  # real vehicles: real time
   driver: mavlink
   emulate: false                              # real autopilots: no emulators
   link_timeout_s: 3
   task_timeout_s: 300
+  sensor: device                              # the rover's TDLAS, through agents/drivers/tdlas.py
+  tdlas_link: serial:/dev/ttyUSB0:115200      # on the rover's computer; or tcp:HOST:PORT, udp:HOST:PORT
+  tdlas_timeout_s: 2                          # no valid line for 2 s: the rover is out until it reads
+# sensor: {spec: rlgd100}                     # name your device's datasheet (swarm/sensors.py): the
+                                              # estimate's noise level follows from it
