@@ -291,13 +291,20 @@ def _posterior_state_space(prior, md, d, lam, sigma) -> np.ndarray:
 
     h = np.asarray((md.T @ md).toarray()) / sigma ** 2
     h += lam * prior.a.toarray()
-    c, info = dpotrf(h, lower=1, overwrite_a=1)
+    c, info = dpotrf(h, lower=0, clean=0)
+    if info != 0:
+        # readings far above the prior's scale (lambda tiny: readings that only graze a
+        # plume's edge, sigma a thousandth of them) leave the precision singular in floating
+        # point; a ridge of 1e-12 of its largest diagonal, far below any reading's weight,
+        # makes it factor without changing the posterior where the data speak
+        h[np.diag_indices_from(h)] += 1e-12 * float(np.max(np.diag(h)))
+        c, info = dpotrf(h, lower=0, clean=0)
     if info == 0:
-        cov, info = dpotri(c, lower=1, overwrite_c=1)
+        cov, info = dpotri(c, lower=0)
     if info != 0:
         raise np.linalg.LinAlgError(f"posterior precision not positive definite (LAPACK info {info})")
-    cov = np.tril(cov)
-    cov += np.tril(cov, -1).T
+    cov = np.triu(cov)
+    cov += np.triu(cov, 1).T
     cov *= d[:, None]
     cov *= d[None, :]
     return cov
@@ -455,11 +462,6 @@ class SmoothReconstruction:
     """The model error added to the sensor noise, as a fraction of the RMS reading: even a
     noise-free simulated reading differs from the reconstruction's voxel model, and a real
     TDLAS is specified to a few per cent (docs/method.md §1, ±10 %)."""
-    MIN_SIGMA = 1.0
-    """The least noise level, ppm·m: one display step of the TDLAS devices of the market
-    study (swarm.sensors). Without it, readings that graze the plume's edge (a few ppm·m
-    at most) would set sigma to a thousandth of that, and the posterior's precision would
-    be too ill-conditioned to factor."""
 
     def __init__(self, world, noise_std: float = 0.0, length_m: float = 4.0,
                  weighted: bool = True, rtol: float = 1e-6, ml_beams: int = 600,
@@ -558,7 +560,7 @@ class SmoothReconstruction:
         With ``S = M D A^-1 D M^T = U diag(s) U^T`` and ``z = U^T y``, the negative log
         evidence is ``sum log(sigma^2 + s_i / lambda) + sum z_i^2 / (sigma^2 + s_i/lambda)``.
         sigma combines the sensor noise and a model error of :attr:`NOISE_FLOOR` of the
-        RMS reading, in quadrature, and is at least :attr:`MIN_SIGMA`.
+        RMS reading, in quadrature.
         """
         n = md.shape[0]
         if n > self.ml_beams:
@@ -569,7 +571,7 @@ class SmoothReconstruction:
         z2 = (u.T @ y) ** 2
         rms = float(np.sqrt(np.mean(y ** 2))) or 1.0
         top = max(float(s.max()), 1e-300)
-        var = max(self.noise_std ** 2 + (self.NOISE_FLOOR * rms) ** 2, self.MIN_SIGMA ** 2)
+        var = self.noise_std ** 2 + (self.NOISE_FLOOR * rms) ** 2
         from scipy.optimize import minimize_scalar
 
         def nll(log_p):

@@ -157,6 +157,7 @@ def pytest_runtest_teardown(item, nextitem):
             mark.unlink(missing_ok=True)
 
 
-THESIS = ["strategy.kind=pattern", "strategy.patterns=[hourglass_9_4_4]", "reconstruction.method=tikhonov"]
-"""Overrides that give the thesis' method (the defaults before smooth + info), for tests of
+THESIS = ["strategy.kind=pattern", "strategy.patterns=[hourglass_9_4_4]", "reconstruction.method=tikhonov",
+          "reconstruction.traversal=bresenham", "strategy.sweep=false", "max_mission_time_s=null"]
+"""Overrides that give the thesis' method (static Bresenham beams; the defaults before smooth + info and sweeps), for tests of
 the mission core's bookkeeping that were written against it and pin its behaviour."""

@@ -36,13 +36,14 @@ def rows_of(out):
 
 async def test_two_pairs_complete_a_100_beam_mission_and_both_measure(tmp_path):
     out = tmp_path / "run"
-    summary = await run_local(setup_of("pairs2", "beams=100"), out, speedup=100)
-    assert summary["beams"] == 100 and not summary["interrupted"]
+    summary = await run_local(setup_of("pairs2", "beams=100", "max_mission_time_s=null"), out, speedup=100)
+    # sweep readings still in flight when the 100th arrives are kept too: no reading is lost
+    assert summary["beams"] >= 100 and not summary["interrupted"]
     rows = rows_of(out)
-    assert len(rows) == 100
+    assert len(rows) == summary["beams"]
     assert Counter(r["ugv_id"] for r in rows).keys() == {"ugv0", "ugv1"}
     assert {(r["ugv_id"], r["uav_id"]) for r in rows} <= {("ugv0", "uav0"), ("ugv1", "uav1")}
-    assert json.loads((out / "summary.json").read_text())["beams"] == 100
+    assert json.loads((out / "summary.json").read_text())["beams"] == summary["beams"]
     files = {p.name for p in (out / "agents").iterdir()}
     assert {f for f in files if f.endswith(".log")} == {
         "allocator.log", "ugv0.log", "ugv1.log", "uav0.log", "uav1.log", "tdlas_ugv0.log", "tdlas_ugv1.log"}
@@ -64,7 +65,7 @@ def test_multi_process_mode_completes(tmp_path):
     out = tmp_path / "run"
     summary = run_processes(setup_of("pair", "beams=15"), out, speedup=100)
     assert summary["beams"] == 15 and len(rows_of(out)) == 15
-    assert len(list((out / "agents").iterdir())) == 4
+    assert len([p for p in (out / "agents").iterdir() if p.suffix == ".log"]) == 4
     assert multiprocessing.active_children() == []
 
 
