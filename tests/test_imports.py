@@ -121,8 +121,9 @@ async def main():
             make_agent(role, aid, setup, bus, protocol.Keys('pair'), None)
         simulated = make_agent('sensor', 'tdlas_ugv0', setup, bus, protocol.Keys('pair'), None,
                                truth=load_truth(setup))
-        assert simulated.tdlas.read([5.5, 5.5, 0.5], [12.5, 9.5, 4.5])[0] > 0
-        assert simulated.tdlas.read_window([5.5, 5.5, 0.5], [[12.5, 9.5, 4.5], [12.5, 10.5, 4.5]])[0] > 0
+        assert simulated.tdlas.read('ugv0', 'uav0', [5.5, 5.5, 0.5], [12.5, 9.5, 4.5], 0.0)[0] > 0
+        assert simulated.tdlas.read_window('ugv0', 'uav0', [5.5, 5.5, 0.5], [[12.5, 9.5, 4.5], [12.5, 10.5, 4.5]],
+                                           [12.5, 10.0, 4.5], 0.0)[0] > 0
     finally:
         session.close()
 asyncio.run(main())
