@@ -92,7 +92,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 # class: (a_y, a_z, b_z, p_z); sy = a_y x (1 + 1e-4 x)^-1/2, sz = a_z x (1 + b_z x)^p_z, x in m
 BRIGGS_RURAL = {
@@ -145,6 +144,8 @@ def sigmas_m(x_m, stability: str) -> tuple[np.ndarray, np.ndarray]:
 def virtual_distances_m(leak: Leak) -> tuple[float, float]:
     """Distances upwind of the source at which the spreads reach the source's initial size."""
     s0 = leak.source_size_m / 4.3
+    from scipy.optimize import brentq  # here: agent processes that import this module need no scipy
+
     return tuple(brentq(lambda x, k=k: float(sigmas_m(x, leak.stability)[k]) - s0, 0.0, 1e5, xtol=1e-12)
                  for k in (0, 1))
 
