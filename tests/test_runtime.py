@@ -283,7 +283,9 @@ def test_ctrl_c_stops_swarm_run_cleanly(tmp_path, extra):
                              "--speedup", "20", "--out", str(out), *extra], cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     csv_path = out / "beams.csv"
-    code, stderr = interrupt_when(proc, lambda: csv_path.exists() and len(csv_path.read_text().splitlines()) > 4)
+    # up to 120 s: on a loaded machine the agent processes took over 60 s to start
+    code, stderr = interrupt_when(proc, lambda: csv_path.exists() and len(csv_path.read_text().splitlines()) > 4,
+                                  timeout_s=120.0)
     assert code == 130, stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True and 3 <= summary["beams"] < 200
