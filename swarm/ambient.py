@@ -25,7 +25,7 @@ class KnownBackground:
 
     def add(self, recon, row, value_ppm_m: float, length_m: float) -> None:
         """Add one valid reading (ppm·m) of a beam of ``length_m`` and ``row`` to ``recon``."""
-        recon.add(row, value_ppm_m - self.ppm * length_m if self.ppm else value_ppm_m)
+        recon.add(row, value_ppm_m - self.ppm * length_m if self.ppm else value_ppm_m, value_ppm_m)
 
     def refresh(self, recon) -> None:
         """Bring ``recon``'s values up to date with the background (known: they are)."""
@@ -60,7 +60,7 @@ class EstimatedBackground:
     def add(self, recon, row, value_ppm_m: float, length_m: float) -> None:
         self._y.append(float(value_ppm_m))
         self._len.append(float(length_m))
-        recon.add(row, value_ppm_m - (self.ppm or 0.0) * length_m)
+        recon.add(row, value_ppm_m - (self.ppm or 0.0) * length_m, value_ppm_m)
 
     def refresh(self, recon) -> None:
         """Re-take the quantile over every reading so far and re-subtract it from all."""

@@ -50,6 +50,7 @@ class Reconstruction:
         self._cols = np.empty(1024, dtype=np.int32)
         self._indptr = [0]
         self._y: list[float] = []
+        self._reading_sq = 0.0
         self._nnz = 0
         self.x = np.zeros(n_state)
         self.crossings = np.zeros(n_state)
@@ -60,8 +61,11 @@ class Reconstruction:
     def n_beams(self) -> int:
         return len(self._y)
 
-    def add(self, row: sp.csr_matrix, y: float) -> None:
-        """Append one measurement: a (1, n_state) row and its value ``y``."""
+    def add(self, row: sp.csr_matrix, y: float, reading: float | None = None) -> None:
+        """Append one measurement: a (1, n_state) row and its value ``y``.
+
+        ``reading`` is the instrument's value before the background was removed
+        (defaults to ``y``); the smooth reconstruction's model error scales with it."""
         cols, data = row.indices, row.data
         need = self._nnz + cols.size
         if need > self._data.size:
@@ -73,6 +77,7 @@ class Reconstruction:
         self._nnz = need
         self._indptr.append(need)
         self._y.append(float(y))
+        self._reading_sq += float(y if reading is None else reading) ** 2
         self.crossings[cols] += 1.0
         self._dirty = True
 
@@ -461,7 +466,11 @@ class SmoothReconstruction:
     NOISE_FLOOR = 0.01
     """The model error added to the sensor noise, as a fraction of the RMS reading: even a
     noise-free simulated reading differs from the reconstruction's voxel model, and a real
-    TDLAS is specified to a few per cent (docs/method.md §1, ±10 %)."""
+    TDLAS is specified to a few per cent (docs/method.md §1, ±10 %) of what it reads, the
+    ambient background included. So the RMS is of the instrument's readings (the
+    background included), or of the background-free values if those are larger: before
+    the plume is found, the columns of its far tails (thousandths of a ppm·m) are model
+    error, not gas to fit (fitting them cost a third of a mission's CPU)."""
 
     def __init__(self, world, noise_std: float = 0.0, length_m: float = 4.0,
                  weighted: bool = True, rtol: float = 1e-6, ml_beams: int = 600,
@@ -477,6 +486,7 @@ class SmoothReconstruction:
         self._cols = np.empty(1024, dtype=np.int32)
         self._indptr = [0]
         self._y: list[float] = []
+        self._reading_sq = 0.0
         self._nnz = 0
         self.x = np.zeros(self.n_state)
         self.crossings = np.zeros(self.n_state)
@@ -570,8 +580,9 @@ class SmoothReconstruction:
         s = np.maximum(s, 0.0)
         z2 = (u.T @ y) ** 2
         rms = float(np.sqrt(np.mean(y ** 2))) or 1.0
+        reading_rms = float(np.sqrt(self._reading_sq / max(self.n_beams, 1)))
         top = max(float(s.max()), 1e-300)
-        var = self.noise_std ** 2 + (self.NOISE_FLOOR * rms) ** 2
+        var = self.noise_std ** 2 + (self.NOISE_FLOOR * max(reading_rms, rms)) ** 2
         from scipy.optimize import minimize_scalar
 
         def nll(log_p):

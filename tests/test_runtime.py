@@ -100,20 +100,25 @@ async def test_runtime_and_fast_sim_agree_with_the_information_planner(tmp_path)
 @pytest.mark.wall_clock(nice=0)
 async def test_runtime_and_fast_sim_agree_on_sweeps(tmp_path):
     """pair.yaml with the default method and sweeps, 60 s of mission time at speedup 3: the
-    sensor agent's sweep readings (drone states interpolated at its reading times) are as
-    many as the fast simulator's within 50 %, and the errors within 0.1. Within 30 % on a
-    quiet machine (190 against 234 once at load 8); at load 10 the runtime's planner held
-    its drones longer and it took 123 against 214."""
+    sensor agent's sweep readings (drone states interpolated at its reading times) come at
+    the fast simulator's rate per metre of drone flight, within 20 %, and every one is in
+    the estimate. Readings per metre, not per run: the runtime's planner answers after its
+    wall time times the speedup, so its drones fly less in 60 s (55 m against 90 m on a
+    quiet machine), and from the first decision taken at another moment the two missions
+    fly different paths; their errors at 60 s (one found the plume, the other not yet)
+    are chance, not agreement."""
     info = ("strategy.kind=info", "reconstruction.method=smooth", "reconstruction.traversal=exact",
             "strategy.sweep=true", "beams=100000", "max_mission_time_s=60")
     sim_rows = []
     sim = FastSim(setup_of("pair", *info), on_beam=sim_rows.append).run()
     run = await run_local(setup_of("pair", *info), tmp_path / "run", speedup=3)
+    run_rows = rows_of(tmp_path / "run")
     sweeps = lambda rows: sum(r["pattern"] == "sweep" for r in rows)
-    n_sim, n_run = sweeps(sim_rows), sweeps(rows_of(tmp_path / "run"))
-    assert n_sim > 100
-    assert abs(n_run - n_sim) <= 0.5 * n_sim
-    assert abs(run["plume_error"] - sim["plume_error"]) <= 0.1
+    per_m_sim = sweeps(sim_rows) / sim["uav_distance_m"]
+    per_m_run = sweeps(run_rows) / run["uav_distance_m"]
+    assert sweeps(sim_rows) > 100 and sweeps(run_rows) > 50
+    assert abs(per_m_run - per_m_sim) <= 0.2 * per_m_sim, (per_m_run, per_m_sim)
+    assert run["readings"] == run["beams"] == len(run_rows)
 
 
 @pytest.mark.wall_clock(nice=5)
