@@ -11,19 +11,24 @@ STAMP      := $(VENV)/.installed
 
 .PHONY: demo sim-demo test bench soak fleet links scenarios clean
 
-# --no-compile: pip would byte-compile every installed file (opencv, vtk and the rest of the
-# test extra), most of which the suite never imports; Python compiles what it imports on first
-# use (docs/benchmarks.md: the install step took 80-85 s with, 35-46 s without, here)
+# Byte-compiled once, here, in parallel (compileall -j 0): where PYTHONDONTWRITEBYTECODE is
+# set, as on these machines and their CI, Python never caches what it compiles, and every
+# process (each agent, study worker and test subprocess) compiled numpy, scipy, rerun and
+# matplotlib again: 5 s of CPU before its first line; 1.8 s with the cache. pip's own
+# compile step (skipped with --no-compile) honours that variable and would write nothing.
+COMPILE = $(BIN)/python -m compileall -q -j 0 $(VENV)/lib swarm agents sim > /dev/null
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 
 $(RUN_STAMP): pyproject.toml | $(VENV)/bin/python
 	$(BIN)/python -m pip install -q --no-compile -e '.[all]'
+	-$(COMPILE)
 	touch $(RUN_STAMP)
 
 $(STAMP): pyproject.toml | $(VENV)/bin/python
 	$(BIN)/python -m pip install -q --no-compile -e '.[test]'
+	-$(COMPILE)
 	touch $(STAMP)
 
 # Toxiproxy (Shopify's TCP fault-injection proxy) for the impaired-link tests and bench/links.py,
