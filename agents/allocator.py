@@ -22,6 +22,8 @@ from swarm.tally import RunTally
 
 DRAIN_S = 0.5
 """Wall seconds the allocator keeps recording readings after it has sent the stop."""
+TAKEOVER_QUERIES = 3
+"""Liveliness queries (2 s each) a restarted allocator makes before it counts an agent gone."""
 
 
 class _View:
@@ -408,8 +410,14 @@ class AllocatorAgent(Agent):
 
     async def _missing(self) -> dict[str, str]:
         """At a takeover: the vehicles whose agent (or rover's sensor agent) died while no
-        allocator was watching, each with why."""
-        alive = set(await self.bus.alive(self.keys.alive_all()))
+        allocator was watching, each with why. A token not heard is asked for again, up to
+        :data:`TAKEOVER_QUERIES` times: a session that has just connected, on a busy
+        machine, heard no token at all in one second and lost every vehicle."""
+        alive: set[str] = set()
+        for _ in range(TAKEOVER_QUERIES):
+            alive |= set(await self.bus.alive(self.keys.alive_all(), timeout_s=2.0))
+            if all(self.keys.alive(role, aid) in alive for role, aid in self.expected):
+                break
         missing = {}
         for role, aid in self.expected:
             vid = self._vehicle_of(role, aid)

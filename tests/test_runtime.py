@@ -179,15 +179,16 @@ async def test_the_estimate_is_broadcast_at_most_every_period_and_at_the_end(tmp
     nothing between (0 sends one after every beam: bench/wire.py measured both)."""
     setup = setup_of("pair", "beams=12", "runtime.estimate_period_s=1000")
     port = _free_port()
-    conf = zenoh_config("peer", listen=[f"tcp/127.0.0.1:{port}"])
     heard = []
-    task = asyncio.create_task(run_local(setup, tmp_path / "run", speedup=100, conf=conf))
-    await asyncio.sleep(0.3)  # the mission's session listens; the watcher connects to it
-    watcher = zenoh.open(zenoh_config("peer", connect=[f"tcp/127.0.0.1:{port}"]))
+    # the watcher listens and subscribes first, the mission connects to it: no first beam
+    # can go out before the subscription is there (a watcher that connected 0.3 s after
+    # the start missed it once the agents started faster)
+    watcher = zenoh.open(zenoh_config("peer", listen=[f"tcp/127.0.0.1:{port}"]))
     try:
         sub = watcher.declare_subscriber(
             "swarm/pair/estimate", lambda s: heard.append(protocol.decode(protocol.Estimate, s.payload.to_bytes())))
-        summary = await task
+        conf = zenoh_config("peer", connect=[f"tcp/127.0.0.1:{port}"])
+        summary = await run_local(setup, tmp_path / "run", speedup=100, conf=conf)
         await asyncio.sleep(0.2)
         sub.undeclare()
     finally:
