@@ -48,9 +48,9 @@ sim-demo: $(RUN_STAMP)
 	$(BIN)/swarm sim configs/sim/info.yaml --set max_mission_time_s=400
 
 # More workers than cores: part of the suite waits (missions at a fixed speedup, autopilot
-# timers). 4, not 6: the suite is now mostly CPU-bound, and at 6 the multi-process fault
-# tests' agents took 12 s to start (docs/benchmarks.md has the timings).
-TEST_WORKERS ?= 4
+# timers). 6: with the byte-compiled venv an agent process starts in about 2 s, and the
+# suite took 6 min 53 s at 6 workers against 7 min 43 s at 4 (docs/benchmarks.md).
+TEST_WORKERS ?= 6
 
 # One BLAS thread per worker: more workers than cores, and OpenBLAS' idle threads spin.
 test: $(STAMP) $(TOXIPROXY)
