@@ -308,11 +308,21 @@ def _posterior_state_space(prior, md, d, lam, sigma) -> np.ndarray:
         cov, info = dpotri(c, lower=0)
     if info != 0:
         raise np.linalg.LinAlgError(f"posterior precision not positive definite (LAPACK info {info})")
-    cov = np.triu(cov)
-    cov += np.triu(cov, 1).T
+    _mirror_lower(cov.T)   # LAPACK's upper triangle, mirrored down
     cov *= d[:, None]
     cov *= d[None, :]
     return cov
+
+
+def _mirror_lower(c: np.ndarray, block: int = 256) -> None:
+    """Copy the lower triangle of the square ``c`` onto its upper one, in place, a block
+    of rows at a time (0.05 s at n = 4000; numpy's triu and fancy indexing took 0.36 s)."""
+    n = len(c)
+    for i in range(0, n, block):
+        j = min(i + block, n)
+        diag = c[i:j, i:j]
+        diag[...] = np.tril(diag) + np.tril(diag, -1).T
+        c[i:j, j:] = c[j:, i:j].T
 
 
 def _posterior_beam_space(prior, md, d, lam, sigma) -> np.ndarray:
@@ -323,9 +333,15 @@ def _posterior_beam_space(prior, md, d, lam, sigma) -> np.ndarray:
 
         y = np.asarray(md @ a_inv)                            # (m, n) = M D A^-1
         k = lam * sigma ** 2 * np.eye(md.shape[0]) + np.asarray(md @ y.T)
+        from scipy.linalg.blas import dsyrk
+
         c = np.linalg.cholesky(k)   # numpy's: scipy's is slow on C-order input
         w = solve_triangular(c, y, lower=True, check_finite=False)
-        cov -= w.T @ w
+        # cov -= w^T w, one triangle (BLAS syrk: 0.63 s against gemm's 0.97 s at n = 4000,
+        # m = 1600, one thread); cov's C-order buffer is its Fortran-order transpose, whose
+        # upper triangle syrk writes: cov's lower one, mirrored up
+        dsyrk(-1.0, w.T, beta=1.0, c=cov.T, trans=0, lower=0, overwrite_c=1)
+        _mirror_lower(cov)
     cov *= d[:, None] / lam
     cov *= d[None, :]
     return cov
