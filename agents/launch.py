@@ -33,7 +33,7 @@ from swarm.build import Setup, build, load_truth, make_mission, sensor_rngs
 from swarm.bus import LEASE_MS, Bus, open_session, zenoh_config
 from swarm.config import MissionConfig, dump, validate
 from swarm.errors import InputError
-from swarm.runlog import RunFolder, beam_columns
+from swarm.runlog import RunFolder, csv_columns
 from swarm.threads import child_blas_threads
 
 ROLES = ("allocator", "ugv", "uav", "sensor")
@@ -285,7 +285,7 @@ async def run_local(setup: Setup, out_dir: Path, speedup: float | None = None, o
     of kind ``tdlas_over`` (:func:`start_tdlas_emulators`); else ``runtime.tdlas_link``."""
     cfg = setup.cfg
     truth = load_truth(setup, need=SIMULATED_SENSORS if simulates_sensors(cfg) else None)
-    run = RunFolder(out_dir, dump(cfg), columns=beam_columns(cfg))
+    run = RunFolder(out_dir, dump(cfg), columns=csv_columns(cfg))
     run.record(setup.world, truth, cfg.name, live_url=view_url)
     stop = asyncio.Event()
     stop_on_signals(stop)
@@ -364,8 +364,8 @@ async def run_agent(role: str, aid: str, cfg: MissionConfig, conf, out_dir: Path
     try:
         log_dir = out_dir / "agents" if out_dir is not None else None
         if role == "allocator":
-            run = RunFolder(out_dir, dump(cfg), columns=beam_columns(cfg)) if own_folder and not resume else \
-                RunFolder.open_existing(out_dir, resume=resume, columns=beam_columns(cfg))
+            run = RunFolder(out_dir, dump(cfg), columns=csv_columns(cfg)) if own_folder and not resume else \
+                RunFolder.open_existing(out_dir, resume=resume, columns=csv_columns(cfg))
             run.record(setup.world, truth, cfg.name)
         agent = make_agent(role, aid, setup, bus, keys, log_dir, run, speedup=speedup, mavlink=mavlink, truth=truth,
                            tdlas_link=tdlas_link, plume=plume_over_time(setup) if truth is not None else None)

@@ -45,13 +45,13 @@ def fast_sim(setup, run=None, on_progress=None, interruptible: bool = False, tru
 def _cmd_sim(args) -> int:
     from swarm.build import build, load_truth
     from swarm.config import dump, load_mission_config
-    from swarm.runlog import RunFolder, beam_columns, default_run_dir
+    from swarm.runlog import RunFolder, csv_columns, default_run_dir
 
     cfg = load_mission_config(Path(args.config), args.set or [])
     setup = build(cfg)
     truth = load_truth(setup, need="swarm sim")  # checked before the run folder exists
     out = Path(args.out) if args.out else default_run_dir(cfg.name)
-    run = RunFolder(out, dump(cfg), columns=beam_columns(cfg))
+    run = RunFolder(out, dump(cfg), columns=csv_columns(cfg))
     run.log.info("swarm sim %s -> %s", args.config, out)
     run.log.info("world %s voxels, %d state voxels; strategy %s; %d beams", setup.world.shape,
                  setup.world.n_state, cfg.strategy.kind, cfg.beams)

@@ -40,7 +40,7 @@ TRUE_POSE_COLUMNS = ("true_ugv_x", "true_ugv_y", "true_ugv_z", "true_uav_x", "tr
 errors (sim.gnss); ``ugv_x`` ... are then the reported poses, which the estimate uses."""
 
 
-def beam_columns(cfg) -> tuple[str, ...]:
+def csv_columns(cfg) -> tuple[str, ...]:
     """beams.csv's columns for a mission config: :data:`BEAM_COLUMNS`, then the error
     against the plume of the beam's moment when the plume moves (``plume_error_now``;
     ``plume_error`` is then against its mean over the mission so far), then the true poses

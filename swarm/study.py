@@ -94,12 +94,12 @@ def _run_one(rid: str, cfg, simulate) -> tuple[dict, dict[str, bytes]]:
 
     from swarm.build import build
     from swarm.config import dump
-    from swarm.runlog import RunFolder, beam_columns
+    from swarm.runlog import RunFolder, csv_columns
 
     tmp = Path(tempfile.mkdtemp(prefix="swarm-run-"))
     try:
         folder = tmp / rid
-        summary = simulate(build(cfg), RunFolder(folder, dump(cfg), columns=beam_columns(cfg)))
+        summary = simulate(build(cfg), RunFolder(folder, dump(cfg), columns=csv_columns(cfg)))
         files = {p.relative_to(folder).as_posix(): p.read_bytes()
                  for p in sorted(folder.rglob("*")) if p.is_file()}
     finally:

@@ -271,13 +271,15 @@ class InfoPlanner:
             parts.append(_gather_rows(indptr, cols, vals, take))
         if not parts:
             return None
-        lens = np.concatenate([p[0] for p in parts])
+        rows = self._csr(np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
+                         np.concatenate([p[2] for p in parts]))
+        return np.concatenate(g_idx), np.concatenate(a_idx), rows
+
+    def _csr(self, lens: np.ndarray, cols: np.ndarray, vals: np.ndarray) -> sp.csr_matrix:
+        """Rows (len(lens), n_state) from their lengths, columns and values in row order."""
         indptr = np.zeros(len(lens) + 1, np.int64)
         np.cumsum(lens, out=indptr[1:])
-        rows = sp.csr_matrix((np.concatenate([p[2] for p in parts]),
-                              np.concatenate([p[1] for p in parts]), indptr),
-                             shape=(len(lens), self.world.n_state))
-        return np.concatenate(g_idx), np.concatenate(a_idx), rows
+        return sp.csr_matrix((vals, cols, indptr), shape=(len(lens), self.world.n_state))
 
     def _quadratic(self, rows: sp.csr_matrix) -> np.ndarray:
         """Exact ``a^T Sigma a`` of every row (K,), from Sigma's entries among its voxels."""
@@ -391,10 +393,7 @@ class InfoPlanner:
             return None
         stay = np.flatnonzero(g_idx == here[0])
         owner, (lens, cols, vals), noise = self._fans(int(here[0]), uav_m, a_idx[stay])
-        indptr = np.zeros(len(lens) + 1, np.int64)
-        np.cumsum(lens, out=indptr[1:])
-        fan_rows = sp.csr_matrix((vals, cols, indptr), shape=(len(lens), self.world.n_state))
-        return stay[owner], fan_rows, noise
+        return stay[owner], self._csr(lens, cols, vals), noise
 
     def _joint_gain(self, row, u, fan_rows, fan_noise) -> float:
         """A-optimal gain of a beam and its fan together, ``tr(S^-1 U^T U)`` with
