@@ -631,7 +631,7 @@ class SmoothReconstruction:
                 return self._std_beam_space(md, d, lam, sigma)
             except np.linalg.LinAlgError:
                 pass  # as in posterior_covariance
-        return np.sqrt(np.maximum(np.diag(posterior_covariance(self.prior, md, d, lam, sigma)), 0.0))
+        return np.sqrt(np.maximum(np.diag(_posterior_state_space(self.prior, md, d, lam, sigma)), 0.0))
 
     def _std_beam_space(self, md, d, lam, sigma) -> np.ndarray:
         ya = (md @ self.prior.a_inv).T / lam                   # (n, m): A^-1 D M^T / lambda
