@@ -46,14 +46,18 @@ class Reconstruction:
         self.n_state = n_state
         self.r = float(r)
         self.atol, self.btol, self.iter_lim = atol, btol, iter_lim
+        self._empty_rows()
+
+    def _empty_rows(self) -> None:
+        """The growing system's row buffers, estimate and counters, empty."""
         self._data = np.empty(1024)
         self._cols = np.empty(1024, dtype=np.int32)
         self._indptr = [0]
         self._y: list[float] = []
         self._reading_sq = 0.0
         self._nnz = 0
-        self.x = np.zeros(n_state)
-        self.crossings = np.zeros(n_state)
+        self.x = np.zeros(self.n_state)
+        self.crossings = np.zeros(self.n_state)
         self.iterations = 0
         self._dirty = False
 
@@ -498,16 +502,7 @@ class SmoothReconstruction:
         self.rtol, self.ml_beams = rtol, ml_beams
         self.prior = smooth_prior(world, length_m)
         self.a = self.prior.a
-        self._data = np.empty(1024)
-        self._cols = np.empty(1024, dtype=np.int32)
-        self._indptr = [0]
-        self._y: list[float] = []
-        self._reading_sq = 0.0
-        self._nnz = 0
-        self.x = np.zeros(self.n_state)
-        self.crossings = np.zeros(self.n_state)
-        self.iterations = 0
-        self._dirty = False
+        self._empty_rows()
         self._rng = np.random.default_rng(seed)
         # per pass (0: unweighted, 1: weighted): warm start, hyper-parameters, beams when chosen
         self._u = [np.zeros(self.n_state), np.zeros(self.n_state)]
@@ -522,6 +517,7 @@ class SmoothReconstruction:
         self._used = 0
 
     # the growing system: the same row buffers as Reconstruction
+    _empty_rows = Reconstruction._empty_rows
     n_beams = Reconstruction.n_beams
     add = Reconstruction.add
     matrix = Reconstruction.matrix
