@@ -313,6 +313,7 @@ def _posterior_state_space(prior, md, d, lam, sigma) -> np.ndarray:
     if info != 0:
         raise np.linalg.LinAlgError(f"posterior precision not positive definite (LAPACK info {info})")
     _mirror_lower(cov.T)   # LAPACK's upper triangle, mirrored down
+    cov = cov.T            # C order, as from beam space (the planner reads and updates rows); symmetric
     cov *= d[:, None]
     cov *= d[None, :]
     return cov

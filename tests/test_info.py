@@ -60,11 +60,17 @@ def test_a_second_pair_is_conditioned_on_the_first_pairs_plan(setup):
     assert not set(_key(second)) & set(_key(first))
 
 
-def test_conditioning_removes_the_information_a_beam_bought(setup):
+@pytest.mark.parametrize("space", ["beam", "state"])
+def test_conditioning_removes_the_information_a_beam_bought(setup, space, monkeypatch):
     """After conditioning on a beam, the same beam's exact gain falls by more than half
     (its own variance is explained), and Sigma stays symmetric positive semi-definite on
-    the beam's voxels."""
+    the beam's voxels; with Sigma from either form of the posterior (state space: LAPACK
+    returned it in Fortran order, and the in-place fold of the planned beams was lost)."""
+    from swarm import estimate
     from swarm.build import make_planner
+
+    if space == "state":
+        monkeypatch.setattr("swarm.plan.info.posterior_covariance", estimate._posterior_state_space)
 
     rec = _recon_with_beams(setup, 40)
     static = setup.cfg.model_copy(update={"strategy": setup.cfg.strategy.model_copy(update={"sweep": False})})

@@ -116,8 +116,8 @@ def test_fan_gain_lies_between_its_best_beam_and_the_sum_of_its_beams():
         a = rows[i].toarray().ravel()
         u = p.sigma_cov @ a
         single.append(float(u @ u / (a @ u + p._noise_var * mult)))
-    u0 = p.sigma_cov @ rows[0].toarray().ravel()
-    joint = p._joint_gain(rows[0], u0, rows[1:], noise)
+    rows = rows.tocsr()
+    joint = p._joint_gain(rows, p.sigma_cov @ rows.toarray().T, p._noise_var * np.r_[1.0, noise])
     assert single[0] < joint <= sum(single) * (1 + 1e-9)
 
 

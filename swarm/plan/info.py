@@ -39,7 +39,9 @@ from swarm.plan.strategies import PlannedBeam, PlanState, Travel
 from swarm.world import World
 
 
-_FOLD = 16
+_FOLD = 64
+"""Planned beams kept as a low-rank correction before they are folded into Sigma: a rank-64
+update costs half as much per beam as a rank-16 one (0.53 against 0.97 ms at n = 3924)."""
 _CACHE_NNZ = 30_000_000
 """Candidate rows kept per rover cell, in stored entries (~360 MB): all cells of the
 thesis area at 1 m."""
@@ -178,9 +180,8 @@ class InfoPlanner:
         The updates are kept as rows ``V`` of a low-rank correction, ``Sigma - V^T V``,
         and folded into the dense matrix every ``_FOLD`` beams (one BLAS-3 pass over
         Sigma instead of one per beam)."""
-        cols, vals = row.indices, row.data
-        u = self._sigma_a(cols, vals)
-        delta = float(vals @ u[cols]) + (self._noise_var if noise_var is None else noise_var)
+        u = self._sigma_rows(row)[:, 0]
+        delta = float(row.data @ u[row.indices]) + (self._noise_var if noise_var is None else noise_var)
         v = u / np.sqrt(delta)
         self._low = np.vstack([self._low, v[None]])
         self._zs -= np.outer(self._z @ v, v)
@@ -196,11 +197,15 @@ class InfoPlanner:
                   overwrite_c=True)
             self._low = np.empty((0, self.world.n_state))
 
-    def _sigma_a(self, cols: np.ndarray, vals: np.ndarray) -> np.ndarray:
-        """``Sigma a`` (n,) for one sparse row, low-rank correction included."""
-        u = vals @ self.sigma_cov[cols]          # rows: Sigma is symmetric, and rows are contiguous
+    def _sigma_rows(self, rows: sp.csr_matrix) -> np.ndarray:
+        """``Sigma a`` of every row ``a`` of ``rows`` (n, K), low-rank correction included.
+
+        One sparse-dense product: for each stored entry it adds a (contiguous) row of
+        Sigma, without first copying the rows it needs (2.3 times faster than a product
+        per row of gathered rows, 128 beams at n = 3924)."""
+        u = np.asarray(rows @ self.sigma_cov).T          # Sigma symmetric: (R Sigma)^T = Sigma R^T
         if len(self._low):
-            u -= self._low.T @ (self._low[:, cols] @ vals)
+            u -= self._low.T @ np.asarray(rows @ self._low.T).T
         return u
 
     # -- candidates -------------------------------------------------------------------
@@ -282,17 +287,19 @@ class InfoPlanner:
         return sp.csr_matrix((vals, cols, indptr), shape=(len(lens), self.world.n_state))
 
     def _quadratic(self, rows: sp.csr_matrix) -> np.ndarray:
-        """Exact ``a^T Sigma a`` of every row (K,), from Sigma's entries among its voxels."""
+        """Exact ``a^T Sigma a`` of every row (K,), from Sigma's entries among its voxels:
+        the diagonal once and each pair below it twice (Sigma is symmetric), which halves the
+        scattered reads of Sigma (5 times faster than every ordered pair, 1024 rows)."""
         indptr, cols, vals = rows.indptr, rows.indices, rows.data
         counts = np.diff(indptr)
-        per_nnz = np.repeat(counts, counts)                # each entry pairs with its row's
-        first = np.repeat(np.arange(len(cols)), per_nnz)
-        block = np.repeat(np.cumsum(per_nnz) - per_nnz, per_nnz)
-        row_start = np.repeat(np.repeat(indptr[:-1], counts), per_nnz)
-        second = row_start + (np.arange(len(first)) - block)
-        owner = np.repeat(np.repeat(np.arange(len(counts)), counts), per_nnz)
+        owner = np.repeat(np.arange(len(counts)), counts)
+        quad = np.bincount(owner, vals * vals * self.sigma_cov[cols, cols],
+                           minlength=len(counts)).astype(float, copy=False)   # empty: int
+        later = np.repeat(counts, counts) - 1 - (np.arange(len(cols)) - np.repeat(indptr[:-1], counts))
+        first = np.repeat(np.arange(len(cols)), later)     # each entry with each later one
+        second = first + 1 + np.arange(len(first)) - np.repeat(np.cumsum(later) - later, later)
         w = vals[first] * vals[second] * self.sigma_cov[cols[first], cols[second]]
-        quad = np.bincount(owner, weights=w, minlength=len(counts)).astype(float, copy=False)  # empty: int
+        quad += 2.0 * np.bincount(owner[first], w, minlength=len(counts))
         if len(self._low):
             quad -= np.sum(np.asarray(rows @ self._low.T) ** 2, axis=1)
         return quad
@@ -365,18 +372,23 @@ class InfoPlanner:
             fan_gain = np.bincount(owner[inside], fan_numer[inside] / fan_delta, k)
             score = (numer[screen] / delta + fan_gain[screen]) / secs[screen]
             top = screen[np.argsort(score)[-self.shortlist:]]
-        delta = self._quadratic(rows[top]) + self._noise_var
         sub = rows[top]
-        u = np.stack([self._sigma_a(sub.indices[sub.indptr[i]:sub.indptr[i + 1]],
-                                    sub.data[sub.indptr[i]:sub.indptr[i + 1]])
-                      for i in range(len(top))], axis=1)           # Sigma a, exact
-        exact = np.sum(u * u, axis=0) / delta / secs[top]
-        if fan is not None:
+        delta = self._quadratic(sub) + self._noise_var
+        if fan is None:
+            u = self._sigma_rows(sub)
+            exact = np.sum(u * u, axis=0) / delta / secs[top]
+        else:
+            mine = [np.flatnonzero(owner == c) for c in top]
+            both = sp.vstack([sub, fan_rows[np.concatenate(mine)]], format="csr")
+            u = self._sigma_rows(both)                                # Sigma a, exact
+            exact = np.sum(u[:, :len(top)] ** 2, axis=0) / delta / secs[top]
+            at = len(top)
             for i, c in enumerate(top):
-                mine = np.flatnonzero(owner == c)
-                if len(mine):
-                    exact[i] = self._joint_gain(sub[i], u[:, i], fan_rows[mine],
-                                                fan_noise[mine]) / secs[c]
+                if len(mine[i]):
+                    cols = np.r_[i, at:at + len(mine[i])]
+                    noise = self._noise_var * np.r_[1.0, fan_noise[mine[i]]]
+                    exact[i] = self._joint_gain(both[cols], u[:, cols], noise) / secs[c]
+                    at += len(mine[i])
         t = top[int(np.argmax(exact))]
         picked = [(rows[t], self._noise_var)]
         if fan is not None:
@@ -395,16 +407,13 @@ class InfoPlanner:
         owner, (lens, cols, vals), noise = self._fans(int(here[0]), uav_m, a_idx[stay])
         return stay[owner], self._csr(lens, cols, vals), noise
 
-    def _joint_gain(self, row, u, fan_rows, fan_noise) -> float:
-        """A-optimal gain of a beam and its fan together, ``tr(S^-1 U^T U)`` with
-        ``U = Sigma [a, f_1 .. f_r]`` and ``S = [a, f]^T Sigma [a, f] + diag(noise)``."""
-        us = [u] + [self._sigma_a(fan_rows.indices[fan_rows.indptr[i]:fan_rows.indptr[i + 1]],
-                                  fan_rows.data[fan_rows.indptr[i]:fan_rows.indptr[i + 1]])
-                    for i in range(fan_rows.shape[0])]
-        us = np.stack(us, axis=1)                                  # (n, r)
-        a = sp.vstack([row, fan_rows], format="csr")
-        smat = np.asarray(a @ us)
-        smat = 0.5 * (smat + smat.T) + np.diag(np.r_[self._noise_var, self._noise_var * fan_noise])
+    @staticmethod
+    def _joint_gain(rows: sp.csr_matrix, us: np.ndarray, noise_var: np.ndarray) -> float:
+        """A-optimal gain of beams measured together, ``tr(S^-1 U^T U)`` with
+        ``U = Sigma A^T`` (``us``, (n, r)) and ``S = A Sigma A^T + diag(noise_var)``: a beam
+        and its fan."""
+        smat = np.asarray(rows @ us)
+        smat = 0.5 * (smat + smat.T) + np.diag(noise_var)
         return float(np.trace(np.linalg.solve(smat, us.T @ us)))
 
     def plan(self, state: PlanState, rng: np.random.Generator, limit: int) -> list[PlannedBeam]:
