@@ -106,17 +106,23 @@ async def test_runtime_and_fast_sim_agree_on_sweeps(tmp_path):
     wall time times the speedup, so its drones fly less in 60 s (55 m against 90 m on a
     quiet machine), and from the first decision taken at another moment the two missions
     fly different paths; their errors at 60 s (one found the plume, the other not yet)
-    are chance, not agreement."""
+    are chance, not agreement. Counted up to each mission's last task reading, with the
+    odometer on that row: a leg still in flight at the end has readings but no distance
+    yet (odometers count at arrival), which once put the runtime 26 % high at load 6."""
     info = ("strategy.kind=info", "reconstruction.method=smooth", "reconstruction.traversal=exact",
             "strategy.sweep=true", "beams=100000", "max_mission_time_s=60")
     sim_rows = []
-    sim = FastSim(setup_of("pair", *info), on_beam=sim_rows.append).run()
+    FastSim(setup_of("pair", *info), on_beam=sim_rows.append).run()
     run = await run_local(setup_of("pair", *info), tmp_path / "run", speedup=3)
     run_rows = rows_of(tmp_path / "run")
-    sweeps = lambda rows: sum(r["pattern"] == "sweep" for r in rows)
-    per_m_sim = sweeps(sim_rows) / sim["uav_distance_m"]
-    per_m_run = sweeps(run_rows) / run["uav_distance_m"]
-    assert sweeps(sim_rows) > 100 and sweeps(run_rows) > 50
+
+    def per_metre(rows):
+        last = max(i for i, r in enumerate(rows) if r["pattern"] != "sweep")
+        sweeps = sum(r["pattern"] == "sweep" for r in rows[:last + 1])
+        return sweeps, sweeps / float(rows[last]["uav_distance_m"])
+
+    (n_sim, per_m_sim), (n_run, per_m_run) = per_metre(sim_rows), per_metre(run_rows)
+    assert n_sim > 100 and n_run > 50
     assert abs(per_m_run - per_m_sim) <= 0.2 * per_m_sim, (per_m_run, per_m_sim)
     assert run["readings"] == run["beams"] == len(run_rows)
 
