@@ -23,6 +23,7 @@ window takes the mean of the device's readings at the drone's positions at their
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 from typing import Protocol
 
@@ -100,6 +101,8 @@ class SensorAgent(Agent):
         self._poses: dict[str, tuple[float, float, float]] = {}
         self._measuring: set[int] = set()
         self._sweeping: set[int] = set()
+        self._read_at: dict[int, float] = {}
+        """Mission time of a swept task's own reading: its sweep reads the windows before it."""
         self.sweep = sweep
         self.journal: Journal | None = None
         self._warned = False
@@ -274,14 +277,22 @@ class SensorAgent(Agent):
         rover = np.array(rover)
         times, poses = [self.clock.now_s()], [drone]
         end = times[0] + window_s
+        def last_window_end() -> float:
+            if t.task_id in self._tasks:
+                return math.inf
+            return self._read_at.get(t.task_id, -math.inf)   # none after a failed task
+
         try:
-            while t.task_id in self._tasks:   # until the task's own reading
-                for k, payload, _ in await inbox.batch():
+            while True:   # until the task's own reading, and the windows before it
+                done = t.task_id not in self._tasks
+                # once done, the states already delivered: a sensor agent slower than the
+                # drone's states (a loaded companion computer) still has windows to read
+                for k, payload, _ in (inbox.take() if done else await inbox.batch()):
                     msg = self.decode(protocol.VehicleState, k, payload)
                     if msg is not None and msg.task_id == t.task_id and msg.time_s > times[-1]:
                         times.append(msg.time_s)
                         poses.append(msg.pos_m)
-                while times[-1] >= end and t.task_id in self._tasks:
+                while times[-1] >= end and end <= last_window_end():
                     at = np.array([[np.interp(s, times, [p[i] for p in poses]) for i in range(3)]
                                    for s in np.r_[end - window_s, sample_times(end, window_s, spec),
                                                   end, end - 0.5 * window_s]])
@@ -293,9 +304,12 @@ class SensorAgent(Agent):
                             self._publish(t, ugv_m, uav_m, value, end, sweep=True)
                     end += window_s
                 del times[:-2], poses[:-2]   # the last two bracket the next window's start
+                if done:
+                    break
         finally:
             inbox.subscriber.undeclare()
             self._sweeping.discard(t.task_id)
+            self._read_at.pop(t.task_id, None)
 
     def _publish(self, t: protocol.Task, ugv_m, uav_m, value, time_s: float, sweep: bool = False,
                  cause: str | None = None) -> None:
@@ -320,6 +334,8 @@ class SensorAgent(Agent):
         if cause is not None:
             self.log.info("task %d: invalid reading (%s)", t.task_id, cause)
         self._publish(t, ugv_m, uav_m, value, time_s, cause=cause)
+        if t.task_id in self._sweeping and cause is None:
+            self._read_at[t.task_id] = time_s
         self._tasks.pop(t.task_id, None)
         self._arrived.discard((t.ugv_id, t.task_id))
         self._arrived.discard((t.uav_id, t.task_id))

@@ -153,14 +153,19 @@ class Inbox:
             self._scheduled = False
         self._event.set()
 
+    def take(self) -> list[tuple[str, bytes, bool]]:
+        """Return every buffered ``(key, payload, deleted)`` without waiting (maybe none)."""
+        with self._lock:
+            items = list(self._buf)
+            self._buf.clear()
+        return items
+
     async def batch(self) -> list[tuple[str, bytes, bool]]:
         """Wait for and return every buffered ``(key, payload, deleted)``."""
         while True:
-            with self._lock:
-                if self._buf:
-                    items = list(self._buf)
-                    self._buf.clear()
-                    return items
+            items = self.take()
+            if items:
+                return items
             self._event.clear()
             await self._event.wait()
 

@@ -45,18 +45,32 @@ def interrupt_when(proc, ready, timeout_s: float = 60.0):
 # missions use instances 0-3), 80-119 (14620-14699) and 160-199 (14700-14779); each block is
 # one xdist group, so its tests run one at a time and the three blocks side by side.
 
-# Under pytest-xdist (make test), work is handed out in collection order. The modules whose
-# tests wait longest on the wall clock (missions at a fixed speedup, MAVLink autopilots) go
-# first, so the run ends with the short CPU-bound tests filling the gaps, not with a long wait
-# that started last. The rest keep pytest's order.
-_FIRST = ("test_mavlink_mission.py", "test_autopilot.py", "test_autopilot_gcs.py", "test_autopilot_mavsdk.py",
-          "test_mavlink_driver.py", "test_mavproxy.py", "test_runtime.py", "test_faults.py",
-          "test_impaired_links.py", "test_netns.py")
+# Under pytest-xdist (make test), work is handed out in collection order. Two kinds of module
+# take most of the time: those whose tests wait on the wall clock (missions at a fixed
+# speedup, MAVLink autopilots, timers) and those that compute (fast-simulator missions with
+# the default planner, studies, fuzzers). They are handed out alternately, each kind in the
+# order below (the longest first), so that the two cores compute while other workers wait:
+# with every waiting module first, the first 80 s of a 270-s run kept the cores 20-35 % busy
+# and waits that started last (the device missions, the viewer) made a 30-s tail. The rest
+# keep pytest's order and fill the gaps at the end.
+_WAITS = ("test_runtime.py", "test_faults.py", "test_tdlas_runtime.py", "test_mavlink_mission.py",
+          "test_viewer.py", "test_impaired_links.py", "test_autopilot.py", "test_autopilot_gcs.py",
+          "test_autopilot_mavsdk.py", "test_mavlink_driver.py", "test_mavproxy.py", "test_netns.py",
+          "test_security.py", "test_deploy.py", "test_tdlas_device.py")
+_COMPUTES = ("test_info.py", "test_report_study.py", "test_cli.py", "test_mission.py", "test_sensors.py",
+             "test_sweeps.py", "test_checksums.py", "test_fuzz.py", "test_leaks.py")
 
 
 def pytest_collection_modifyitems(items):
-    rank = {name: i for i, name in enumerate(_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(_FIRST)))
+    def kind(names):
+        rank = {name: i for i, name in enumerate(names)}
+        return sorted((item for item in items if item.path.name in rank), key=lambda item: rank[item.path.name])
+
+    waits, computes = kind(_WAITS), kind(_COMPUTES)
+    rest = [item for item in items if item.path.name not in _WAITS + _COMPUTES]
+    mixed = [item for pair in zip(waits, computes) for item in pair]
+    longer = waits if len(waits) > len(computes) else computes
+    items[:] = mixed + longer[len(mixed) // 2:] + rest
 
 
 # Tests marked wall_clock assert on durations: a mission's time against the fast simulator's

@@ -108,7 +108,9 @@ async def test_runtime_and_fast_sim_agree_on_sweeps(tmp_path):
     fly different paths; their errors at 60 s (one found the plume, the other not yet)
     are chance, not agreement. Counted up to each mission's last task reading, with the
     odometer on that row: a leg still in flight at the end has readings but no distance
-    yet (odometers count at arrival), which once put the runtime 26 % high at load 6."""
+    yet (odometers count at arrival), which once put the runtime 26 % high at load 6. At
+    load 6 it also came out 28 % low: the sensor agent, behind the drone's states, stopped
+    at the task's own reading and dropped the windows it had not yet read."""
     info = ("strategy.kind=info", "reconstruction.method=smooth", "reconstruction.traversal=exact",
             "strategy.sweep=true", "beams=100000", "max_mission_time_s=60")
     sim_rows = []
@@ -117,9 +119,9 @@ async def test_runtime_and_fast_sim_agree_on_sweeps(tmp_path):
     run_rows = rows_of(tmp_path / "run")
 
     def per_metre(rows):
-        last = max(i for i, r in enumerate(rows) if r["pattern"] != "sweep")
-        sweeps = sum(r["pattern"] == "sweep" for r in rows[:last + 1])
-        return sweeps, sweeps / float(rows[last]["uav_distance_m"])
+        last = max((r for r in rows if r["pattern"] != "sweep"), key=lambda r: float(r["time_s"]))
+        sweeps = sum(r["pattern"] == "sweep" and float(r["time_s"]) <= float(last["time_s"]) for r in rows)
+        return sweeps, sweeps / float(last["uav_distance_m"])
 
     (n_sim, per_m_sim), (n_run, per_m_run) = per_metre(sim_rows), per_metre(run_rows)
     assert n_sim > 100 and n_run > 50
