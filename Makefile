@@ -48,9 +48,10 @@ sim-demo: $(RUN_STAMP)
 	$(BIN)/swarm sim configs/sim/info.yaml --set max_mission_time_s=400
 
 # More workers than cores: part of the suite waits (missions at a fixed speedup, autopilot
-# timers). 6: with the byte-compiled venv an agent process starts in about 2 s, and the
-# suite took 6 min 53 s at 6 workers against 7 min 43 s at 4 (docs/benchmarks.md).
-TEST_WORKERS ?= 6
+# timers), and tests/conftest.py hands out waiting and computing modules alternately, so
+# that the cores compute while workers wait. 8: the cores stayed busy throughout (pytest
+# 209 s against 223-237 s at 6; docs/benchmarks.md).
+TEST_WORKERS ?= 8
 
 # One BLAS thread per worker: more workers than cores, and OpenBLAS' idle threads spin.
 test: $(STAMP) $(TOXIPROXY)
