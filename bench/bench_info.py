@@ -8,7 +8,8 @@ Each whole run is ``swarm sim configs/sim/info.yaml`` (one pair, M0-0 / centred)
 fresh process, with timers around ``InfoPlanner.plan`` (one decision: a batch of
 ``strategy.n`` beams), ``InfoPlanner._pick`` (one beam of it), ``InfoPlanner._rebuild``
 and ``SmoothReconstruction.solve``. The agreement check scores every candidate of a pick
-exactly (``||Sigma a||^2 / (a^T Sigma a + sigma^2) / seconds``) and compares the pick the
+exactly (``||Sigma a||^2 / (a^T Sigma a + sigma^2) / seconds``; with sweeps, the joint gain
+of a staying rover's beam and its fan) and compares the pick the
 screen made (probes, then exact ``a^T Sigma a`` on ``screen``, then exact gains on
 ``shortlist``) with the best of them all.
 """
@@ -99,6 +100,14 @@ def agreement(minutes: float, every: int) -> dict:
         u = np.asarray(sp.csr_matrix(rows) @ dense)    # (K, n): Sigma a of every candidate
         quad = np.asarray(rows.multiply(u).sum(axis=1)).ravel()
         exact = np.sum(u * u, axis=1) / (quad + self._noise_var) / secs
+        fan = self._fan_rows(ugv_m, uav_m, g_idx, a_idx)
+        if fan is not None:                             # with sweeps: a staying rover's beam and its fan
+            owner, fan_rows, fan_noise = fan
+            for c in np.unique(owner):
+                mine = np.flatnonzero(owner == c)
+                both = sp.vstack([rows[c], fan_rows[mine]], format="csr")
+                noise = self._noise_var * np.r_[1.0, fan_noise[mine]]
+                exact[c] = self._joint_gain(both, self._sigma_rows(both), noise) / secs[c]
         chosen = original(self, ugv_m, uav_m)
         best = float(exact.max())
         regrets.append(1.0 - chosen[0] / best if best > 0 else 0.0)
