@@ -50,7 +50,7 @@ sim-demo: $(RUN_STAMP)
 # More workers than cores: part of the suite waits (missions at a fixed speedup, autopilot
 # timers), and tests/conftest.py hands out waiting and computing modules alternately, so
 # that the cores compute while workers wait. 6: from fresh clones 8 workers took 222-229 s
-# of pytest time against 223 s at 6 (docs/benchmarks.md), so not more, where the tests
+# of pytest time against 223 and 230 s at 6 (docs/benchmarks.md), so not more, where the tests
 # that time the runtime have more neighbours to share the cores with.
 TEST_WORKERS ?= 6
 
