@@ -76,8 +76,6 @@ def one_run(hours: float) -> dict:
 
 def agreement(minutes: float, every: int) -> dict:
     """Screened picks against the exact best over all candidates (every ``every``-th pick)."""
-    import scipy.sparse as sp
-
     from sim.fastsim import FastSim
     from swarm.build import build
     from swarm.config import load_mission_config
@@ -96,18 +94,8 @@ def agreement(minutes: float, every: int) -> dict:
         g_idx, a_idx, rows = self._candidates(ugv_m, uav_m)
         self._rng.bit_generator.state = state          # the real pick draws the same candidates
         secs = self._seconds(ugv_m, uav_m, g_idx, a_idx)
-        dense = self.sigma_cov - (self._low.T @ self._low if len(self._low) else 0.0)
-        u = np.asarray(sp.csr_matrix(rows) @ dense)    # (K, n): Sigma a of every candidate
-        quad = np.asarray(rows.multiply(u).sum(axis=1)).ravel()
-        exact = np.sum(u * u, axis=1) / (quad + self._noise_var) / secs
         fan = self._fan_rows(ugv_m, uav_m, g_idx, a_idx)
-        if fan is not None:                             # with sweeps: a staying rover's beam and its fan
-            owner, fan_rows, fan_noise = fan
-            for c in np.unique(owner):
-                mine = np.flatnonzero(owner == c)
-                both = sp.vstack([rows[c], fan_rows[mine]], format="csr")
-                noise = self._noise_var * np.r_[1.0, fan_noise[mine]]
-                exact[c] = self._joint_gain(both, self._sigma_rows(both), noise) / secs[c]
+        exact = self._exact_scores(rows, np.arange(len(g_idx)), secs, fan)   # every candidate
         chosen = original(self, ugv_m, uav_m)
         best = float(exact.max())
         regrets.append(1.0 - chosen[0] / best if best > 0 else 0.0)

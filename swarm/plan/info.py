@@ -372,28 +372,35 @@ class InfoPlanner:
             fan_gain = np.bincount(owner[inside], fan_numer[inside] / fan_delta, k)
             score = (numer[screen] / delta + fan_gain[screen]) / secs[screen]
             top = screen[np.argsort(score)[-self.shortlist:]]
-        sub = rows[top]
-        delta = self._quadratic(sub) + self._noise_var
-        if fan is None:
-            u = self._sigma_rows(sub)
-            exact = np.sum(u * u, axis=0) / delta / secs[top]
-        else:
-            mine = [np.flatnonzero(owner == c) for c in top]
-            both = sp.vstack([sub, fan_rows[np.concatenate(mine)]], format="csr")
-            u = self._sigma_rows(both)                                # Sigma a, exact
-            exact = np.sum(u[:, :len(top)] ** 2, axis=0) / delta / secs[top]
-            at = len(top)
-            for i, c in enumerate(top):
-                if len(mine[i]):
-                    cols = np.r_[i, at:at + len(mine[i])]
-                    noise = self._noise_var * np.r_[1.0, fan_noise[mine[i]]]
-                    exact[i] = self._joint_gain(both[cols], u[:, cols], noise) / secs[c]
-                    at += len(mine[i])
+        exact = self._exact_scores(rows, top, secs, fan)
         t = top[int(np.argmax(exact))]
         picked = [(rows[t], self._noise_var)]
         if fan is not None:
             picked += [(fan_rows[j], self._noise_var * fan_noise[j]) for j in np.flatnonzero(owner == t)]
         return float(exact.max()), int(g_idx[t]), int(a_idx[t]), picked
+
+    def _exact_scores(self, rows: sp.csr_matrix, top: np.ndarray, secs: np.ndarray, fan) -> np.ndarray:
+        """Exact gain per second of candidates ``top`` (len(top),): ``||Sigma a||^2 /
+        (a^T Sigma a + sigma^2) / seconds``, and for a candidate with a fan the joint gain of
+        its beam and its fan's (:meth:`_joint_gain`). ``fan`` as from :meth:`_fan_rows`."""
+        sub = rows[top]
+        delta = self._quadratic(sub) + self._noise_var
+        if fan is None:
+            u = self._sigma_rows(sub)
+            return np.sum(u * u, axis=0) / delta / secs[top]
+        owner, fan_rows, fan_noise = fan
+        mine = [np.flatnonzero(owner == c) for c in top]
+        both = sp.vstack([sub, fan_rows[np.concatenate(mine)]], format="csr")
+        u = self._sigma_rows(both)                                # Sigma a, exact
+        exact = np.sum(u[:, :len(top)] ** 2, axis=0) / delta / secs[top]
+        at = len(top)
+        for i, c in enumerate(top):
+            if len(mine[i]):
+                cols = np.r_[i, at:at + len(mine[i])]
+                noise = self._noise_var * np.r_[1.0, fan_noise[mine[i]]]
+                exact[i] = self._joint_gain(both[cols], u[:, cols], noise) / secs[c]
+                at += len(mine[i])
+        return exact
 
     def _fan_rows(self, ugv_m, uav_m, g_idx, a_idx):
         """The fan beams of the candidates whose rover stays (:meth:`_fans`), as (owner,
