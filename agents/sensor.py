@@ -224,6 +224,7 @@ class SensorAgent(Agent):
         if msg and msg.ugv_id == self.ugv_id:
             self._tasks[msg.task_id] = msg
             self._check(msg.task_id)
+            self._start_sweep(msg.task_id)   # the rover may have reported its arrival first
 
     def _on_status(self, key, payload) -> None:
         msg = self.decode(protocol.Status, key, payload)
@@ -233,13 +234,19 @@ class SensorAgent(Agent):
             self._poses[msg.id] = msg.pos_m
             self._arrived.add((msg.id, msg.task_id))
             self._check(msg.task_id)
-            t = self._tasks.get(msg.task_id)
-            if self.sweep and self.tdlas is not None and t is not None and msg.id == t.ugv_id \
-                    and (t.uav_id, t.task_id) not in self._arrived and t.task_id not in self._sweeping:
-                self._sweeping.add(t.task_id)
-                self.background.start(self._sweep(t), f"sweep of task {t.task_id}")
+            self._start_sweep(msg.task_id)
         elif msg.task_id in self._tasks:
             self._tasks.pop(msg.task_id, None)  # the allocator handles the failure
+
+    def _start_sweep(self, task_id: int) -> None:
+        """With sweeps: read while the drone flies, once the task is known and its rover
+        stands there (both messages can come first: a rover already at its cell reports its
+        arrival within milliseconds of the goal)."""
+        t = self._tasks.get(task_id)
+        if self.sweep and self.tdlas is not None and t is not None and (t.ugv_id, task_id) in self._arrived \
+                and (t.uav_id, task_id) not in self._arrived and task_id not in self._sweeping:
+            self._sweeping.add(task_id)
+            self.background.start(self._sweep(t), f"sweep of task {task_id}")
 
     def _check(self, task_id: int) -> None:
         t = self._tasks.get(task_id)
