@@ -128,6 +128,21 @@ def exact_segments(p0_m: np.ndarray, p1_m: np.ndarray, shape: tuple[int, int, in
     """
     p0 = np.asarray(p0_m, dtype=np.float64).reshape(-1, 3)
     p1 = np.asarray(p1_m, dtype=np.float64).reshape(-1, 3)
+    ray, voxels, chord = _exact_kept(p0, p1, shape, voxel_m)
+    counts = np.bincount(ray, minlength=len(p0))
+    at = np.arange(len(ray)) - np.repeat(np.cumsum(counts) - counts, counts)
+    width = max(int(counts.max(initial=0)), 1)
+    out_v = np.zeros((len(p0), width, 3), np.int64)
+    out_c = np.zeros((len(p0), width))
+    out_v[ray, at] = voxels
+    out_c[ray, at] = chord
+    return out_v, out_c
+
+
+def _exact_kept(p0: np.ndarray, p1: np.ndarray, shape, voxel_m: float):
+    """:func:`exact_segments` as flat arrays: for every crossed voxel, in ray order and
+    along each ray from ``p0``, its ray's index (N,), its voxel (N, 3) and its chord (N,), m.
+    The midpoints are computed only for the segments kept (half the work of the padded form)."""
     nz, ny, nx = shape
     upper = np.array([nx, ny, nz]) - 1
     d = p1 - p0
@@ -139,20 +154,12 @@ def exact_segments(p0_m: np.ndarray, p1_m: np.ndarray, shape: tuple[int, int, in
             t = (planes[None, :] - p0[:, axis:axis + 1]) / d[:, axis:axis + 1]
             ts.append(np.where((t > 0) & (t < 1), t, 1.0))
     t = np.sort(np.concatenate(ts, axis=1), axis=1)
-    dt = np.diff(t, axis=1)
-    mid = 0.5 * (t[:, 1:] + t[:, :-1])
-    pts = p0[:, None, :] + mid[:, :, None] * d[:, None, :]
+    chord = np.diff(t, axis=1) * length[:, None]
+    ray, k = np.nonzero(chord > _MIN_CHORD_M)
+    mid = 0.5 * (t[ray, k + 1] + t[ray, k])
+    pts = p0[ray] + mid[:, None] * d[ray]
     voxels = np.clip(np.floor(pts / voxel_m).astype(np.int64), 0, upper)
-    chord = dt * length[:, None]
-    keep = chord > _MIN_CHORD_M
-    # compact the kept segments to the front of each row
-    order = np.argsort(~keep, axis=1, kind="stable")
-    voxels = np.take_along_axis(voxels, order[:, :, None], axis=1)
-    chord = np.where(np.take_along_axis(keep, order, axis=1),
-                     np.take_along_axis(chord, order, axis=1), 0.0)
-    width = max(int(keep.sum(axis=1).max(initial=0)), 1)
-    voxels = np.where(chord[:, :width, None] > 0, voxels[:, :width], 0)
-    return voxels, chord[:, :width]
+    return ray, voxels, chord[ray, k]
 
 
 def beam_rows(world: World, ugv_m: np.ndarray, uav_m: np.ndarray, traversal: str = "bresenham",
@@ -246,16 +253,16 @@ def _entries(world, ugv, uav, traversal, max_range_m):
     length = np.linalg.norm(uav - ugv, axis=1)
     if traversal == "bresenham":
         voxels, mask = bresenham_voxels(world.voxel_of(ugv), world.voxel_of(uav))
+        ray, k = np.nonzero(mask)
+        voxels = voxels[ray, k]
         n_vox = mask.sum(axis=1)
-        weight = np.broadcast_to((length / n_vox)[:, None], mask.shape)
+        weight = (length / n_vox)[ray]
     else:
-        voxels, weight = exact_segments(ugv, uav, world.shape, world.voxel_m)
-        mask = weight > 0
-        n_vox = mask.sum(axis=1)
+        ray, voxels, weight = _exact_kept(ugv, uav, world.shape, world.voxel_m)
+        n_vox = np.bincount(ray, minlength=len(ugv))
     cols = world.state_of_voxel[world.flat(voxels)]
-    blocked = ((cols < 0) & mask).any(axis=1)
+    blocked = np.bincount(ray[cols < 0], minlength=len(ugv)) > 0
     valid = ~blocked & (length <= max_range_m) & (length > 0)
-    keep = mask & valid[:, None]
-    counts = keep.sum(axis=1)
-    indptr = np.concatenate([[0], np.cumsum(counts)])
+    keep = valid[ray]
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(ray[keep], minlength=len(ugv)))])
     return weight[keep], cols[keep], indptr, valid, n_vox, length
