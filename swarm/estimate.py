@@ -353,6 +353,28 @@ def _posterior_beam_space(prior, md, d, lam, sigma) -> np.ndarray:
 
 
 _PRIORS: dict = {}
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+
+
+def keep_freed_memory() -> None:
+    """Let this process reuse the memory of freed large arrays instead of returning it to
+    the system (glibc ``mallopt``; elsewhere nothing happens).
+
+    The smooth estimate and the planner allocate and free dense n x n matrices (128 MB at
+    n = 3924) at every rebuild. glibc maps each one afresh and unmaps it when freed, and
+    on these virtual machines touching fresh pages costs about 10 us per 4 kB page, 0.3 s
+    per matrix: with the memory kept, an 8-minute sweep mission took 16.0 s instead of
+    18.5 s (median of 3; system time 0.8 s instead of 2.6). The process keeps its peak
+    size until it exits."""
+    import ctypes
+    import ctypes.util
+
+    with contextlib.suppress(OSError, AttributeError, TypeError):
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        if not getattr(libc, "gnu_get_libc_version", None):
+            return
+        libc.mallopt(_M_MMAP_THRESHOLD, 2 ** 31 - 1)
+        libc.mallopt(_M_TRIM_THRESHOLD, 2 ** 31 - 1)
 
 
 def smooth_prior(world, length_m: float) -> SmoothPrior:
@@ -361,6 +383,7 @@ def smooth_prior(world, length_m: float) -> SmoothPrior:
     key = (world.shape, world.voxel_m, world.voxel_of_state.tobytes(), float(length_m))
     prior = _PRIORS.get(key)
     if prior is None:
+        keep_freed_memory()
         _PRIORS.clear()  # one mission's world at a time: keep memory bounded
         prior = _PRIORS[key] = SmoothPrior(world, length_m)
     return prior
