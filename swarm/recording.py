@@ -13,7 +13,8 @@ Entities (mission frame, metres; timelines ``mission_time`` (s) and ``beam``):
   its path, in pieces;
 * ``metrics/plume_error``: the plume error as a time series on the mission clock, with the
   thresholds 0.5, 0.37 and 0.3 as ``metrics/threshold_<t>``;
-* ``legend/colour_scale``: the colour bar that truth, estimate and std share (static);
+* ``legend/colour_scale``: the colour bar that truth, estimate and std share, and
+  ``legend/ticks`` its labelled ticks, in ppm above the background (static);
 * ``units``: the units of it all (swarm.world.UNITS): concentrations in ppm above the
   ambient background, beam values in ppm·m.
 
@@ -43,7 +44,6 @@ from swarm.tally import MARKED_THRESHOLDS
 from swarm.world import UNITS, World
 
 
-_LUT = None
 
 
 def rerun():
@@ -133,36 +133,56 @@ def ensure_viewer(url: str = DEFAULT_VIEWER_URL) -> str:
 _THRESHOLD_COLOURS = ([200, 80, 80], [220, 160, 40], [90, 170, 90])
 
 
-def _lut() -> np.ndarray:
-    global _LUT
-    if _LUT is None:
-        matplotlib = require("matplotlib")
-
-        _LUT = (np.asarray(matplotlib.colormaps["viridis"](np.linspace(0, 1, 256)))[:, :3] * 255).astype(np.uint8)
-    return _LUT
+_VIRIDIS = np.frombuffer(bytes.fromhex(
+    "44015444025544035745055845065a45085b46095c460b5e460c5f460e61470f62471163471265471466471567471669"
+    "47186a48196b481a6c481c6e481d6f481e70482071482172482273482374472575472676472777472878472a79472b7a"
+    "472c7b462d7c462f7c46307d46317e45327f45347f453580453681443781443982433a83433b83433c84423d84423e85"
+    "4240854141864142864043874044873f45873f47883e48883e49893d4a893d4b893d4c893c4d8a3c4e8a3b508a3b518a"
+    "3a528b3a538b39548b39558b38568b38578c37588c37598c365a8c365b8c355c8c355d8c345e8d345f8d33608d33618d"
+    "32628d32638d31648d31658d31668d30678d30688d2f698d2f6a8d2e6b8e2e6c8e2e6d8e2d6e8e2d6f8e2c708e2c718e"
+    "2c728e2b738e2b748e2a758e2a768e2a778e29788e29798e287a8e287a8e287b8e277c8e277d8e277e8e267f8e26808e"
+    "26818e25828e25838d24848d24858d24868d23878d23888d23898d22898d228a8d228b8d218c8d218d8c218e8c208f8c"
+    "20908c20918c1f928c1f938b1f948b1f958b1f968b1e978a1e988a1e998a1e998a1e9a891e9b891e9c891e9d881e9e88"
+    "1e9f881ea0871fa1871fa2861fa38620a48520a58521a68521a78422a78423a88323a98224aa8225ab8126ac8127ad80"
+    "28ae7f29af7f2ab07e2bb17d2cb17d2eb27c2fb37b30b47a32b57a33b67935b77836b87738b97639b9763bba753dbb74"
+    "3ebc7340bd7242be7144be7045bf6f47c06e49c16d4bc26c4dc26b4fc36951c46853c56755c66657c66559c7645bc862"
+    "5ec96160c96062ca5f64cb5d67cc5c69cc5b6bcd596dce5870ce5672cf5574d05477d05279d1517cd24f7ed24e81d34c"
+    "83d34b86d44988d5478bd5468dd64490d64392d74195d73f97d83e9ad83c9dd93a9fd938a2da37a5da35a7db33aadb32"
+    "addc30afdc2eb2dd2cb5dd2bb7dd29bade27bdde26bfdf24c2df22c5df21c7e01fcae01ecde01dcfe11cd2e11bd4e11a"
+    "d7e219dae218dce218dfe318e1e318e4e318e7e419e9e419ece41aeee51bf1e51cf3e51ef6e61ff8e621fae622fde724"
+), np.uint8).reshape(256, 3)
+"""matplotlib's viridis colour map (van der Walt & Smith, CC0) at 256 levels, as uint8 RGB:
+here rather than from matplotlib, whose import and a drawn colour bar cost 0.74 s of CPU
+in every process that records (tests/test_recording.py checks it against matplotlib)."""
 
 
 def _colours(values: np.ndarray, vmax: float) -> np.ndarray:
     """Viridis RGB (uint8) for values in 0 .. vmax."""
     idx = np.clip(np.asarray(values, float) / (vmax or 1.0), 0, 1) * 255
-    return _lut()[idx.astype(int)]
+    return _VIRIDIS[idx.astype(int)]
 
 
-def colour_bar(vmax: float) -> np.ndarray:
-    """An RGB image (uint8, rows x columns x 3) of the colour scale 0 .. ``vmax`` with its
-    ticks: rerun has no colour bar of its own for 3-D views."""
-    matplotlib = require("matplotlib")
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+def colour_ticks(vmax: float, most: int = 6) -> np.ndarray:
+    """Round tick values 0 .. ``vmax``, at most ``most`` of them (steps of 1, 2, 2.5 or 5
+    times a power of ten)."""
+    if not vmax > 0:
+        return np.array([0.0])
+    for step in (m * 10.0 ** e for e in range(int(np.floor(np.log10(vmax))) - 1, 400)
+                 for m in (1.0, 2.0, 2.5, 5.0)):
+        if vmax / step < most:
+            return np.arange(0.0, vmax * (1 + 1e-9), step)
+    return np.array([0.0, vmax])
 
-    # a bare Agg figure, not pyplot: no GUI backend in a simulator process
-    fig = Figure(figsize=(1.6, 4.0), dpi=80)
-    canvas = FigureCanvasAgg(fig)
-    ax = fig.add_axes((0.1, 0.05, 0.25, 0.85))
-    fig.colorbar(matplotlib.cm.ScalarMappable(matplotlib.colors.Normalize(0, vmax), "viridis"), cax=ax)
-    ax.set_title("concentration\n(ppm above\nbackground)", fontsize=8, loc="left")
-    canvas.draw()
-    return np.asarray(canvas.buffer_rgba())[:, :, :3].copy()
+
+def colour_bar(vmax: float, height: int = 256, width: int = 24):
+    """The colour scale 0 .. ``vmax`` (rerun has no colour bar of its own for 3-D views): an
+    RGB strip (height x width x 3, uint8, ``vmax`` at the top) and its ticks, as pixel
+    positions (K, 2) beside the strip and their labels."""
+    level = np.linspace(255, 0, height).round().astype(int)
+    strip = np.repeat(_VIRIDIS[level][:, None, :], width, axis=1)
+    ticks = colour_ticks(vmax)
+    rows = (1 - ticks / (vmax if vmax > 0 else 1.0)) * (height - 1)
+    return strip, np.stack([np.full(len(ticks), width + 4.0), rows], axis=1), [f"{t:g}" for t in ticks]
 
 
 def blueprint(with_std: bool = False):
@@ -187,7 +207,7 @@ def blueprint(with_std: bool = False):
     views = [view("truth", "truth"), view("estimate", "estimate", ["+ /beams/**", "+ /paths/**"])]
     if with_std:
         views.append(view("uncertainty (posterior std)", "std"))
-    legend = rrb.Spatial2DView(name="colour scale", origin="/legend")
+    legend = rrb.Spatial2DView(name="ppm above background", origin="/legend")
     everything = rrb.TimeRangeBoundary.infinite()
     error = rrb.TimeSeriesView(
         name="plume error", origin="/metrics",
@@ -265,7 +285,10 @@ class Recorder:
     def _static(self, truth) -> None:
         rr = self.rr
         self.rec.send_blueprint(blueprint())
-        self.rec.log("legend/colour_scale", rr.Image(colour_bar(self.vmax)), static=True)
+        strip, at, labels = colour_bar(self.vmax)
+        self.rec.log("legend/colour_scale", rr.Image(strip), static=True)
+        self.rec.log("legend/ticks", rr.Points2D(at, labels=labels, radii=0.5, colors=[[0, 0, 0]],
+                                                 show_labels=True), static=True)
         for t, colour in zip(MARKED_THRESHOLDS, _THRESHOLD_COLOURS):
             self.rec.log(f"metrics/threshold_{t}", rr.SeriesLines(colors=[colour], names=f"{t}", widths=1.0),
                          static=True)

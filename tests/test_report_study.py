@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 from PIL import Image
 
 from swarm.cli import main
@@ -186,10 +187,25 @@ def test_every_run_writes_a_recording_that_loads_back(tmp_path):
     store = RrdReader(tmp_path / "a" / "recording.rrd").store()
     paths = set(store.schema().entity_paths())
     for entity in ("/world/obstacles", "/plume/truth", "/plume/estimate", "/metrics/plume_error",
-                   "/vehicles/ugv0", "/vehicles/uav0", "/beams/all/0", "/paths/ugv0/0"):
+                   "/vehicles/ugv0", "/vehicles/uav0", "/beams/all/0", "/paths/ugv0/0",
+                   "/legend/colour_scale", "/legend/ticks"):
         assert entity in paths, (entity, sorted(paths))
     timelines = {c for c in store.schema().column_names() if c in ("beam", "mission_time")}
     assert timelines == {"beam", "mission_time"}
+
+
+def test_the_recordings_colours_are_matplotlibs_viridis_and_its_scale_is_labelled():
+    import matplotlib
+
+    from swarm.recording import _VIRIDIS, colour_bar
+
+    want = (np.asarray(matplotlib.colormaps["viridis"](np.linspace(0, 1, 256)))[:, :3] * 255).astype(np.uint8)
+    assert np.array_equal(_VIRIDIS, want)
+    strip, at, labels = colour_bar(1000.0)
+    assert np.array_equal(strip[0, 0], want[-1]) and np.array_equal(strip[-1, 0], want[0])  # vmax on top
+    assert labels == ["0", "200", "400", "600", "800", "1000"]
+    assert at[0, 1] == len(strip) - 1 and at[-1, 1] == 0 and np.all(at[:, 0] > strip.shape[1])
+    assert colour_bar(0.0034)[2] == ["0", "0.001", "0.002", "0.003"]
 
 
 def test_view_needs_a_recording(tmp_path, capsys):
