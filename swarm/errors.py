@@ -15,7 +15,10 @@ class InputError(ValueError):
 
 
 def _one_line(text: str) -> str:
-    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text.strip())
+    text = text.strip()
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 def require(module: str, extra: str = "planner",
