@@ -24,6 +24,13 @@ Re-record after a change that is meant to change results (a new default method, 
 ``--record`` prints which checksums changed; commit ``tests/checksums.json`` with the change
 that explains them. It records this machine's platform; a changed checksum drops the other
 platforms' (they are stale), a first one on this platform keeps them.
+
+An AVX-512 machine can also record the AVX2 checksums: numpy then dispatches its AVX2 code
+and OpenBLAS its Zen (Haswell) kernels, and the AVX2 checksums recorded on an AMD EPYC
+reproduced this way on an Intel Xeon, all 20::
+
+    NPY_DISABLE_CPU_FEATURES="X86_V4 AVX512_ICL AVX512_SPR" OPENBLAS_CORETYPE=Zen \
+        .venv/bin/python tests/test_checksums.py --record
 """
 
 from __future__ import annotations
