@@ -436,7 +436,11 @@ def nonneg_quadratic(matvec, b: np.ndarray, x0: np.ndarray, diag: np.ndarray,
         z = inv_d * r
         d = z.copy()
         rz = r @ z
-        cg_tol = min(0.1, np.sqrt(pg_norm / max(np.linalg.norm(b), 1e-300))) * pg_norm
+        # forcing term (Eisenstat & Walker, SIAM J. Sci. Comput. 17, 1996), but never
+        # tighter than half the final tolerance: the new gradient is about -r, so a
+        # tighter inner solve only buys accuracy the stopping test does not ask for (it
+        # cost a third of all products, 100-200 CG steps in each solve's last iteration)
+        cg_tol = max(min(0.1, np.sqrt(pg_norm / max(np.linalg.norm(b), 1e-300))) * pg_norm, 0.5 * tol)
         for _ in range(200):
             hd = np.where(free, matvec(d), 0.0)
             products += 1
