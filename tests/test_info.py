@@ -125,3 +125,28 @@ def test_noisy_beams_map_and_their_two_std_band_covers_the_truth(plume, noise_st
     tasks = [r for r in rows if r["pattern"] == "info"]
     poses = {tuple(round(r[k], 1) for k in ("ugv_x", "ugv_y", "uav_x", "uav_y", "uav_z")) for r in tasks}
     assert len(tasks) > 20 and len(poses) >= 0.8 * len(tasks), (len(poses), len(tasks))
+
+
+def test_a_free_swarm_keeps_each_planned_path_with_the_rover_and_drone_it_was_planned_for():
+    """The information planner's batch is one path (seconds and sweeps counted from the
+    previous beam's poses): in a free swarm of 2 + 2 every beam of a batch goes to the
+    rover and drone it was planned for, and none of them stays idle."""
+    from sim.fastsim import FastSim
+
+    sim = FastSim(build(load_mission_config(None, ["beams=100000", "max_mission_time_s=60", "swarm.mode=free",
+                                                   "swarm.ugvs=2", "swarm.uavs=2"])))
+    queued, orig = [], sim.mission.fleet.queue
+
+    def queue(beam, ugv_id, uav_id, est):
+        task = orig(beam, ugv_id, uav_id, est)
+        queued.append((task.batch_id, ugv_id, uav_id))
+        return task
+    sim.mission.fleet.queue = queue
+    summary = sim.run()
+    combos = {}
+    for batch, ugv, uav in queued:
+        combos.setdefault(batch, set()).add((ugv, uav))
+    assert len(combos) >= 5 and all(len(c) == 1 for c in combos.values()), combos
+    used = set().union(*combos.values())
+    assert {u for u, _ in used} == {"ugv0", "ugv1"} and {a for _, a in used} == {"uav0", "uav1"}
+    assert summary["plume_error"] < 0.9  # after one minute; 0.67 when written

@@ -188,8 +188,8 @@ def test_two_drones_are_never_sent_to_the_same_point_at_once():
     seen = []
     orig = mission.allocation.assign
 
-    def check(beam, planning_ugv):
-        orig(beam, planning_ugv)
+    def check(beam, planning_ugv, planned_uav=None):
+        orig(beam, planning_ugv, planned_uav)
         goals = {}
         for t in mission.fleet.tasks.values():
             key = tuple(np.round(t.task.uav_goal_m, 3))

@@ -84,11 +84,20 @@ class Allocation:
         t_g = max(ugv.plan_free_s, now) + self.travel.ugv_s(ugv.plan_pos_m, beam.ugv_m)
         return self.battery.estimate(uav, max(uav.plan_free_s, now), t_g, beam.uav_m)
 
-    def assign(self, beam: PlannedBeam, planning_ugv: str) -> bool:
-        """Queue ``beam`` for the combination that completes it first; False if none may."""
+    def assign(self, beam: PlannedBeam, planning_ugv: str, planned_uav: str | None = None) -> bool:
+        """Queue ``beam`` for the combination that completes it first; False if none may.
+
+        A beam planned as part of a path for rover ``planning_ugv`` and drone
+        ``planned_uav`` goes to them whenever they may measure it: the planner counted its
+        seconds, and its sweep, from where that path left them. Given to the pair that
+        would complete it first instead, the 4 + 4 free swarm measured 45 % fewer sweep
+        readings than 4 fixed pairs (docs/results.md)."""
         best, best_key = None, (np.inf, np.inf)
         vehicles = self.fleet.vehicles
-        for g_id, a_id in self.candidates(beam, planning_ugv):
+        combos = self.candidates(beam, planning_ugv)
+        if (planning_ugv, planned_uav) in combos:
+            combos = [(planning_ugv, planned_uav)]
+        for g_id, a_id in combos:
             est = self.estimate(vehicles[g_id], vehicles[a_id], beam)
             # earliest completion first; among equals, the vehicles that get there soonest
             key = (round(est.done_s, 6), est.ugv_s + est.uav_s)

@@ -71,6 +71,10 @@ class Mission:
         """Whether a planner reads the estimate at every decision (the thesis' do); if none
         does, the estimate is refreshed on the :data:`REFRESH_GROWTH` schedule instead."""
         self._refreshed_at = 0
+        self._paths = any(getattr(p, "plans_paths", False) for p in setup.planners.values())
+        """Whether a batch is one path of the rover and the drone it was planned for (each
+        beam's seconds counted from the previous one's poses, sweeps flown between them):
+        then it stays with them (:meth:`Allocation.assign`)."""
         self.allocation = ALLOCATIONS[cfg.swarm.mode](self.fleet, setup.planners, setup.pairs, setup.travel,
                                                      cfg.time.dwell_s, self.battery)
         self._free = {True: setup.travel.ugv_graph.free, False: setup.travel.uav_graph.free}
@@ -314,7 +318,7 @@ class Mission:
                 uav = min((f.vehicles[u] for u in partners), key=lambda a: a.plan_free_s)
                 batch = self._plan(self.allocation.planner(ugv_id), v.plan_pos_m, uav.plan_pos_m)
                 for beam in batch[:self._remaining()]:
-                    self.allocation.assign(beam, ugv_id)
+                    self.allocation.assign(beam, ugv_id, uav.id if self._paths else None)
                 f.next_batch += 1
 
     def _plan(self, planner, ugv_m, uav_m) -> list[PlannedBeam]:

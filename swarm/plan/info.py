@@ -104,6 +104,9 @@ class InfoPlanner:
     lookahead = 1
     """The mission core plans a rover's next batch when one task is left, so that in the
     runtime the vehicles work while the planner computes."""
+    plans_paths = True
+    """A batch is one path of the rover and the drone it was planned for: the mission core
+    keeps it with them (swarm.mission.allocation)."""
     reads_estimate = False
     """The estimate enters only when Sigma is rebuilt (:meth:`_rebuild` solves it then), so
     the mission core need not solve it before every decision."""
