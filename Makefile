@@ -55,7 +55,12 @@ sim-demo: $(RUN_STAMP)
 TEST_WORKERS ?= 6
 
 # One BLAS thread per worker: more workers than cores, and OpenBLAS' idle threads spin.
+# pytest rewrites the asserts of every test module in every worker, and caches the result
+# as bytecode only where PYTHONDONTWRITEBYTECODE (set on these machines) is not: one
+# collection without it writes that cache first (2 s), and each worker's collection then
+# takes 1.2 s instead of 3.0 (its failures are the real run's to report).
 test: $(STAMP) $(TOXIPROXY)
+	-PYTHONDONTWRITEBYTECODE= $(BIN)/python -m pytest -q --collect-only > /dev/null
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/python -m pytest -q -n $(TEST_WORKERS)
 
 bench: $(RUN_STAMP)
