@@ -266,7 +266,7 @@ def _save_quietly(path: Path, array: np.ndarray) -> None:
 
 
 def posterior_covariance(prior: SmoothPrior, md: sp.csr_matrix, d: np.ndarray, lam: float,
-                         sigma: float) -> np.ndarray:
+                         sigma: float, out: np.ndarray | None = None) -> np.ndarray:
     """Posterior covariance of the amplitude-weighted linear-Gaussian model (n, n), ppm^2.
 
     ``x = D u``, ``u ~ N(0, A^-1 / lambda)``, ``y = M x + e``, ``e ~ N(0, sigma^2 I)``:
@@ -285,11 +285,14 @@ def posterior_covariance(prior: SmoothPrior, md: sp.csr_matrix, d: np.ndarray, l
         The amplitude weights ``D``, ppm.
     lam, sigma : float
         Prior weight, and the noise level, ppm·m.
+    out : (n, n) float, C order, or None
+        A matrix to overwrite with the result where the beam-space form is used (a caller
+        that rebuilds often keeps one: a fresh 128 MB matrix costs its page faults).
     """
     n = md.shape[1]
     if md.shape[0] <= n // 2:
         try:
-            return _posterior_beam_space(prior, md, d, lam, sigma)
+            return _posterior_beam_space(prior, md, d, lam, sigma, out)
         except np.linalg.LinAlgError:
             pass  # rows so alike that lambda sigma^2 cannot lift them: state space always can
     return _posterior_state_space(prior, md, d, lam, sigma)
@@ -330,9 +333,13 @@ def _mirror_lower(c: np.ndarray, block: int = 256) -> None:
         c[i:j, j:] = c[j:, i:j].T
 
 
-def _posterior_beam_space(prior, md, d, lam, sigma) -> np.ndarray:
+def _posterior_beam_space(prior, md, d, lam, sigma, out=None) -> np.ndarray:
     a_inv = prior.a_inv
-    cov = np.array(a_inv)
+    if out is not None and out.shape == a_inv.shape and out.dtype == np.float64 and out.flags.c_contiguous:
+        cov = out
+        np.copyto(cov, a_inv)
+    else:
+        cov = np.array(a_inv)
     if md.shape[0]:
         from scipy.linalg import solve_triangular
 

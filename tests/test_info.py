@@ -70,7 +70,8 @@ def test_conditioning_removes_the_information_a_beam_bought(setup, space, monkey
     from swarm.build import make_planner
 
     if space == "state":
-        monkeypatch.setattr("swarm.plan.info.posterior_covariance", estimate._posterior_state_space)
+        monkeypatch.setattr("swarm.plan.info.posterior_covariance",
+                            lambda *args, out=None: estimate._posterior_state_space(*args))
 
     rec = _recon_with_beams(setup, 40)
     static = setup.cfg.model_copy(update={"strategy": setup.cfg.strategy.model_copy(update={"sweep": False})})

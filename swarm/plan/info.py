@@ -169,7 +169,7 @@ class InfoPlanner:
         rows = [recon.matrix()] if recon.n_beams else []
         rows += [b.row for b in state.pending if b.row is not None]
         md = sp.vstack(rows, format="csr") if rows else sp.csr_matrix((0, self.world.n_state))
-        cov = posterior_covariance(recon.prior, (md @ sp.diags(d)).tocsr(), d, lam, sigma)
+        cov = posterior_covariance(recon.prior, (md @ sp.diags(d)).tocsr(), d, lam, sigma, out=self.sigma_cov)
         self.sigma_cov = cov
         self._low = np.empty((0, self.world.n_state))
         self._zs = self._z @ self.sigma_cov
