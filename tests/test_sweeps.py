@@ -149,3 +149,81 @@ def test_a_measurement_without_the_sweep_field_decodes_as_a_task_reading():
     assert again == msg
     with pytest.raises(InputError, match="sweep"):
         protocol.decode(protocol.Measurement, msgpack.packb({**body, "sweep": "yes"}))
+
+
+class _WindowCounter:
+    """A simulated TDLAS that reads 1 ppm·m everywhere and counts its sweep windows
+    (agents.sensor.Instrument)."""
+
+    name = "counter"
+
+    def __init__(self):
+        self.windows = []
+
+    async def start(self):
+        return self
+
+    def health(self):
+        return None
+
+    def describe(self, why):
+        return why
+
+    def read(self, ugv_id, uav_id, ugv_m, uav_m, time_s, wall_window=None):
+        return 1.0, None, tuple(ugv_m), tuple(uav_m)
+
+    def read_window(self, ugv_id, uav_id, ugv_m, uav_samples_m, uav_mid_m, time_s):
+        self.windows.append(time_s)
+        return 1.0, None, tuple(ugv_m), tuple(uav_mid_m)
+
+    async def close(self):
+        pass
+
+
+@pytest.mark.parametrize("task_first", [True, False], ids=["task-first", "arrival-first"])
+async def test_the_sensor_agent_sweeps_whichever_comes_first_the_task_or_its_rovers_arrival(tmp_path, task_first):
+    """A rover already at its cell reports its arrival within milliseconds of the goal, so
+    on a loaded machine the task can reach the sensor agent after it: the sweep must start
+    in both orders (in the second it did not, and a 17.8 m leg gave no sweep reading)."""
+    import asyncio
+    import time
+
+    from agents.base import MissionClock
+    from agents.sensor import SensorAgent
+    from swarm.bus import Bus, open_session, zenoh_config
+    from swarm.sensors import SPECS
+
+    session = open_session(zenoh_config("peer"))
+    bus = Bus(session, asyncio.get_running_loop())
+    keys = protocol.Keys(f"sweep_order_{task_first}")
+    tdlas = _WindowCounter()
+    agent = SensorAgent("tdlas_ugv0", "ugv0", bus, keys, tdlas, 0.0, MissionClock(), tmp_path,
+                        sweep=(0.1, SPECS["ideal"], 1000.0))
+    run = asyncio.create_task(agent.run(asyncio.Event()))
+    put = lambda key, msg: bus.put(key, protocol.encode(msg))  # noqa: E731
+    try:
+        await asyncio.sleep(0.5)  # subscribed
+        epoch, speedup = time.time(), 1.0
+        put(keys.control(), protocol.Control("start", epoch, speedup, 0.0))
+        rover, drone = (2.5, 2.5, 0.5), (2.5, 8.5, 5.5)
+        put(keys.status("uav", "uav0"), protocol.Status("uav0", 0, "arrived", drone, 1.0, "", 0.0))
+        task = (keys.task("ugv0"), protocol.Task(1, 0, "ugv0", "uav0", rover, (12.5, 8.5, 5.5), "info", 0.0))
+        arrival = (keys.status("ugv", "ugv0"), protocol.Status("ugv0", 1, "arrived", rover, 1.0, "", 0.0))
+        for key, msg in ([task, arrival] if task_first else [arrival, task]):
+            put(key, msg)
+            await asyncio.sleep(0.05)
+        for k in range(40):  # the drone flies 0.1 m per 25 ms towards its goal
+            now = (time.time() - epoch) * speedup
+            put(keys.state("uav", "uav0"), protocol.VehicleState("uav0", "uav", now, (2.5 + 0.1 * k, 8.5, 5.5), 0.0,
+                                                                "moving", 1, 0.1 * k, 100.0))
+            await asyncio.sleep(0.025)
+        for _ in range(100):  # a loaded machine delivers late
+            if len(tdlas.windows) >= 3:
+                break
+            await asyncio.sleep(0.05)
+        assert len(tdlas.windows) >= 3, tdlas.windows
+        assert not run.done()
+    finally:
+        run.cancel()
+        bus.close()
+        session.close()
