@@ -6,6 +6,7 @@ import os
 import random
 import time
 
+import numpy as np
 import pytest
 
 from agents.drivers.mavlink import MavlinkDriver, MavlinkError
@@ -95,11 +96,20 @@ async def test_battery_drains_in_flight_px4s_failsafe_lands_it_and_the_ground_cr
     try:
         await d.connect()
         await d.arm_takeoff()
-        b0, t0 = d.battery_s(), time.monotonic()
-        await asyncio.sleep(1.0)
-        b1, dt = d.battery_s(), time.monotonic() - t0
-        # 20 vehicle seconds per wall second drain 20 s of flight time (1 s telemetry granularity)
-        assert abs((b0 - b1) - 20 * dt) <= 2.0, (b0, b1, dt)
+        # 20 vehicle seconds per wall second drain 20 s of flight time a second: the slope
+        # fitted over 1.5 s of telemetry, each value taken when it arrives (the difference
+        # of two readings 1 s apart was off by 2 s whenever one of them came 0.1 s late,
+        # as it does on a loaded machine)
+        samples = []
+        t_end = time.monotonic() + 1.5
+        while time.monotonic() < t_end:
+            b = d.battery_s()
+            if not samples or b != samples[-1][1]:
+                samples.append((time.monotonic(), b))
+            await asyncio.sleep(0.01)
+        t, b = np.array(samples).T
+        drain = -np.polyfit(t, b, 1)[0]
+        assert len(samples) >= 5 and abs(drain - 20) <= 2.0, (drain, samples)
         modes = set()
         for _ in range(400):  # hovering on: PX4's battery failsafe returns and lands it
             modes.add(px4_mode_of(d.heartbeat.custom_mode))
