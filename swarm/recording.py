@@ -153,7 +153,7 @@ _VIRIDIS = np.frombuffer(bytes.fromhex(
 ), np.uint8).reshape(256, 3)
 """matplotlib's viridis colour map (van der Walt & Smith, CC0) at 256 levels, as uint8 RGB:
 here rather than from matplotlib, whose import and a drawn colour bar cost 0.74 s of CPU
-in every process that records (tests/test_recording.py checks it against matplotlib)."""
+in every process that records (tests/test_report_study.py checks it against matplotlib)."""
 
 
 def _colours(values: np.ndarray, vmax: float) -> np.ndarray:

@@ -61,6 +61,31 @@ _COMPUTES = ("test_info.py", "test_report_study.py", "test_cli.py", "test_missio
              "test_sweeps.py", "test_checksums.py", "test_fuzz.py", "test_leaks.py")
 
 
+class StubInstrument:
+    """A healthy simulated TDLAS for sensor-agent tests (agents.sensor.Instrument): every
+    reading is 1 ppm·m at the poses it is given; tests override what they probe."""
+
+    name = "stub"
+
+    async def start(self):
+        return self
+
+    def health(self):
+        return None
+
+    def describe(self, why):
+        return why
+
+    def read(self, ugv_id, uav_id, ugv_m, uav_m, time_s, wall_window=None):
+        return 1.0, None, tuple(ugv_m), tuple(uav_m)
+
+    def read_window(self, ugv_id, uav_id, ugv_m, uav_samples_m, uav_mid_m, time_s):
+        return 1.0, None, tuple(ugv_m), tuple(uav_mid_m)
+
+    async def close(self):
+        pass
+
+
 def pytest_collection_modifyitems(items):
     def kind(names):
         rank = {name: i for i, name in enumerate(names)}

@@ -6,6 +6,7 @@ import logging
 import pytest
 
 from swarm.background import Background, TaskCrashed
+from tests.conftest import StubInstrument
 
 
 async def _crash_after(s):
@@ -41,28 +42,15 @@ async def test_a_set_event_or_a_finished_task_ends_the_wait_and_cancelled_tasks_
     assert loop_task.cancelled() and bg.crashed is None and not caplog.records
 
 
-class _FaultyInstrument:
-    """A TDLAS whose read fails (a driver error on the serial line, say), otherwise healthy
-    (agents.sensor.Instrument)."""
+class _FaultyInstrument(StubInstrument):
+    """A TDLAS whose read fails (a driver error on the serial line, say), otherwise healthy."""
 
     name = "faulty"
-
-    async def start(self):
-        return self
-
-    def health(self):
-        return None
-
-    def describe(self, why):
-        return why
 
     def read(self, ugv_id, uav_id, ugv_m, uav_m, time_s, wall_window=None):
         raise OSError("TDLAS not responding")
 
     read_window = read
-
-    async def close(self):
-        pass
 
 
 async def test_an_agent_whose_job_crashes_goes_down_with_the_traceback_in_its_log(tmp_path):

@@ -14,6 +14,7 @@ from swarm.beams import beam_rows
 from swarm.build import build
 from swarm.config import load_mission_config
 from swarm.sensors import SPECS, line_of_sight_rate_dps, sample_times, sweep_window_s, sweep_windows
+from tests.conftest import StubInstrument
 
 SHORT = ["scenario.plume=double", "max_mission_time_s=60", "beams=100000"]
 
@@ -151,33 +152,17 @@ def test_a_measurement_without_the_sweep_field_decodes_as_a_task_reading():
         protocol.decode(protocol.Measurement, msgpack.packb({**body, "sweep": "yes"}))
 
 
-class _WindowCounter:
-    """A simulated TDLAS that reads 1 ppm·m everywhere and counts its sweep windows
-    (agents.sensor.Instrument)."""
+class _WindowCounter(StubInstrument):
+    """A simulated TDLAS that reads 1 ppm·m everywhere and counts its sweep windows."""
 
     name = "counter"
 
     def __init__(self):
         self.windows = []
 
-    async def start(self):
-        return self
-
-    def health(self):
-        return None
-
-    def describe(self, why):
-        return why
-
-    def read(self, ugv_id, uav_id, ugv_m, uav_m, time_s, wall_window=None):
-        return 1.0, None, tuple(ugv_m), tuple(uav_m)
-
     def read_window(self, ugv_id, uav_id, ugv_m, uav_samples_m, uav_mid_m, time_s):
         self.windows.append(time_s)
-        return 1.0, None, tuple(ugv_m), tuple(uav_mid_m)
-
-    async def close(self):
-        pass
+        return super().read_window(ugv_id, uav_id, ugv_m, uav_samples_m, uav_mid_m, time_s)
 
 
 @pytest.mark.parametrize("task_first", [True, False], ids=["task-first", "arrival-first"])
@@ -191,7 +176,6 @@ async def test_the_sensor_agent_sweeps_whichever_comes_first_the_task_or_its_rov
     from agents.base import MissionClock
     from agents.sensor import SensorAgent
     from swarm.bus import Bus, open_session, zenoh_config
-    from swarm.sensors import SPECS
 
     session = open_session(zenoh_config("peer"))
     bus = Bus(session, asyncio.get_running_loop())
