@@ -11,6 +11,7 @@ from collections import Counter
 from pathlib import Path
 
 import msgpack
+import numpy as np
 import pytest
 import zenoh
 
@@ -106,11 +107,14 @@ async def test_runtime_and_fast_sim_agree_on_sweeps(tmp_path):
     wall time times the speedup, so its drones fly less in 60 s (55 m against 90 m on a
     quiet machine), and from the first decision taken at another moment the two missions
     fly different paths; their errors at 60 s (one found the plume, the other not yet)
-    are chance, not agreement. Counted up to each mission's last task reading, with the
-    odometer on that row: a leg still in flight at the end has readings but no distance
-    yet (odometers count at arrival), which once put the runtime 26 % high at load 6. At
-    load 6 it also came out 28 % low: the sensor agent, behind the drone's states, stopped
-    at the task's own reading and dropped the windows it had not yet read."""
+    are chance, not agreement. Counted up to each mission's last task reading, per metre of
+    the legs the drone flew while its rover stood (straight from one task's drone pose to
+    the next; a rover that moves reads nothing): the drone's odometer counted every leg,
+    so the share of legs with a moving rover, which differs between the two plans, moved
+    the figure; and on the last task's row the runtime's odometer can lag one leg (once
+    70 m against 82 m of standing legs alone, the runtime then 23 % high). At load 6 it
+    also came out 28 % low: the sensor agent, behind the drone's states, stopped at the
+    task's own reading and dropped the windows it had not yet read."""
     info = ("strategy.kind=info", "reconstruction.method=smooth", "reconstruction.traversal=exact",
             "strategy.sweep=true", "beams=100000", "max_mission_time_s=60")
     sim_rows = []
@@ -119,9 +123,13 @@ async def test_runtime_and_fast_sim_agree_on_sweeps(tmp_path):
     run_rows = rows_of(tmp_path / "run")
 
     def per_metre(rows):
-        last = max((r for r in rows if r["pattern"] != "sweep"), key=lambda r: float(r["time_s"]))
-        sweeps = sum(r["pattern"] == "sweep" and float(r["time_s"]) <= float(last["time_s"]) for r in rows)
-        return sweeps, sweeps / float(last["uav_distance_m"])
+        tasks = sorted((r for r in rows if r["pattern"] != "sweep"), key=lambda r: float(r["time_s"]))
+        sweeps = sum(r["pattern"] == "sweep" and float(r["time_s"]) <= float(tasks[-1]["time_s"]) for r in rows)
+        pose = lambda r, keys: np.array([float(r[k]) for k in keys])  # noqa: E731
+        standing = sum(np.linalg.norm(pose(b, ("uav_x", "uav_y", "uav_z")) - pose(a, ("uav_x", "uav_y", "uav_z")))
+                       for a, b in zip(tasks, tasks[1:])
+                       if np.linalg.norm(pose(b, ("ugv_x", "ugv_y")) - pose(a, ("ugv_x", "ugv_y"))) < 0.3)
+        return sweeps, sweeps / standing
 
     (n_sim, per_m_sim), (n_run, per_m_run) = per_metre(sim_rows), per_metre(run_rows)
     assert n_sim > 100 and n_run > 50
