@@ -89,6 +89,8 @@ class WorldConfig(_Strict):
     size_m: tuple[PosFloat, PosFloat, PosFloat] = (20.0, 20.0, 10.0)
     """Area extent x, y, z in metres."""
     voxel_m: PosFloat = 1.0
+    """Voxel edge, metres. Above 6000 voxels (0.5 m in the thesis area: 31 844) the
+    covariances work in aggregates of 1 m cubes or coarser (swarm.estimate.aggregation_basis)."""
     uav_min_layer: Annotated[int, Field(ge=1)] = 1
     """Lowest voxel layer the drone may use (safe altitude)."""
 

@@ -154,6 +154,22 @@ def plume_error(x_hat: np.ndarray, x_true: np.ndarray) -> float:
     return float(np.sqrt(np.mean((x_hat - x_true) ** 2)) / np.sqrt(np.mean(x_true ** 2)))
 
 
+def _neighbour_pairs(world) -> tuple[np.ndarray, np.ndarray]:
+    """Face-neighbouring pairs of state voxels (tails, heads), state indices, both (E,)."""
+    nz, ny, nx = world.shape
+    sov = world.state_of_voxel.reshape(nz, ny, nx)
+    heads, tails = [], []
+    for axis in range(3):
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[axis], hi[axis] = slice(0, -1), slice(1, None)
+        a, b = sov[tuple(lo)].ravel(), sov[tuple(hi)].ravel()
+        keep = (a >= 0) & (b >= 0)
+        tails.append(a[keep])
+        heads.append(b[keep])
+    return np.concatenate(tails), np.concatenate(heads)
+
+
 def gradient_operator(world, length_m: float) -> tuple[sp.csr_matrix, sp.csr_matrix]:
     """First differences between face-neighbouring free voxels, and the prior precision.
 
@@ -175,18 +191,7 @@ def gradient_operator(world, length_m: float) -> tuple[sp.csr_matrix, sp.csr_mat
     A : (n_state, n_state) csc
         ``G^T G + eps I``.
     """
-    nz, ny, nx = world.shape
-    sov = world.state_of_voxel.reshape(nz, ny, nx)
-    heads, tails = [], []
-    for axis in range(3):
-        lo = [slice(None)] * 3
-        hi = [slice(None)] * 3
-        lo[axis], hi[axis] = slice(0, -1), slice(1, None)
-        a, b = sov[tuple(lo)].ravel(), sov[tuple(hi)].ravel()
-        keep = (a >= 0) & (b >= 0)
-        tails.append(a[keep])
-        heads.append(b[keep])
-    tails, heads = np.concatenate(tails), np.concatenate(heads)
+    tails, heads = _neighbour_pairs(world)
     e = tails.size
     g = sp.csr_matrix((np.r_[np.ones(e), -np.ones(e)], (np.r_[np.arange(e), np.arange(e)],
                                                           np.r_[heads, tails])),
@@ -196,10 +201,57 @@ def gradient_operator(world, length_m: float) -> tuple[sp.csr_matrix, sp.csr_mat
     return g, a
 
 
+DENSE_MAX_STATE = 6000
+"""The most unknowns a dense covariance is kept for (288 MB a matrix). Above it (a 0.5 m
+world has 32 000 voxels: 8 GB a matrix) the covariance computations work in an
+aggregation basis (:func:`aggregation_basis`)."""
+
+
+def aggregation_basis(world, max_columns: int = DENSE_MAX_STATE) -> tuple[sp.csr_matrix, int]:
+    """Piecewise-constant aggregates of the state voxels, for a low-rank covariance.
+
+    The grid is cut into cubes of ``f^3`` voxels, the smallest ``f >= 2`` that leaves at
+    most ``max_columns`` aggregates; each aggregate is one face-connected piece of a cube's
+    free voxels, so no aggregate reaches across an obstacle. Fields that are constant on
+    each aggregate, ``u = P v``, span a subspace of rank ``r``; restricted to it the prior
+    ``N(0, A^-1)`` becomes ``N(0, (P^T A P)^-1)`` (a Galerkin coarse space, as in
+    aggregation multigrid: Vanek, Mandel & Brezina, Computing 56, 1996; a projected-process
+    approximation of the covariance: Quinonero-Candela & Rasmussen, JMLR 6, 2005).
+
+    Returns
+    -------
+    P : (n_state, r) csr
+        One 1 per row: the aggregate of each voxel.
+    f : int
+        Cube edge, voxels.
+    """
+    from scipy.sparse.csgraph import connected_components
+
+    n = world.n_state
+    nz, ny, nx = world.shape
+    flat = world.voxel_of_state
+    k, rem = np.divmod(flat, ny * nx)
+    j, i = np.divmod(rem, nx)
+    tails, heads = _neighbour_pairs(world)
+    for f in range(2, max(nz, ny, nx) + 1):
+        cube = ((k // f) * (ny // f + 1) + j // f) * (nx // f + 1) + i // f
+        inside = cube[tails] == cube[heads]
+        graph = sp.csr_matrix((np.ones(int(inside.sum())), (tails[inside], heads[inside])), shape=(n, n))
+        r, labels = connected_components(graph, directed=False)
+        if r <= max_columns or f == max(nz, ny, nx):
+            break
+    return sp.csr_matrix((np.ones(n), (np.arange(n), labels)), shape=(n, r)), f
+
+
 class SmoothPrior:
-    """The smoothness prior's precision ``A = G^T G + eps I`` and, computed once when first
-    asked for, its dense inverse (n_state^2 floats: 128 MB at 4000 voxels), shared by the
-    reconstruction (hyper-parameters, uncertainty) and the information planner.
+    """The smoothness prior's precision ``A = G^T G + eps I`` and the dense inverse that the
+    reconstruction (hyper-parameters, uncertainty) and the information planner share.
+
+    Up to :data:`DENSE_MAX_STATE` voxels the inverse is ``A^-1`` itself (n_state^2 floats:
+    128 MB at 4000 voxels). Above it the covariance computations work in the aggregation
+    basis ``P`` (:func:`aggregation_basis`): :attr:`precision` is ``P^T A P``, :attr:`a_inv`
+    its inverse, and a beam row ``m`` enters them as ``m P`` (:meth:`reduce`). The estimate
+    itself is always solved on every voxel.
 
     Parameters
     ----------
@@ -210,21 +262,34 @@ class SmoothPrior:
 
     def __init__(self, world, length_m: float):
         self.g, self.a = gradient_operator(world, length_m)
+        self.basis: sp.csr_matrix | None = None
+        """``P`` (n_state, r), or None when the covariances are kept on every voxel."""
+        self.precision = self.a
+        """The prior precision the covariances use: ``A``, or ``P^T A P``."""
+        if world.n_state > DENSE_MAX_STATE:
+            self.basis, self.cube = aggregation_basis(world, DENSE_MAX_STATE)
+            self.precision = (self.basis.T @ self.a @ self.basis).tocsc()
         self._inv = None
+        self._unresolved = None
+
+    def reduce(self, rows: sp.spmatrix) -> sp.csr_matrix:
+        """Rows in the covariances' unknowns: ``rows P`` (K, r), or ``rows`` unchanged."""
+        return rows if self.basis is None else (rows @ self.basis).tocsr()
 
     @property
     def a_inv(self) -> np.ndarray:
-        """``A^-1`` (n_state, n_state), symmetric, C order, read-only.
+        """The inverse of :attr:`precision` (r, r), symmetric, C order, read-only.
 
         A dense inverse costs seconds (a 3924 x 3924 Cholesky and inverse: 3-6 s on these
         machines) in every process that plans or reports an uncertainty: each study job,
         each allocator start. So it is kept on disk (:func:`prior_cache_dir`), keyed by
-        the sha256 of ``A`` itself, and memory-mapped from there: processes on one
+        the sha256 of the precision itself, and memory-mapped from there: processes on one
         machine share its pages. A cache that cannot be written is skipped."""
         if self._inv is None:
+            a = self.precision
             key = hashlib.sha256(b"".join(np.ascontiguousarray(v).tobytes() for v in (
-                self.a.indptr, self.a.indices, self.a.data))).hexdigest()[:24]
-            path = prior_cache_dir() / f"a_inv-{self.a.shape[0]}-{key}.npy"
+                a.indptr, a.indices, a.data))).hexdigest()[:24]
+            path = prior_cache_dir() / f"a_inv-{a.shape[0]}-{key}.npy"
             try:
                 self._inv = np.load(path, mmap_mode="r")
             except (OSError, ValueError):
@@ -235,10 +300,33 @@ class SmoothPrior:
     def _invert(self) -> np.ndarray:
         from scipy.linalg import cho_factor, cho_solve
 
-        n = self.a.shape[0]
-        c = cho_factor(np.asfortranarray(self.a.toarray()), lower=True, check_finite=False)
+        n = self.precision.shape[0]
+        c = cho_factor(np.asfortranarray(self.precision.toarray()), lower=True, check_finite=False)
         inv = cho_solve(c, np.eye(n), check_finite=False)
         return np.ascontiguousarray(0.5 * (inv + inv.T))
+
+    PROBES = 64
+    """Random probes of :meth:`unresolved_variance`."""
+
+    def unresolved_variance(self) -> np.ndarray:
+        """The prior variance the aggregation basis leaves out, per voxel (n_state,):
+        ``diag(A^-1 - P (P^T A P)^-1 P^T)`` (zeros without a basis).
+
+        That difference is the covariance of the field's detail within the aggregates, and
+        is short-ranged, so a diagonal estimator from :attr:`PROBES` random sign vectors
+        (Bekas, Kokiopoulou & Saad, Appl. Numer. Math. 57, 2007) is accurate enough to add
+        to a standard deviation; ``A^-1`` is applied through a sparse LU factor (3 s at
+        32 000 voxels)."""
+        if self.basis is None:
+            return np.zeros(self.a.shape[0])
+        if self._unresolved is None:
+            from scipy.sparse.linalg import splu
+
+            z = np.random.default_rng(0).choice([-1.0, 1.0], size=(self.a.shape[0], self.PROBES))
+            fine = splu(self.a.tocsc(), permc_spec="MMD_AT_PLUS_A").solve(z)
+            coarse = self.basis @ (np.asarray(self.a_inv) @ (self.basis.T @ z))
+            self._unresolved = np.maximum(np.mean(z * (fine - coarse), axis=1), 0.0)
+        return self._unresolved
 
 
 def prior_cache_dir() -> Path:
@@ -279,9 +367,10 @@ def posterior_covariance(prior: SmoothPrior, md: sp.csr_matrix, d: np.ndarray, l
     Parameters
     ----------
     prior : SmoothPrior
-    md : (m, n) sparse
-        The measurement rows times ``D`` (``M D``), m.
-    d : (n,) float
+    md : (m, r) sparse
+        The measurement rows times ``D`` (``M D``), m, in the prior's unknowns
+        (:meth:`SmoothPrior.reduce`: ``M D P`` with an aggregation basis).
+    d : (r,) float
         The amplitude weights ``D``, ppm.
     lam, sigma : float
         Prior weight, and the noise level, ppm·m.
@@ -302,7 +391,7 @@ def _posterior_state_space(prior, md, d, lam, sigma) -> np.ndarray:
     from scipy.linalg.lapack import dpotrf, dpotri
 
     h = np.asarray((md.T @ md).toarray()) / sigma ** 2
-    h += lam * prior.a.toarray()
+    h += lam * prior.precision.toarray()
     c, info = dpotrf(h, lower=0, clean=0)
     if info != 0:
         # readings far above the prior's scale (lambda tiny: readings that only graze a
@@ -623,6 +712,7 @@ class SmoothReconstruction:
         if n > self.ml_beams:
             pick = np.sort(self._rng.choice(n, self.ml_beams, replace=False))
             md, y = md[pick], y[pick]
+        md = self.prior.reduce(md)
         s, u = np.linalg.eigh((md @ self.prior.a_inv) @ md.T)
         s = np.maximum(s, 0.0)
         z2 = (u.T @ y) ** 2
@@ -649,7 +739,9 @@ class SmoothReconstruction:
         The linear-Gaussian posterior at the chosen (lambda, sigma), with precision
         ``D^-1 (lambda A + D M^T M D / sigma^2) D^-1``: its diagonal computed in beam space,
         ``diag(P) - rowsum((P M^T) K^-1 ⊙ (P M^T))`` with ``P = D A^-1 D / lambda`` and
-        ``K = sigma^2 I + M P M^T``. Non-negativity is left out of it.
+        ``K = sigma^2 I + M P M^T``. Non-negativity is left out of it. With an aggregation
+        basis (:class:`SmoothPrior`), the posterior of the aggregates plus the prior
+        variance within them that the basis leaves out (:meth:`_std_basis`).
         """
         self.solve()
         k, d = self._used, self.weights
@@ -657,6 +749,8 @@ class SmoothReconstruction:
             return np.full(self.n_state, np.nan)
         lam, sigma = self._hyper[k]
         md = self.matrix() @ sp.diags(d)
+        if self.prior.basis is not None:
+            return self._std_basis(md, d, lam, sigma)
         if md.shape[0] <= self.n_state // 2:
             try:
                 return self._std_beam_space(md, d, lam, sigma)
@@ -671,4 +765,19 @@ class SmoothReconstruction:
 
         sol = cho_solve((np.linalg.cholesky(kmat), True), ya.T, check_finite=False)
         var = np.diag(self.prior.a_inv) / lam - np.einsum("ij,ji->i", ya, sol)
+        return d * np.sqrt(np.maximum(var, 0.0))
+
+    def _std_basis(self, md, d, lam, sigma) -> np.ndarray:
+        """Posterior std with an aggregation basis ``P``: the variance of each voxel's
+        aggregate under the posterior of the aggregates (:func:`posterior_covariance` on
+        ``M D P``), plus the prior's variance within the aggregates
+        (:meth:`SmoothPrior.unresolved_variance`), reduced by the voxel's own readings as if
+        each voxel's detail were independent (a diagonal approximation: at 32 000 voxels an
+        exact diagonal needs an 8 GB matrix or a sparse solve per voxel)."""
+        prior = self.prior
+        r = prior.basis.shape[1]
+        cov = posterior_covariance(prior, prior.reduce(md), np.ones(r), lam, sigma)
+        detail = prior.unresolved_variance() / lam
+        seen = np.asarray(md.multiply(md).sum(axis=0)).ravel() / sigma ** 2
+        var = np.diag(cov)[prior.basis.indices] + detail / (1.0 + detail * seen)
         return d * np.sqrt(np.maximum(var, 0.0))

@@ -178,3 +178,70 @@ def test_the_prior_inverse_is_cached_on_disk_and_a_damaged_cache_is_recomputed(s
     assert len(list((tmp_path / "cache").glob("a_inv-*.npy"))) == 2 and not np.allclose(other, first)
     monkeypatch.setenv("PLUME_SWARM_CACHE", "/proc/no-such-place")          # not writable: computed
     assert np.array_equal(SmoothPrior(small_world, 4.0).a_inv, first)
+
+
+def test_aggregates_lie_in_one_cube_each_and_never_reach_across_an_obstacle():
+    """A one-voxel wall at x = 4 cuts 3 x 3 x 3 cubes (f = 3, forced by the column limit)
+    in two: every aggregate is one face-connected piece of one cube's free voxels, none has
+    voxels on both sides of the wall, and each voxel is in exactly one."""
+    from scipy.sparse.csgraph import connected_components
+
+    from swarm.estimate import _neighbour_pairs, aggregation_basis
+
+    h = np.zeros((90, 90))
+    h[:, 40:50] = 4.0
+    world = build_world(h, (9.0, 9.0, 4.0), 1.0)
+    basis, f = aggregation_basis(world, max_columns=40)
+    assert f == 3 and basis.shape[1] <= 40
+    assert np.array_equal(np.diff(basis.indptr), np.ones(world.n_state)) and np.all(basis.data == 1)
+    label = basis.indices
+    z, y, x = np.unravel_index(world.voxel_of_state, world.shape)
+    tails, heads = _neighbour_pairs(world)
+    cubes = {(a // f, b // f, c // f) for a, b, c in zip(z, y, x)}
+    assert basis.shape[1] > len(cubes)          # the wall splits the cubes it runs through
+    for k in range(basis.shape[1]):
+        mine = np.flatnonzero(label == k)
+        assert len({(a // f, b // f, c // f) for a, b, c in zip(z[mine], y[mine], x[mine])}) == 1
+        assert not ((x[mine] < 4).any() and (x[mine] > 4).any())
+        inside = np.isin(tails, mine) & np.isin(heads, mine)
+        sub = sp.csr_matrix((np.ones(inside.sum()), (tails[inside], heads[inside])),
+                            shape=(world.n_state, world.n_state))[mine][:, mine]
+        assert connected_components(sub, directed=False)[0] == 1
+
+
+def test_the_prior_variance_the_basis_leaves_out_matches_the_exact_difference(small_world, monkeypatch):
+    """``diag(A^-1 - P (P^T A P)^-1 P^T)`` from 64 random probes, against the dense exact
+    one on a world small enough to invert: within 35 % in the median, never negative."""
+    from swarm import estimate
+
+    monkeypatch.setattr(estimate, "DENSE_MAX_STATE", 100)
+    prior = estimate.SmoothPrior(small_world, 4.0)
+    assert prior.basis is not None and prior.basis.shape[1] <= 100
+    p = prior.basis.toarray()
+    exact = np.diag(np.linalg.inv(prior.a.toarray()) - p @ np.linalg.inv(p.T @ prior.a.toarray() @ p) @ p.T)
+    est = prior.unresolved_variance()
+    assert np.all(est >= 0) and np.all(exact > 0)
+    assert np.median(np.abs(est - exact) / exact) < 0.35
+
+
+def test_above_the_dense_limit_the_mission_estimates_and_plans_in_the_aggregation_basis(monkeypatch):
+    """With the dense limit below the thesis area's 3924 voxels (as a 0.5 m world is above
+    the real one), a 3-minute default mission on M0-0 / centred plans and estimates in 2 m
+    aggregates: it maps (the error falls well below 1), its Sigma is the aggregates' (one
+    row per aggregate, not per voxel), and its std is finite and positive."""
+    from sim.fastsim import FastSim
+    from swarm import estimate
+    from swarm.build import build
+    from swarm.config import load_mission_config
+
+    monkeypatch.setattr(estimate, "DENSE_MAX_STATE", 1500)
+    monkeypatch.setattr(estimate, "_PRIORS", {})
+    setup = build(load_mission_config(None, ["max_mission_time_s=180", "beams=100000"]))
+    sim = FastSim(setup)
+    summary = sim.run()
+    planner = next(iter(setup.planners.values()))
+    r = planner.prior.basis.shape[1]
+    assert planner.sigma_cov.shape == (r, r) and r < 1500 < setup.world.n_state
+    assert summary["plume_error"] < 0.6, summary["plume_error"]
+    std = sim.mission.recon.std()
+    assert np.all(np.isfinite(std)) and std.min() > 0 and summary["coverage_2std"] > 0.5

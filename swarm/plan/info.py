@@ -23,6 +23,9 @@ projections: Burger, Hauptmann, Helin, Hyvonen & Puska, Inverse Problems 37, 202
 ``Sigma`` is kept dense (n_state^2 floats: 128 MB at 4000 voxels). It is rebuilt from all
 measured and pending beams in beam space (Woodbury) whenever the beams have grown by half
 since the last rebuild; in between, it is only conditioned on each planned beam.
+Above ``swarm.estimate.DENSE_MAX_STATE`` voxels (a 0.5 m world) ``Sigma`` is
+``B S B^T``, with ``B = D P`` the weights times the prior's aggregation basis and ``S`` the
+aggregates' dense posterior covariance (swarm.estimate.aggregation_basis).
 Candidates are scored in two stages: an estimate of ``||Sigma a||^2`` from random probes
 (``E ||Z^T Sigma a||^2 / k``, Hutchinson 1989) with the exact ``a^T Sigma a`` screens every
 candidate, and the best ``shortlist`` are scored exactly.
@@ -101,6 +104,10 @@ class InfoPlanner:
 
     FAR_LATTICE_M = 4.0
     """Spacing of the ground cells far rover placements are drawn from, m."""
+    CANDIDATE_M = 1.0
+    """Spacing of the candidate beam ends, m: with voxels smaller than this, the rover cells
+    near the rover and the drone voxels lie on a lattice of this spacing, so that a pick
+    scores as many beams as at 1 m (the rover's own cell stays a candidate)."""
     lookahead = 1
     """The mission core plans a rover's next batch when one task is left, so that in the
     runtime the vehicles work while the planner computes."""
@@ -126,10 +133,14 @@ class InfoPlanner:
         self.ground = world.centre_m(np.stack([gx, gy, np.zeros_like(gx)], axis=1))
         step = max(1, int(round(self.FAR_LATTICE_M / world.voxel_m)))
         self._lattice = np.flatnonzero((gx % step == step // 2) & (gy % step == step // 2))
+        c = self._step = max(1, int(round(self.CANDIDATE_M / world.voxel_m)))
+        self._near_ok = (gx % c == c // 2) & (gy % c == c // 2)
         """Ground cells far placements are drawn from: few enough that their candidate
         rows stay cached (a draw among all cells computed ~3900 new rows 4 times a pick,
         a fifth of a mission's CPU time)."""
         az, ay, ax = np.nonzero(world.uav_free)
+        on = (ax % c == c // 2) & (ay % c == c // 2) & (az % c == c // 2)
+        az, ay, ax = az[on], ay[on], ax[on]
         self.air = world.centre_m(np.stack([ax, ay, az], axis=1))
         self.air_ijk = np.stack([ax, ay, az], axis=1)
         self._air_at = np.full(world.shape, -1, np.int64)
@@ -140,7 +151,9 @@ class InfoPlanner:
         n = world.n_state
         from swarm.estimate import smooth_prior
 
-        smooth_prior(world, length_m).a_inv  # computed now, before any mission clock runs
+        self.prior = smooth_prior(world, length_m)
+        """The reconstruction's prior (the same object: swarm.estimate.smooth_prior)."""
+        self.prior.a_inv  # computed now, before any mission clock runs
         self._rng = np.random.default_rng(seed)
         self._z = self._rng.standard_normal((probes, n))
         self.sigma_cov: np.ndarray | None = None
@@ -150,7 +163,12 @@ class InfoPlanner:
         self._rows_cache: dict[int, tuple] = {}
         self._rows_nnz = 0
         self.rebuilds = 0
-        self._low = np.empty((0, n))
+        self._low = np.empty((0, self.prior.a_inv.shape[0]))
+        self._basis: sp.csr_matrix | None = None
+        """With an aggregation basis (swarm.estimate.SmoothPrior): ``B = D P`` (n, r).
+        Sigma is then ``B S B^T``, and :attr:`sigma_cov` holds ``S``, the aggregates'
+        posterior covariance."""
+        self._zb: np.ndarray | None = None
 
     # -- the posterior ----------------------------------------------------------------
     def _rebuild(self, state: PlanState) -> None:
@@ -165,29 +183,63 @@ class InfoPlanner:
             # unit prior and a noise of a tenth of one voxel's prior std. Under the prior the
             # noise-only data fit, every beam would buy almost nothing and the cheapest one,
             # a repeat, would win again and again
-            lam, sigma = 1.0, 0.1 * float(np.sqrt(np.median(np.diag(recon.prior.a_inv))))
+            lam, sigma = 1.0, 0.1 * float(np.sqrt(np.median(np.diag(self.prior.a_inv))))
         rows = [recon.matrix()] if recon.n_beams else []
         rows += [b.row for b in state.pending if b.row is not None]
         md = sp.vstack(rows, format="csr") if rows else sp.csr_matrix((0, self.world.n_state))
-        cov = posterior_covariance(recon.prior, (md @ sp.diags(d)).tocsr(), d, lam, sigma, out=self.sigma_cov)
+        basis = self.prior.basis
+        if basis is None:
+            cov = posterior_covariance(self.prior, (md @ sp.diags(d)).tocsr(), d, lam, sigma, out=self.sigma_cov)
+        else:
+            cov = self._rebuild_basis(md, d, lam, sigma)
         self.sigma_cov = cov
-        self._low = np.empty((0, self.world.n_state))
-        self._zs = self._z @ self.sigma_cov
+        self._low = np.empty((0, cov.shape[0]))
+        if basis is None:
+            self._zs = self._z @ self.sigma_cov
+        else:
+            self._zs = np.asarray(self._basis @ (self._zb @ cov).T).T
         self._noise_var = sigma ** 2
         self._built_beams = recon.n_beams + len(state.pending)
         self.rebuilds += 1
+
+    def _rebuild_basis(self, md: sp.csr_matrix, d: np.ndarray, lam: float, sigma: float) -> np.ndarray:
+        """``S``, the posterior covariance of the aggregates (r, r), under the weighted
+        prior restricted to the aggregation basis (``u = P v``, so ``x = D P v``).
+
+        The prior's variance within the aggregates is left out of the planner's Sigma:
+        counted as independent per-voxel detail (diagonal, and reduced by each voxel's own
+        readings) it made the 0.5 m missions worse, error 0.36-0.39 against 0.24-0.26 after
+        10 minutes on M0-0 / centred, seeds 1-3 (docs/benchmarks.md)."""
+        basis = self.prior.basis
+        self._basis = (sp.diags(d) @ basis).tocsr()
+        self._zb = np.asarray(self._basis.T @ self._z.T).T
+        return posterior_covariance(self.prior, (md @ self._basis).tocsr(), np.ones(basis.shape[1]),
+                                    lam, sigma, out=self.sigma_cov)
 
     def condition(self, row: sp.csr_matrix, noise_var: float | None = None) -> None:
         """Condition Sigma on one more (planned) beam (Sherman-Morrison).
 
         The updates are kept as rows ``V`` of a low-rank correction, ``Sigma - V^T V``,
         and folded into the dense matrix every ``_FOLD`` beams (one BLAS-3 pass over
-        Sigma instead of one per beam)."""
+        Sigma instead of one per beam). With an aggregation basis, :meth:`_condition_basis`."""
+        if self._basis is not None:
+            return self._condition_basis(row, self._noise_var if noise_var is None else noise_var)
         u = self._sigma_rows(row)[:, 0]
         delta = float(row.data @ u[row.indices]) + (self._noise_var if noise_var is None else noise_var)
         v = u / np.sqrt(delta)
         self._low = np.vstack([self._low, v[None]])
         self._zs -= np.outer(self._z @ v, v)
+        if len(self._low) >= _FOLD:
+            self._fold()
+
+    def _condition_basis(self, row: sp.csr_matrix, noise_var: float) -> None:
+        """Sherman-Morrison on ``S`` with the aggregates' row ``a B``."""
+        b = (row @ self._basis).tocsr()
+        u = self._aggregate_rows(b)[:, 0]
+        delta = float(b.data @ u[b.indices]) + noise_var
+        v = u / np.sqrt(delta)
+        self._low = np.vstack([self._low, v[None]])
+        self._zs -= np.outer(self._zb @ v, np.asarray(self._basis @ v))
         if len(self._low) >= _FOLD:
             self._fold()
 
@@ -198,14 +250,22 @@ class InfoPlanner:
             # Sigma is symmetric: its C-order buffer is also the Fortran-order Sigma
             dgemm(-1.0, self._low, self._low, beta=1.0, c=self.sigma_cov.T, trans_a=1,
                   overwrite_c=True)
-            self._low = np.empty((0, self.world.n_state))
+            self._low = np.empty((0, self.sigma_cov.shape[0]))
 
     def _sigma_rows(self, rows: sp.csr_matrix) -> np.ndarray:
         """``Sigma a`` of every row ``a`` of ``rows`` (n, K), low-rank correction included.
 
         One sparse-dense product: for each stored entry it adds a (contiguous) row of
         Sigma, without first copying the rows it needs (2.3 times faster than a product
-        per row of gathered rows, 128 beams at n = 3924)."""
+        per row of gathered rows, 128 beams at n = 3924). With an aggregation basis,
+        ``B S B^T a``."""
+        if self._basis is None:
+            return self._aggregate_rows(rows)
+        return np.asarray(self._basis @ self._aggregate_rows((rows @ self._basis).tocsr()))
+
+    def _aggregate_rows(self, rows: sp.csr_matrix) -> np.ndarray:
+        """``S a`` of every row ``a`` of ``rows`` in :attr:`sigma_cov`'s unknowns (r, K),
+        low-rank correction included."""
         u = np.asarray(rows @ self.sigma_cov).T          # Sigma symmetric: (R Sigma)^T = Sigma R^T
         if len(self._low):
             u -= self._low.T @ np.asarray(rows @ self._low.T).T
@@ -292,7 +352,11 @@ class InfoPlanner:
     def _quadratic(self, rows: sp.csr_matrix) -> np.ndarray:
         """Exact ``a^T Sigma a`` of every row (K,), from Sigma's entries among its voxels:
         the diagonal once and each pair below it twice (Sigma is symmetric), which halves the
-        scattered reads of Sigma (5 times faster than every ordered pair, 1024 rows)."""
+        scattered reads of Sigma (5 times faster than every ordered pair, 1024 rows). With an
+        aggregation basis, ``b^T S b`` of the aggregates' rows ``b = a B``."""
+        return self._quadratic_of(rows if self._basis is None else (rows @ self._basis).tocsr())
+
+    def _quadratic_of(self, rows: sp.csr_matrix) -> np.ndarray:
         indptr, cols, vals = rows.indptr, rows.indices, rows.data
         counts = np.diff(indptr)
         owner = np.repeat(np.arange(len(counts)), counts)
@@ -335,6 +399,9 @@ class InfoPlanner:
         owner, frac = np.concatenate(owner), np.concatenate(frac)
         pts = p + frac[:, None] * (q[owner] - p)
         ijk = self.world.voxel_of(pts)
+        if self._step > 1:   # the nearest candidate voxel (CANDIDATE_M)
+            ijk = np.minimum((ijk // self._step) * self._step + self._step // 2,
+                             np.array(self.world.shape[::-1]) - 1)
         air = self._air_at[ijk[:, 2], ijk[:, 1], ijk[:, 0]]
         row = np.where(air >= 0, at[np.maximum(air, 0)], -1)
         # the line of sight turns at speed * sin(angle to it) / range
