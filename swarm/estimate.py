@@ -207,11 +207,12 @@ world has 32 000 voxels: 8 GB a matrix) the covariance computations work in an
 aggregation basis (:func:`aggregation_basis`)."""
 
 
-def aggregation_basis(world, max_columns: int = DENSE_MAX_STATE) -> tuple[sp.csr_matrix, int]:
+def aggregation_basis(world, max_columns: int = DENSE_MAX_STATE,
+                      cube: int | None = None) -> tuple[sp.csr_matrix, int]:
     """Piecewise-constant aggregates of the state voxels, for a low-rank covariance.
 
     The grid is cut into cubes of ``f^3`` voxels, the smallest ``f >= 2`` that leaves at
-    most ``max_columns`` aggregates; each aggregate is one face-connected piece of a cube's
+    most ``max_columns`` aggregates (or ``f = cube`` if given); each aggregate is one face-connected piece of a cube's
     free voxels, so no aggregate reaches across an obstacle. Fields that are constant on
     each aggregate, ``u = P v``, span a subspace of rank ``r``; restricted to it the prior
     ``N(0, A^-1)`` becomes ``N(0, (P^T A P)^-1)`` (a Galerkin coarse space, as in
@@ -233,9 +234,9 @@ def aggregation_basis(world, max_columns: int = DENSE_MAX_STATE) -> tuple[sp.csr
     k, rem = np.divmod(flat, ny * nx)
     j, i = np.divmod(rem, nx)
     tails, heads = _neighbour_pairs(world)
-    for f in range(2, max(nz, ny, nx) + 1):
-        cube = ((k // f) * (ny // f + 1) + j // f) * (nx // f + 1) + i // f
-        inside = cube[tails] == cube[heads]
+    for f in [cube] if cube else range(2, max(nz, ny, nx) + 1):
+        cell = ((k // f) * (ny // f + 1) + j // f) * (nx // f + 1) + i // f
+        inside = cell[tails] == cell[heads]
         graph = sp.csr_matrix((np.ones(int(inside.sum())), (tails[inside], heads[inside])), shape=(n, n))
         r, labels = connected_components(graph, directed=False)
         if r <= max_columns or f == max(nz, ny, nx):
@@ -258,16 +259,20 @@ class SmoothPrior:
     world : swarm.world.World
     length_m : float
         Correlation length, metres (:func:`gradient_operator`).
+    cube : int or None
+        Aggregates of this many voxels a side, whatever the size (None: as above).
     """
 
-    def __init__(self, world, length_m: float):
+    def __init__(self, world, length_m: float, cube: int | None = None):
         self.g, self.a = gradient_operator(world, length_m)
         self.basis: sp.csr_matrix | None = None
         """``P`` (n_state, r), or None when the covariances are kept on every voxel."""
         self.precision = self.a
         """The prior precision the covariances use: ``A``, or ``P^T A P``."""
-        if world.n_state > DENSE_MAX_STATE:
-            self.basis, self.cube = aggregation_basis(world, DENSE_MAX_STATE)
+        self.cube = 1
+        """Edge of the aggregates' cubes, voxels (1: every voxel)."""
+        if cube or world.n_state > DENSE_MAX_STATE:
+            self.basis, self.cube = aggregation_basis(world, DENSE_MAX_STATE, cube)
             self.precision = (self.basis.T @ self.a @ self.basis).tocsc()
         self._inv = None
         self._unresolved = None
@@ -473,15 +478,17 @@ def keep_freed_memory() -> None:
         libc.mallopt(_M_TRIM_THRESHOLD, 2 ** 31 - 1)
 
 
-def smooth_prior(world, length_m: float) -> SmoothPrior:
-    """The one :class:`SmoothPrior` of a world's state space and correlation length, shared
-    by the reconstruction and the planners (its dense inverse is computed once)."""
+def smooth_prior(world, length_m: float, cube: int | None = None) -> SmoothPrior:
+    """The one :class:`SmoothPrior` of a world's state space, correlation length and
+    aggregates, shared by the reconstruction and the planners (its dense inverse is
+    computed once)."""
     key = (world.shape, world.voxel_m, world.voxel_of_state.tobytes(), float(length_m))
-    prior = _PRIORS.get(key)
+    prior = _PRIORS.get((key, cube))
     if prior is None:
         keep_freed_memory()
-        _PRIORS.clear()  # one mission's world at a time: keep memory bounded
-        prior = _PRIORS[key] = SmoothPrior(world, length_m)
+        for old in [k for k in _PRIORS if k[0] != key]:
+            del _PRIORS[old]  # one mission's world at a time: keep memory bounded
+        prior = _PRIORS[(key, cube)] = SmoothPrior(world, length_m, cube)
     return prior
 
 

@@ -151,3 +151,24 @@ def test_a_free_swarm_keeps_each_planned_path_with_the_rover_and_drone_it_was_pl
     used = set().union(*combos.values())
     assert {u for u, _ in used} == {"ugv0", "ugv1"} and {a for _, a in used} == {"uav0", "uav1"}
     assert summary["plume_error"] < 0.9  # after one minute; 0.67 when written
+
+
+def test_a_coarse_start_plans_in_2_m_aggregates_until_the_readings_number_them():
+    """strategy.coarse_start: with 40 readings the planner's Sigma is over the aggregates of
+    2 m cubes (one row each); once the readings outnumber the aggregates it is rebuilt over
+    every voxel, the reconstruction's own prior, and stays there."""
+    from swarm.build import make_planner
+
+    cfg = load_mission_config(None, ["strategy.coarse_start=true"])
+    setup = build(cfg)
+    planner = make_planner(cfg, setup.world, setup.travel)
+    ugv, uav = setup.ugvs["ugv0"], setup.uavs["uav0"]
+    rec = _recon_with_beams(setup, 40)
+    planner.plan(_state(rec, ugv, uav), np.random.default_rng(0), 4)
+    r = planner.prior.basis.shape[1]
+    assert planner.prior.cube == 2 and planner.sigma_cov.shape == (r, r) and r < setup.world.n_state
+    many = _recon_with_beams(setup, r + 200)
+    assert many.n_beams >= r
+    planner.plan(_state(many, ugv, uav), np.random.default_rng(0), 4)
+    n = setup.world.n_state
+    assert planner.prior is many.prior and planner.sigma_cov.shape == (n, n)

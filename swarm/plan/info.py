@@ -100,6 +100,10 @@ class InfoPlanner:
         flight while its rover stands (swarm.sensors.sweep_window_s); None: no sweeps.
     track_rate_dps : float
         The pan-tilt unit's slew limit, deg/s: fan readings beyond it are not counted.
+    coarse_start : bool
+        Plan in aggregates twice the covariances' own cube (2 m cubes at 1 m voxels) until
+        the readings number those aggregates, then in the reconstruction's own prior
+        (:meth:`plan`).
     """
 
     FAR_LATTICE_M = 4.0
@@ -122,7 +126,8 @@ class InfoPlanner:
                  speeds: dict, length_m: float, batch: int = 4, rover_radius_m: float = 3.0,
                  rover_far: int = 4, drone_radius_m: float = 4.0, drone_sample: int = 300,
                  probes: int = 32, screen: int = 1024, shortlist: int = 32, seed: int = 0,
-                 sweep_window_s: float | None = None, track_rate_dps: float = 60.0):
+                 sweep_window_s: float | None = None, track_rate_dps: float = 60.0,
+                 coarse_start: bool = False):
         self.world, self.travel = world, travel
         self.traversal, self.max_range_m = traversal, max_range_m
         self.sp = speeds
@@ -151,9 +156,13 @@ class InfoPlanner:
         n = world.n_state
         from swarm.estimate import smooth_prior
 
-        self.prior = smooth_prior(world, length_m)
-        """The reconstruction's prior (the same object: swarm.estimate.smooth_prior)."""
-        self.prior.a_inv  # computed now, before any mission clock runs
+        self._own_prior = smooth_prior(world, length_m)
+        self.prior = self._own_prior
+        """The prior Sigma is built from: the reconstruction's own (the same object:
+        swarm.estimate.smooth_prior), or during a coarse start a coarser one."""
+        if coarse_start:
+            self.prior = smooth_prior(world, length_m, cube=2 * self._own_prior.cube)
+        self.prior.a_inv, self._own_prior.a_inv  # computed now, before any mission clock runs
         self._rng = np.random.default_rng(seed)
         self._z = self._rng.standard_normal((probes, n))
         self.sigma_cov: np.ndarray | None = None
@@ -495,6 +504,10 @@ class InfoPlanner:
 
     def plan(self, state: PlanState, rng: np.random.Generator, limit: int) -> list[PlannedBeam]:
         recon = state.recon
+        if self.prior is not self._own_prior and recon.n_beams >= self.prior.basis.shape[1]:
+            # coarse-to-fine: as many readings as coarse unknowns determine the coarse field;
+            # from here on the detail is what the next beams can buy
+            self.prior, self._basis, self.sigma_cov = self._own_prior, None, None
         beams = recon.n_beams + len(state.pending)
         if self.sigma_cov is None or beams >= _REBUILD_GROWTH * max(self._built_beams, 16) or \
                 (self._built_beams == 0 and beams > 0):
