@@ -19,6 +19,8 @@ Frames and units (the one home for these facts)
 
 from __future__ import annotations
 
+import struct
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -71,16 +73,21 @@ def load_map_png(path: Path, expected_px: tuple[int, int]) -> np.ndarray:
     expected_px : (rows, cols)
         Expected image size in pixels, from the world size and 0.1 m/px.
     """
-    from PIL import Image
-
     try:
-        with Image.open(path) as img:
-            img.load()
-            mode, size = img.mode, img.size
-            gray = np.asarray(img)
+        data = Path(path).read_bytes()
+        gray = _gray_png(data)
+        if gray is not None:
+            mode, size = "L", (gray.shape[1], gray.shape[0])
+        else:  # another kind of PNG, or not one: Pillow reads it or says why not
+            from PIL import Image
+
+            with Image.open(path) as img:
+                img.load()
+                mode, size = img.mode, img.size
+                gray = np.asarray(img)
     except FileNotFoundError:
         raise InputError(f"map {path}: file not found") from None
-    except OSError as exc:
+    except (OSError, ValueError, zlib.error) as exc:
         raise InputError(f"map {path}: not a readable PNG ({exc})") from None
     if mode != "L":
         raise InputError(f"map {path}: image mode {mode!r}, expected 8-bit grayscale 'L'")
@@ -91,6 +98,74 @@ def load_map_png(path: Path, expected_px: tuple[int, int]) -> np.ndarray:
             f"(world size at {MAP_PIXEL_M} m/px)"
         )
     return heights_from_image(gray)
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _gray_png(data: bytes) -> np.ndarray | None:
+    """The pixels (rows, cols) uint8 of an 8-bit grayscale, non-interlaced PNG, the maps'
+    format (PNG specification, W3C 2003, sections 5, 9 and 11.2.2); None for any other PNG
+    or file, which Pillow then reads. Every chunk's CRC is checked; a damaged file raises
+    ValueError. Reading the maps without Pillow keeps 6 MB out of every vehicle process."""
+    if data[:8] != _PNG_SIGNATURE:
+        return None
+    pos, header, idat = 8, None, []
+    while True:
+        if pos + 12 > len(data):
+            raise ValueError("file ends before the IEND chunk")
+        n, kind = struct.unpack(">I4s", data[pos:pos + 8])
+        body, crc = data[pos + 8:pos + 8 + n], data[pos + 8 + n:pos + 12 + n]
+        if len(crc) != 4 or zlib.crc32(kind + body) != struct.unpack(">I", crc)[0]:
+            raise ValueError(f"chunk {kind.decode('latin-1')!r} damaged (CRC)")
+        if kind == b"IHDR" and n == 13:
+            header = struct.unpack(">IIBBBBB", body)
+        elif kind == b"IDAT":
+            idat.append(body)
+        elif kind == b"IEND":
+            break
+        pos += 12 + n
+    if header is None:
+        raise ValueError("no IHDR chunk")
+    width, height, depth, colour, _, _, interlace = header
+    if (depth, colour, interlace) != (8, 0, 0):
+        return None
+    raw = np.frombuffer(zlib.decompress(b"".join(idat)), np.uint8)
+    if raw.size != height * (width + 1):
+        raise ValueError(f"{raw.size} bytes of image data, expected {height * (width + 1)}")
+    lines = raw.reshape(height, width + 1).astype(np.int64)
+    out = np.empty((height, width), np.uint8)
+    up = np.zeros(width, np.int64)
+    for r in range(height):
+        kind, line = int(lines[r, 0]), lines[r, 1:]
+        if kind == 0:
+            cur = line
+        elif kind == 1:     # Sub: each byte adds the reconstructed one to its left
+            cur = np.cumsum(line) & 0xFF
+        elif kind == 2:     # Up
+            cur = (line + up) & 0xFF
+        elif kind in (3, 4):  # Average, Paeth: each byte needs the one to its left
+            cur = np.array(_unfilter_left(kind, line.tolist(), up.tolist()), np.int64)
+        else:
+            raise ValueError(f"row {r}: filter type {kind}, expected 0-4")
+        out[r] = cur
+        up = cur
+    return out
+
+
+def _unfilter_left(kind: int, line: list, up: list) -> list:
+    """PNG filter 3 (Average) or 4 (Paeth) undone for one row of one-byte pixels."""
+    out, left, corner = [], 0, 0
+    for x, b in zip(line, up):
+        if kind == 3:
+            v = (x + (left + b) // 2) & 0xFF
+        else:
+            p = left + b - corner
+            pa, pb, pc = abs(p - left), abs(p - b), abs(p - corner)
+            v = (x + (left if pa <= pb and pa <= pc else b if pb <= pc else corner)) & 0xFF
+        out.append(v)
+        left, corner = v, b
+    return out
 
 
 def load_plume_npy(path: Path, shape: tuple[int, int, int]) -> np.ndarray:

@@ -174,3 +174,70 @@ def test_a_cluster_without_dask_says_what_to_install(tmp_path):
     assert p.stderr.strip() == ("swarm: error: distributed is not installed (--cluster runs on dask.distributed): "
                                 "pip install 'plume-swarm[cluster]'")
     assert not (tmp_path / "s").exists()
+
+
+def _png(gray, filters, damage=False):
+    """An 8-bit grayscale PNG of ``gray`` with row r filtered by ``filters[r % len]``."""
+    import struct
+    import zlib
+
+    def chunk(kind, body):
+        crc = zlib.crc32(kind + body) ^ (1 if damage and kind == b"IDAT" else 0)
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", crc)
+
+    h, w = gray.shape
+    g = gray.astype(np.int64)
+    lines = []
+    for r in range(h):
+        f = filters[r % len(filters)]
+        left = np.r_[0, g[r, :-1]]
+        up = g[r - 1] if r else np.zeros(w, np.int64)
+        corner = np.r_[0, up[:-1]]
+        if f == 0:
+            pred = np.zeros(w, np.int64)
+        elif f == 1:
+            pred = left
+        elif f == 2:
+            pred = up
+        elif f == 3:
+            pred = (left + up) // 2
+        else:
+            p = left + up - corner
+            pa, pb, pc = np.abs(p - left), np.abs(p - up), np.abs(p - corner)
+            pred = np.where((pa <= pb) & (pa <= pc), left, np.where(pb <= pc, up, corner))
+        lines.append(bytes([f]) + ((g[r] - pred) & 0xFF).astype(np.uint8).tobytes())
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(b"".join(lines))) + chunk(b"IEND", b""))
+
+
+def test_maps_are_read_without_pillow_as_pillow_reads_them_whatever_the_filters(tmp_path):
+    """The map reader (swarm.world, no Pillow in vehicle processes) undoes each of PNG's
+    five row filters, mixed in one image, as Pillow does; and every shipped map reads the
+    same both ways."""
+    import glob
+    import io
+
+    from swarm.world import _gray_png
+
+    gray = np.random.default_rng(5).integers(0, 256, (23, 31)).astype(np.uint8)
+    for filters in ([0], [1], [2], [3], [4], [0, 1, 2, 3, 4], [4, 3, 2, 1]):
+        data = _png(gray, filters)
+        assert np.array_equal(np.asarray(Image.open(io.BytesIO(data))), gray)
+        assert np.array_equal(_gray_png(data), gray), filters
+    from swarm.config import SCENARIO_DIR
+
+    maps = glob.glob(str(SCENARIO_DIR / "maps" / "*.png"))
+    assert len(maps) == 5
+    for path in maps:
+        data = open(path, "rb").read()
+        assert np.array_equal(_gray_png(data), np.asarray(Image.open(path)))
+
+
+def test_a_damaged_map_png_is_named(capsys, tmp_path):
+    path = tmp_path / "damaged.png"
+    path.write_bytes(_png(np.zeros((200, 200), np.uint8), [0], damage=True))
+    err = run_bad(capsys, tmp_path, "configs/sim/random.yaml", "--set", f"scenario.map={path}")
+    assert str(path) in err and "not a readable PNG" in err and "CRC" in err
+    path.write_bytes(_png(np.zeros((200, 200), np.uint8), [0])[:-20])
+    err = run_bad(capsys, tmp_path, "configs/sim/random.yaml", "--set", f"scenario.map={path}")
+    assert str(path) in err and "not a readable PNG" in err

@@ -98,7 +98,7 @@ def test_the_exempt_modules_may_do_what_they_are_for():
 
 def test_a_vehicle_or_sensor_agent_process_imports_no_scipy():
     """Their process must fit a small companion computer (docs/benchmarks.md: 80 MB); scipy
-    alone would add some 27 MB. A real process, as ``run_processes`` spawns one: the
+    alone would add some 27 MB, Pillow (the map PNG: swarm.world reads it itself) 6 MB. A real process, as ``run_processes`` spawns one: the
     launcher's module, the mission built without planners, a rover, a drone, a field
     sensor (no instrument) and a simulated one, which takes a reading, made on a session."""
     import subprocess
@@ -127,7 +127,7 @@ async def main():
     finally:
         session.close()
 asyncio.run(main())
-print(sorted(m for m in sys.modules if m.split('.')[0] in ('scipy', 'ortools', 'rerun', 'matplotlib')))
+print(sorted(m for m in sys.modules if m.split('.')[0] in ('scipy', 'ortools', 'rerun', 'matplotlib', 'PIL')))
 """
     p = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
