@@ -18,9 +18,10 @@ key                                        message         from -> to
 ``swarm/<m>/alive/<role>/<id>``            (liveliness)    every agent
 =========================================  ==============  ===============================
 
-Every message is a msgpack map with ``"v": SCHEMA_VERSION`` and ``"type"``. Decoding is
-strict: unknown or missing fields, wrong types, non-finite numbers and out-of-bounds values
-raise :class:`swarm.errors.InputError`. Positions are in the mission frame (ENU metres,
+Every message is a msgpack array: ``[SCHEMA_VERSION, type name, field values in the order
+of the schema's fields]`` (positional: the field names of a map were half of a 10 Hz state
+message's bytes). Decoding is strict: extra or missing values, wrong types, non-finite
+numbers and out-of-bounds values raise :class:`swarm.errors.InputError` naming the field. Positions are in the mission frame (ENU metres,
 origin at the map's south-west corner), times on the mission clock (s). See docs/protocol.md.
 """
 
@@ -36,7 +37,8 @@ import msgpack
 from swarm.errors import InputError
 from swarm.sensors import INVALID_CAUSES
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
+"""4: positional arrays (3: msgpack maps with field names)."""
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 MAX_COORD_M = 1e5
 MAX_STR = 128
@@ -310,10 +312,9 @@ MESSAGES = {cls.__name__: cls for cls in (VehicleState, Goal, Status, Task, Meas
 
 
 def encode(msg) -> bytes:
-    """A message as msgpack bytes."""
-    body = asdict(msg)
-    body = {k: (list(v) if isinstance(v, tuple) else v) for k, v in body.items()}
-    return msgpack.packb({"v": SCHEMA_VERSION, "type": type(msg).__name__, **body}, use_bin_type=True)
+    """A message as msgpack bytes: ``[SCHEMA_VERSION, type name, *field values]``."""
+    values = [list(v) if isinstance(v, tuple) else v for v in asdict(msg).values()]
+    return msgpack.packb([SCHEMA_VERSION, type(msg).__name__, *values], use_bin_type=True)
 
 
 def decode(cls, payload: bytes):
@@ -324,24 +325,24 @@ def decode(cls, payload: bytes):
         data = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types
         raise InputError(f"not msgpack ({type(exc).__name__})") from None
-    if not isinstance(data, dict):
-        raise InputError("expected a msgpack map")
-    version = data.get("v")
-    if version != SCHEMA_VERSION:
+    if not isinstance(data, list) or len(data) < 2:
+        raise InputError("expected a msgpack array [version, type, fields...]")
+    version, kind, given = data[0], data[1], data[2:]
+    if isinstance(version, bool) or version != SCHEMA_VERSION:
         raise InputError(f"schema version {version!r}, expected {SCHEMA_VERSION}")
-    if data.get("type") != cls.__name__:
-        raise InputError(f"type {data.get('type')!r}, expected {cls.__name__}")
+    if kind != cls.__name__:
+        raise InputError(f"type {kind!r}, expected {cls.__name__}")
     names = [f.name for f in fields(cls)]
     defaults = {f.name: f.default for f in fields(cls) if f.default is not MISSING}
-    extra = set(data) - set(names) - {"v", "type"}
-    if extra:
-        raise InputError(f"{cls.__name__}: unknown field {sorted(map(str, extra))[0]!r}")
+    if len(given) > len(names):
+        raise InputError(f"{cls.__name__}: {len(given)} fields, expected at most {len(names)} "
+                         f"({', '.join(names)})")
     values: dict[str, Any] = {}
-    for name in names:
-        if name not in data:
+    for i, name in enumerate(names):
+        if i >= len(given):
             if name in defaults:  # a field added since: older senders leave it out
                 values[name] = defaults[name]
                 continue
             raise InputError(f"{cls.__name__}.{name}: missing")
-        values[name] = cls.CHECKS[name](data[name], f"{cls.__name__}.{name}")
+        values[name] = cls.CHECKS[name](given[i], f"{cls.__name__}.{name}")
     return cls(**values)

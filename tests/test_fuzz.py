@@ -1,7 +1,7 @@
 """Hostile input: every decoder fuzzed with 10 000 cases per message type, and configs fuzzed.
 
 Random bytes, wrong types, NaN and infinities, huge numbers, strings and arrays, wrong
-versions, missing and unknown fields: a decode either yields a valid message or is
+versions, missing values and values too many: a decode either yields a valid message or is
 rejected and counted; nothing else ever escapes, and memory stays bounded."""
 
 import math
@@ -55,21 +55,21 @@ def _value(rng: random.Random, depth: int = 0):
     return _value(rng, depth + 1)
 
 
-def mutate(rng: random.Random, body: dict) -> bytes:
-    """A hostile payload from a valid message body."""
-    body = dict(body)
-    keys = sorted(body)
+def mutate(rng: random.Random, body: list) -> bytes:
+    """A hostile payload from a valid message body ``[version, type, *values]``."""
+    body = list(body)
+    places = range(len(body))
     kind = rng.randrange(8)
     if kind == 0:
         return rng.randbytes(rng.randrange(600))
-    if kind == 1:  # a wrong, non-finite or huge value
-        body[rng.choice(keys)] = _value(rng)
+    if kind == 1:  # a wrong, non-finite or huge value (or type)
+        body[rng.choice(places)] = _value(rng)
     elif kind == 2:  # a wrong or missing version
-        body["v"] = rng.choice((0, 2, -1, 1.0, "1", None, 2**40, True))
-    elif kind == 3:
-        body.pop(rng.choice(keys))
-    elif kind == 4:
-        body[rng.choice(("extra", "V", "type ", "x" * 100, ""))] = _value(rng)
+        body[0] = rng.choice((0, 2, 3, -1, 1.0, "1", None, 2**40, True))
+    elif kind == 3:  # a value missing: the fields after it shift
+        body.pop(rng.choice(places))
+    elif kind == 4:  # one value too many, or a map as sent by version 3
+        body = body + [_value(rng)] if rng.random() < 0.5 else {"v": body[0], "type": body[1], "x": _value(rng)}
     elif kind == 5:
         return _pack(_value(rng))
     elif kind == 6:  # valid msgpack, cut short or with a flipped byte
@@ -79,8 +79,8 @@ def mutate(rng: random.Random, body: dict) -> bytes:
         raw[rng.randrange(len(raw))] ^= 1 << rng.randrange(8)
         return bytes(raw)
     else:
-        for key in rng.sample(keys, rng.randrange(1, len(keys))):
-            body[key] = _value(rng)
+        for i in rng.sample(places, rng.randrange(1, len(body))):
+            body[i] = _value(rng)
     return _pack(body)
 
 
@@ -133,13 +133,13 @@ def hostile(draw, cls):
     if kind == 0:
         return draw(st.binary(max_size=600))
     if kind == 1:
-        body[draw(st.sampled_from(sorted(body)))] = draw(values)
+        body[draw(st.integers(0, len(body) - 1))] = draw(values)
     elif kind == 2:
-        body["v"] = draw(values.filter(lambda v: v != protocol.SCHEMA_VERSION))
+        body[0] = draw(values.filter(lambda v: v != protocol.SCHEMA_VERSION))
     elif kind == 3:
-        body.pop(draw(st.sampled_from(sorted(body))))
+        body.pop(draw(st.integers(0, len(body) - 1)))
     elif kind == 4:
-        body[draw(st.text(max_size=10).filter(lambda k: k not in body))] = draw(values)
+        body.append(draw(values))
     else:
         return _pack(draw(values))
     return _pack(body)

@@ -1,5 +1,6 @@
 """Wire protocol: round trips, and strict rejection of anything malformed."""
 
+import dataclasses
 import math
 
 import msgpack
@@ -56,6 +57,11 @@ def _body(msg):
     return msgpack.unpackb(protocol.encode(msg), raw=False)
 
 
+def _at(cls, field):
+    """Where ``field`` sits in an encoded ``cls`` (after the version and the type)."""
+    return 2 + [f.name for f in dataclasses.fields(cls)].index(field)
+
+
 GOOD = protocol.Measurement("tdlas_ugv0", 3, 7, "ugv0", "uav0", (1.0, 2.0, 0.5), (3.0, 4.0, 9.5), 2.5, True, 10.0)
 
 
@@ -68,7 +74,7 @@ GOOD = protocol.Measurement("tdlas_ugv0", 3, 7, "ugv0", "uav0", (1.0, 2.0, 0.5),
 ])
 def test_bad_fields_are_named(field, value, words):
     body = _body(GOOD)
-    body[field] = value
+    body[_at(protocol.Measurement, field)] = value
     with pytest.raises(InputError) as exc:
         protocol.decode(protocol.Measurement, msgpack.packb(body))
     assert field in str(exc.value) and words in str(exc.value)
@@ -76,16 +82,19 @@ def test_bad_fields_are_named(field, value, words):
 
 def test_foreign_version_unknown_and_missing_fields_are_rejected():
     body = _body(GOOD)
-    for change, words in ((lambda b: b.update(v=protocol.SCHEMA_VERSION + 1), "schema version"),
-                          (lambda b: b.update(extra=1), "unknown field"),
-                          (lambda b: b.pop("value"), "missing"),
-                          (lambda b: b.update(type="Goal"), "expected Measurement")):
-        b = dict(body)
+    for change, words in ((lambda b: b.__setitem__(0, protocol.SCHEMA_VERSION + 1), "schema version"),
+                          (lambda b: b.__setitem__(0, 3), "schema version 3, expected 4"),
+                          (lambda b: b.append(1), "13 fields, expected at most 12"),
+                          (lambda b: b.__delitem__(slice(_at(protocol.Measurement, "value"), None)),
+                           "Measurement.value: missing"),
+                          (lambda b: b.__setitem__(1, "Goal"), "expected Measurement")):
+        b = list(body)
         change(b)
         with pytest.raises(InputError, match=words):
             protocol.decode(protocol.Measurement, msgpack.packb(b))
-    with pytest.raises(InputError, match="msgpack map"):
-        protocol.decode(protocol.Measurement, msgpack.packb([1, 2, 3]))
+    for not_an_array in ({"v": protocol.SCHEMA_VERSION, "type": "Measurement"}, [protocol.SCHEMA_VERSION], 7):
+        with pytest.raises(InputError, match="msgpack array"):
+            protocol.decode(protocol.Measurement, msgpack.packb(not_an_array))
     with pytest.raises(InputError, match="at most"):
         protocol.decode(protocol.Estimate, b"\x00" * (protocol.MAX_PAYLOAD_BYTES + 1))
 

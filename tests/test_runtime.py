@@ -162,9 +162,9 @@ async def test_malformed_messages_are_dropped_and_counted(tmp_path):
         try:
             while not stop.is_set():
                 s.put("swarm/pair/measurement/rogue/1", b"\xc1garbage")
-                s.put("swarm/pair/ugv/ugv0/goal", msgpack.packb({"v": 99, "type": "Goal"}))
-                s.put("swarm/pair/measurement/rogue/2", msgpack.packb({"v": protocol.SCHEMA_VERSION, "type": "Measurement",
-                                                                      "value": float("nan")}))
+                s.put("swarm/pair/ugv/ugv0/goal", msgpack.packb([99, "Goal"]))
+                s.put("swarm/pair/measurement/rogue/2", msgpack.packb([protocol.SCHEMA_VERSION, "Measurement",
+                                                                       "rogue", 2, float("nan")]))
                 time.sleep(0.01)
         finally:
             s.close()

@@ -141,15 +141,14 @@ def test_posterior_covariance_is_the_same_in_beam_and_state_space():
 
 def test_a_measurement_without_the_sweep_field_decodes_as_a_task_reading():
     """Senders from before sweeps leave the field out; the message still decodes."""
-    body = {"v": protocol.SCHEMA_VERSION, "type": "Measurement", "sensor": "tdlas_ugv0", "seq": 1,
-            "task_id": 3, "ugv_id": "ugv0", "uav_id": "uav0", "ugv_m": [1.0, 2.0, 0.5],
-            "uav_m": [3.0, 4.0, 5.0], "value": 12.5, "valid": True, "time_s": 4.0}
+    body = [protocol.SCHEMA_VERSION, "Measurement", "tdlas_ugv0", 1, 3, "ugv0", "uav0", [1.0, 2.0, 0.5],
+            [3.0, 4.0, 5.0], 12.5, True, 4.0]
     msg = protocol.decode(protocol.Measurement, msgpack.packb(body))
     assert msg.sweep is False
     again = protocol.decode(protocol.Measurement, protocol.encode(msg))
     assert again == msg
     with pytest.raises(InputError, match="sweep"):
-        protocol.decode(protocol.Measurement, msgpack.packb({**body, "sweep": "yes"}))
+        protocol.decode(protocol.Measurement, msgpack.packb([*body, "yes"]))
 
 
 class _WindowCounter(StubInstrument):
