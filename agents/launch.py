@@ -187,10 +187,10 @@ def make_agent(role: str, aid: str, setup: Setup, bus: Bus, keys: protocol.Keys,
         else:
             tdlas = None if truth is None else SimInstrument(sim_tdlas(setup, truth, list(ugvs).index(aid), plume),
                                                              pose_errors(setup) if cfg.pose_errors else None)
-            if cfg.strategy.sweep:  # sweep readings from a device: not built (docs/deploy.md)
-                from swarm.sensors import SPECS, sweep_window_s
+        if cfg.strategy.sweep:
+            from swarm.sensors import SPECS, sweep_window_s
 
-                sweep = (sweep_window_s(cfg), SPECS[cfg.sensor.spec], cfg.sensor.track_rate_dps)
+            sweep = (sweep_window_s(cfg), SPECS[cfg.sensor.spec], cfg.sensor.track_rate_dps)
         return SensorAgent(aid, ugvs[aid], bus, keys, tdlas, cfg.time.dwell_s, clock, log_dir, sweep)
     if role == "allocator":
         # imported here: the allocator brings the estimate and scipy, which the vehicle and

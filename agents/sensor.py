@@ -16,8 +16,9 @@ when it reads again.
 
 With sweeps (``strategy.sweep``), once the rover has arrived it also reads while the drone
 flies that task: it follows the drone's published states, and at the end of every sweep
-window takes the mean of the device's readings at the drone's positions at their times
-(interpolated between the states around them), as the fast simulator does.
+window takes the mean of the instrument's readings of that window: a simulation's at the
+drone's positions at their times (interpolated between the states around them), as the
+fast simulator does; a device's, the lines it sent then, reported at the window's middle.
 """
 
 from __future__ import annotations
@@ -65,11 +66,12 @@ class Instrument(Protocol):
         one; the poses the reading is reported at (a simulation may add pose errors)."""
 
     def read_window(self, ugv_id: str, uav_id: str, ugv_m, uav_samples_m, uav_mid_m,
-                    time_s: float) -> tuple[float | None, str | None, tuple, tuple]:
-        """With sweeps (a simulated instrument only): the mean reading from the rover at
-        ``ugv_m`` over the drone's sample positions (k, 3) of the window ending at mission
-        time ``time_s``, and the poses it is reported at (the rover's and ``uav_mid_m``,
-        the window's middle), as :meth:`read`."""
+                    time_s: float, wall_window: tuple[float, float]) -> tuple[float | None, str | None, tuple, tuple]:
+        """With sweeps: the mean reading from the rover at ``ugv_m`` while the drone passed
+        its sample positions (k, 3) in the window ending at mission time ``time_s``, over
+        ``wall_window`` (``time.monotonic`` seconds; a device reads its lines of then, a
+        simulation the sample positions), and the poses it is reported at (the rover's and
+        ``uav_mid_m``, the window's middle), as :meth:`read`."""
 
     async def close(self) -> None:
         """Release it."""
@@ -305,8 +307,11 @@ class SensorAgent(Agent):
                                                   end, end - 0.5 * window_s]])
                     moving = np.linalg.norm(at[-2] - at[0]) > 1e-3   # a stopped drone adds nothing
                     if moving and line_of_sight_rate_dps(rover, at[0], at[-2], window_s) <= track_dps:
-                        value, _, ugv_m, uav_m = self.tdlas.read_window(t.ugv_id, t.uav_id, rover, at[1:-2],
-                                                                        at[-1], end)
+                        lag_s = (self.clock.now_s() - end) / self.clock.speedup   # wall s since the window
+                        wall = time.monotonic() - lag_s
+                        value, _, ugv_m, uav_m = self.tdlas.read_window(
+                            t.ugv_id, t.uav_id, rover, at[1:-2], at[-1], end,
+                            (wall - window_s / self.clock.speedup, wall))
                         if value is not None:
                             self._publish(t, ugv_m, uav_m, value, end, sweep=True)
                     end += window_s

@@ -189,7 +189,8 @@ class SimInstrument:
         value, cause = self.sensor.read(true_ugv, true_uav, time_s)
         return value, cause, tuple(ugv_m), tuple(uav_m)
 
-    def read_window(self, ugv_id: str, uav_id: str, ugv_m, uav_samples_m, uav_mid_m, time_s: float):
+    def read_window(self, ugv_id: str, uav_id: str, ugv_m, uav_samples_m, uav_mid_m, time_s: float,
+                    wall_window=None):
         """A sweep reading (:meth:`SimTDLAS.read_window`) along the true lines, reported at
         the rover's and the window's middle drone position plus their GNSS errors at
         ``time_s``, as the fast simulator reports them (a flying drone's jitter left out):

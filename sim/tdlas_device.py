@@ -204,10 +204,10 @@ async def serve_link(emu: TdlasEmulator, link: str) -> tuple[str, list[int]]:
 
 class BusAim:
     """Aims an emulator as rover ``ugv_id``'s gimbal would, from the mission's bus: at the
-    drone of the rover's task once both vehicles have reported their arrival for it, at the
-    poses their state messages give (updated as they come); at nothing once that task's
-    reading is published (the gimbal moves on), so no line of a past beam is sent in the
-    next one's dwell.
+    drone of the rover's task once the rover has reported its arrival for it (the drone may
+    still fly: the gimbal tracks it, for sweeps), at the poses their state messages give
+    (updated as they come); at nothing once that task's own reading is published (the gimbal
+    moves on), so no line of a past beam is sent in the next one's dwell.
 
     Parameters
     ----------
@@ -265,7 +265,8 @@ class BusAim:
             return
         self.arrived.add((st.id, st.task_id))
         self.poses.setdefault(st.id, st.pos_m)
-        if (self.ugv_id, st.task_id) in self.arrived and (self.tasks[st.task_id], st.task_id) in self.arrived:
+        if (self.ugv_id, st.task_id) in self.arrived:
+            # the rover stands: the gimbal tracks the task's drone, flying or arrived (sweeps)
             self.current = st.task_id
             self._aim()
 
@@ -279,6 +280,8 @@ class BusAim:
             self.emu.clock = (c.epoch_s, c.speedup)
 
     def _measured(self, m: protocol.Measurement) -> None:
+        if m.sweep:
+            return   # the task's own reading, at the goal, is still to come
         if m.task_id == self.current:
             self.current = None
             self._aim()

@@ -79,7 +79,7 @@ class StubInstrument:
     def read(self, ugv_id, uav_id, ugv_m, uav_m, time_s, wall_window=None):
         return 1.0, None, tuple(ugv_m), tuple(uav_m)
 
-    def read_window(self, ugv_id, uav_id, ugv_m, uav_samples_m, uav_mid_m, time_s):
+    def read_window(self, ugv_id, uav_id, ugv_m, uav_samples_m, uav_mid_m, time_s, wall_window=None):
         return 1.0, None, tuple(ugv_m), tuple(uav_mid_m)
 
     async def close(self):

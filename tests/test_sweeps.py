@@ -159,9 +159,9 @@ class _WindowCounter(StubInstrument):
     def __init__(self):
         self.windows = []
 
-    def read_window(self, ugv_id, uav_id, ugv_m, uav_samples_m, uav_mid_m, time_s):
+    def read_window(self, ugv_id, uav_id, ugv_m, uav_samples_m, uav_mid_m, time_s, wall_window=None):
         self.windows.append(time_s)
-        return super().read_window(ugv_id, uav_id, ugv_m, uav_samples_m, uav_mid_m, time_s)
+        return super().read_window(ugv_id, uav_id, ugv_m, uav_samples_m, uav_mid_m, time_s, wall_window)
 
 
 @pytest.mark.parametrize("task_first", [True, False], ids=["task-first", "arrival-first"])

@@ -53,6 +53,27 @@ async def test_a_device_mission_completes_and_agrees_with_the_fast_simulator(tmp
 
 
 @pytest.mark.wall_clock
+async def test_a_device_sweeps_while_the_drone_flies_as_the_simulated_sensor_does(tmp_path):
+    """strategy.sweep with runtime.sensor: device (TCP): while the rover stands, the sensor
+    agent turns the lines the device sent during each sweep window into one reading at the
+    window's middle; the emulator's gimbal tracks the flying drone. Against the same
+    runtime mission with the simulated sensor (90 s of mission time, speedup 10): both
+    complete, and the sweep readings and the plume error agree within 25 % and 0.1."""
+    sweeps = (*LIGHT, "strategy.sweep=true", "beams=100000", "max_mission_time_s=90")
+    counts, errors = [], []
+    for extra in ((), ("runtime.sensor=device",)):
+        out = tmp_path / ("device" if extra else "simulated")
+        kw = {"tdlas_over": "tcp:127.0.0.1:0"} if extra else {}
+        run = await run_local(setup_of(*sweeps, *extra), out, speedup=10, **kw)
+        assert not run["interrupted"] and run["vehicles_lost"] == 0
+        counts.append(sum(r["pattern"] == "sweep" for r in read_beams(out / "beams.csv")))
+        errors.append(run["plume_error"])
+    simulated, device = counts
+    assert simulated > 20 and abs(device - simulated) <= 0.25 * simulated, counts
+    assert abs(errors[1] - errors[0]) <= 0.1, errors
+
+
+@pytest.mark.wall_clock
 @pytest.mark.parametrize("fault, after_s", [("stop", 1.5), ("saturated", None), ("silent", None),
                                             ("garbage", None), ("checksum", None)])
 async def test_a_failed_device_takes_its_rover_out_and_its_tasks_go_to_the_other_pair(tmp_path, fault, after_s):

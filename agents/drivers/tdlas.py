@@ -197,6 +197,14 @@ class TdlasDevice:
         value, cause = self.reading(*wall_window)
         return value, cause, ugv_m, uav_m
 
+    def read_window(self, ugv_id: str, uav_id: str, ugv_m, uav_samples_m, uav_mid_m, time_s: float,
+                    wall_window: tuple[float, float]):
+        """A sweep reading: :meth:`reading` over the sweep window's wall times, reported at
+        the rover's pose and the drone's in the window's middle (the lines are of the beam
+        the gimbal tracked meanwhile)."""
+        value, cause = self.reading(*wall_window)
+        return value, cause, tuple(ugv_m), tuple(uav_mid_m)
+
     def health(self) -> str | None:
         """None if the device is healthy, else why not: ``silent``, ``checksum``,
         ``garbage`` or ``saturated`` (module docstring)."""
