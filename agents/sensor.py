@@ -37,6 +37,8 @@ from swarm import protocol
 
 HEALTH_PERIOD_S = 0.2
 """Wall seconds between two looks at the instrument's health."""
+STILL_S = 0.1
+"""Mission seconds between two looks at whether a rover that reported its arrival stands."""
 REPEAT_S = 1.0
 """While the instrument is failed, its Status(unavailable) is sent again this often (wall
 seconds): an allocator that (re)starts later still hears it."""
@@ -282,7 +284,16 @@ class SensorAgent(Agent):
         window_s, spec, track_dps = self.sweep
         key = self.keys.state("uav", t.uav_id)
         inbox = self.bus.subscribe(key, 256)
-        rover, drone = await asyncio.gather(self._pose_now("ugv", t.ugv_id), self._pose_now("uav", t.uav_id))
+        # a rover reports arrival within time.arrival_m of its cell, still driving: the
+        # sweep starts once it stands, as in the fast simulator, at the pose it stands at
+        rover = await self._pose_now("ugv", t.ugv_id)
+        while t.task_id in self._tasks:
+            await self.clock.sleep(STILL_S)
+            now = await self._pose_now("ugv", t.ugv_id)
+            if math.dist(now, rover) < 1e-3:
+                break
+            rover = now
+        drone = await self._pose_now("uav", t.uav_id)
         rover = np.array(rover)
         times, poses = [self.clock.now_s()], [drone]
         end = times[0] + window_s
