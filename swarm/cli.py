@@ -55,6 +55,13 @@ def _cmd_sim(args) -> int:
     run.log.info("swarm sim %s -> %s", args.config, out)
     run.log.info("world %s voxels, %d state voxels; strategy %s; %d beams", setup.world.shape,
                  setup.world.n_state, cfg.strategy.kind, cfg.beams)
+    if cfg.reconstruction.method == "smooth":
+        from swarm.estimate import DENSE_MAX_STATE, smooth_prior
+
+        prior = smooth_prior(setup.world, cfg.reconstruction.length_m)
+        if prior.basis is not None:
+            run.log.info("more than %d state voxels: covariances in %d aggregates of %d^3 voxels "
+                         "(docs/architecture.md, fine voxels)", DENSE_MAX_STATE, prior.basis.shape[1], prior.cube)
     with _progress(cfg.beams, quiet=args.quiet, log=run.log) as on_progress:
         summary = fast_sim(setup, run, on_progress, interruptible=True, truth=truth)
     _print_summary(out, summary)
