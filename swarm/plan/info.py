@@ -109,9 +109,8 @@ class InfoPlanner:
     FAR_LATTICE_M = 4.0
     """Spacing of the ground cells far rover placements are drawn from, m."""
     CANDIDATE_M = 1.0
-    """Spacing of the candidate beam ends, m: with voxels smaller than this, the rover cells
-    near the rover and the drone voxels lie on a lattice of this spacing, so that a pick
-    scores as many beams as at 1 m (the rover's own cell stays a candidate)."""
+    """Spacing of the candidate drone voxels, m: with voxels smaller than this they lie on a
+    lattice of this spacing, so that a rover cell's candidate rows stay as many as at 1 m."""
     lookahead = 1
     """The mission core plans a rover's next batch when one task is left, so that in the
     runtime the vehicles work while the planner computes."""
@@ -138,11 +137,10 @@ class InfoPlanner:
         self.ground = world.centre_m(np.stack([gx, gy, np.zeros_like(gx)], axis=1))
         step = max(1, int(round(self.FAR_LATTICE_M / world.voxel_m)))
         self._lattice = np.flatnonzero((gx % step == step // 2) & (gy % step == step // 2))
-        c = self._step = max(1, int(round(self.CANDIDATE_M / world.voxel_m)))
-        self._near_ok = (gx % c == c // 2) & (gy % c == c // 2)
         """Ground cells far placements are drawn from: few enough that their candidate
         rows stay cached (a draw among all cells computed ~3900 new rows 4 times a pick,
         a fifth of a mission's CPU time)."""
+        c = self._step = max(1, int(round(self.CANDIDATE_M / world.voxel_m)))
         az, ay, ax = np.nonzero(world.uav_free)
         on = (ax % c == c // 2) & (ay % c == c // 2) & (az % c == c // 2)
         az, ay, ax = az[on], ay[on], ax[on]
@@ -177,7 +175,8 @@ class InfoPlanner:
         """With an aggregation basis (swarm.estimate.SmoothPrior): ``B = D P`` (n, r).
         Sigma is then ``B S B^T``, and :attr:`sigma_cov` holds ``S``, the aggregates'
         posterior covariance."""
-        self._zb: np.ndarray | None = None
+        self._zb = self._z
+        """The probes in :attr:`sigma_cov`'s unknowns: ``Z B`` with a basis, else ``Z``."""
 
     # -- the posterior ----------------------------------------------------------------
     def _rebuild(self, state: PlanState) -> None:
@@ -196,59 +195,40 @@ class InfoPlanner:
         rows = [recon.matrix()] if recon.n_beams else []
         rows += [b.row for b in state.pending if b.row is not None]
         md = sp.vstack(rows, format="csr") if rows else sp.csr_matrix((0, self.world.n_state))
-        basis = self.prior.basis
-        if basis is None:
+        if self.prior.basis is None:
+            self._basis, self._zb = None, self._z
             cov = posterior_covariance(self.prior, (md @ sp.diags(d)).tocsr(), d, lam, sigma, out=self.sigma_cov)
         else:
-            cov = self._rebuild_basis(md, d, lam, sigma)
+            # S of the weighted prior restricted to the basis (u = P v, so x = D P v). The
+            # prior's variance within the aggregates is left out: counted as independent
+            # per-voxel detail (diagonal, reduced by each voxel's own readings) it made the
+            # 0.5 m missions worse, error 0.36-0.39 against 0.24-0.26 after 10 minutes on
+            # M0-0 / centred, seeds 1-3 (docs/benchmarks.md)
+            self._basis = (sp.diags(d) @ self.prior.basis).tocsr()
+            self._zb = np.asarray(self._basis.T @ self._z.T).T
+            cov = posterior_covariance(self.prior, self._in_aggregates(md), np.ones(self._basis.shape[1]),
+                                       lam, sigma, out=self.sigma_cov)
         self.sigma_cov = cov
         self._low = np.empty((0, cov.shape[0]))
-        if basis is None:
-            self._zs = self._z @ self.sigma_cov
-        else:
-            self._zs = np.asarray(self._basis @ (self._zb @ cov).T).T
+        zs = self._zb @ cov
+        self._zs = zs if self._basis is None else np.asarray(self._basis @ zs.T).T
         self._noise_var = sigma ** 2
         self._built_beams = recon.n_beams + len(state.pending)
         self.rebuilds += 1
-
-    def _rebuild_basis(self, md: sp.csr_matrix, d: np.ndarray, lam: float, sigma: float) -> np.ndarray:
-        """``S``, the posterior covariance of the aggregates (r, r), under the weighted
-        prior restricted to the aggregation basis (``u = P v``, so ``x = D P v``).
-
-        The prior's variance within the aggregates is left out of the planner's Sigma:
-        counted as independent per-voxel detail (diagonal, and reduced by each voxel's own
-        readings) it made the 0.5 m missions worse, error 0.36-0.39 against 0.24-0.26 after
-        10 minutes on M0-0 / centred, seeds 1-3 (docs/benchmarks.md)."""
-        basis = self.prior.basis
-        self._basis = (sp.diags(d) @ basis).tocsr()
-        self._zb = np.asarray(self._basis.T @ self._z.T).T
-        return posterior_covariance(self.prior, (md @ self._basis).tocsr(), np.ones(basis.shape[1]),
-                                    lam, sigma, out=self.sigma_cov)
 
     def condition(self, row: sp.csr_matrix, noise_var: float | None = None) -> None:
         """Condition Sigma on one more (planned) beam (Sherman-Morrison).
 
         The updates are kept as rows ``V`` of a low-rank correction, ``Sigma - V^T V``,
         and folded into the dense matrix every ``_FOLD`` beams (one BLAS-3 pass over
-        Sigma instead of one per beam). With an aggregation basis, :meth:`_condition_basis`."""
-        if self._basis is not None:
-            return self._condition_basis(row, self._noise_var if noise_var is None else noise_var)
-        u = self._sigma_rows(row)[:, 0]
-        delta = float(row.data @ u[row.indices]) + (self._noise_var if noise_var is None else noise_var)
-        v = u / np.sqrt(delta)
-        self._low = np.vstack([self._low, v[None]])
-        self._zs -= np.outer(self._z @ v, v)
-        if len(self._low) >= _FOLD:
-            self._fold()
-
-    def _condition_basis(self, row: sp.csr_matrix, noise_var: float) -> None:
-        """Sherman-Morrison on ``S`` with the aggregates' row ``a B``."""
-        b = (row @ self._basis).tocsr()
+        Sigma instead of one per beam). With an aggregation basis, on ``S`` with the
+        aggregates' row ``a B``."""
+        b = self._in_aggregates(row)
         u = self._aggregate_rows(b)[:, 0]
-        delta = float(b.data @ u[b.indices]) + noise_var
+        delta = float(b.data @ u[b.indices]) + (self._noise_var if noise_var is None else noise_var)
         v = u / np.sqrt(delta)
         self._low = np.vstack([self._low, v[None]])
-        self._zs -= np.outer(self._zb @ v, np.asarray(self._basis @ v))
+        self._zs -= np.outer(self._zb @ v, v if self._basis is None else np.asarray(self._basis @ v))
         if len(self._low) >= _FOLD:
             self._fold()
 
@@ -268,9 +248,12 @@ class InfoPlanner:
         Sigma, without first copying the rows it needs (2.3 times faster than a product
         per row of gathered rows, 128 beams at n = 3924). With an aggregation basis,
         ``B S B^T a``."""
-        if self._basis is None:
-            return self._aggregate_rows(rows)
-        return np.asarray(self._basis @ self._aggregate_rows((rows @ self._basis).tocsr()))
+        u = self._aggregate_rows(self._in_aggregates(rows))
+        return u if self._basis is None else np.asarray(self._basis @ u)
+
+    def _in_aggregates(self, rows: sp.csr_matrix) -> sp.csr_matrix:
+        """Beam rows in :attr:`sigma_cov`'s unknowns: ``rows B`` with a basis, else ``rows``."""
+        return rows if self._basis is None else (rows @ self._basis).tocsr()
 
     def _aggregate_rows(self, rows: sp.csr_matrix) -> np.ndarray:
         """``S a`` of every row ``a`` of ``rows`` in :attr:`sigma_cov`'s unknowns (r, K),
@@ -363,7 +346,7 @@ class InfoPlanner:
         the diagonal once and each pair below it twice (Sigma is symmetric), which halves the
         scattered reads of Sigma (5 times faster than every ordered pair, 1024 rows). With an
         aggregation basis, ``b^T S b`` of the aggregates' rows ``b = a B``."""
-        return self._quadratic_of(rows if self._basis is None else (rows @ self._basis).tocsr())
+        return self._quadratic_of(self._in_aggregates(rows))
 
     def _quadratic_of(self, rows: sp.csr_matrix) -> np.ndarray:
         indptr, cols, vals = rows.indptr, rows.indices, rows.data
@@ -507,7 +490,7 @@ class InfoPlanner:
         if self.prior is not self._own_prior and recon.n_beams >= self.prior.basis.shape[1]:
             # coarse-to-fine: as many readings as coarse unknowns determine the coarse field;
             # from here on the detail is what the next beams can buy
-            self.prior, self._basis, self.sigma_cov = self._own_prior, None, None
+            self.prior, self.sigma_cov = self._own_prior, None   # rebuilt below
         beams = recon.n_beams + len(state.pending)
         if self.sigma_cov is None or beams >= _REBUILD_GROWTH * max(self._built_beams, 16) or \
                 (self._built_beams == 0 and beams > 0):
