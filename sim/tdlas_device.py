@@ -222,7 +222,6 @@ class BusAim:
         self.sensor = protocol.sensor_id(ugv_id)
         self.tasks: dict[int, str] = {}
         """Task id -> its drone."""
-        self.arrived: set[tuple[str, int]] = set()
         self.poses: dict[str, tuple] = {}
         self.current: int | None = None
         self.background = Background(logging.getLogger("swarm.tdlas_emulator"))
@@ -263,11 +262,11 @@ class BusAim:
     def _status(self, st: protocol.Status) -> None:
         if st.event != "arrived" or st.task_id not in self.tasks:
             return
-        self.arrived.add((st.id, st.task_id))
         self.poses.setdefault(st.id, st.pos_m)
-        if (self.ugv_id, st.task_id) in self.arrived:
+        if st.id == self.ugv_id:
             # the rover stands: the gimbal tracks the task's drone, flying or arrived (sweeps)
             self.current = st.task_id
+        if st.task_id == self.current:
             self._aim()
 
     def _state(self, s: protocol.VehicleState) -> None:
