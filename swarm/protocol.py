@@ -19,10 +19,11 @@ key                                        message         from -> to
 =========================================  ==============  ===============================
 
 Every message is a msgpack array: ``[SCHEMA_VERSION, type name, field values in the order
-of the schema's fields]`` (positional: the field names of a map were half of a 10 Hz state
+of the schema's fields]`` (positional: the field names of a map were 40 % of a 10 Hz state
 message's bytes). Decoding is strict: extra or missing values, wrong types, non-finite
-numbers and out-of-bounds values raise :class:`swarm.errors.InputError` naming the field. Positions are in the mission frame (ENU metres,
-origin at the map's south-west corner), times on the mission clock (s). See docs/protocol.md.
+numbers and out-of-bounds values raise :class:`swarm.errors.InputError` naming the field.
+Positions are in the mission frame (ENU metres, origin at the map's south-west corner),
+times on the mission clock (s). See docs/protocol.md.
 """
 
 from __future__ import annotations

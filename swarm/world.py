@@ -107,7 +107,7 @@ def _gray_png(data: bytes) -> np.ndarray | None:
     """The pixels (rows, cols) uint8 of an 8-bit grayscale, non-interlaced PNG, the maps'
     format (PNG specification, W3C 2003, sections 5, 9 and 11.2.2); None for any other PNG
     or file, which Pillow then reads. Every chunk's CRC is checked; a damaged file raises
-    ValueError. Reading the maps without Pillow keeps 6 MB out of every vehicle process."""
+    ValueError. Reading the maps without Pillow keeps it (2.3 MB) out of every vehicle process."""
     if data[:8] != _PNG_SIGNATURE:
         return None
     pos, header, idat = 8, None, []
