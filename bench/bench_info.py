@@ -96,7 +96,7 @@ def agreement(minutes: float, every: int) -> dict:
         self._rng.bit_generator.state = state          # the real pick draws the same candidates
         secs = self._seconds(ugv_m, uav_m, g_idx, a_idx)
         fan = self._fan_rows(ugv_m, uav_m, g_idx, a_idx)
-        exact = self._exact_scores(rows, np.arange(len(g_idx)), secs, fan)   # every candidate
+        exact = self._exact_scores(rows, g_idx, a_idx, np.arange(len(g_idx)), secs, fan)   # every candidate
         chosen = original(self, ugv_m, uav_m)
         best = float(exact.max())
         regrets.append(1.0 - chosen[0] / best if best > 0 else 0.0)
@@ -155,7 +155,7 @@ def basis_agreement(minutes: float, every: int, length_m: float) -> dict:
             g_idx, a_idx, rows = exact_side._candidates(ugv_m, uav_m)
             secs = exact_side._seconds(ugv_m, uav_m, g_idx, a_idx)
             fan = exact_side._fan_rows(ugv_m, uav_m, g_idx, a_idx)
-            exact = exact_side._exact_scores(rows, np.arange(len(g_idx)), secs, fan)
+            exact = exact_side._exact_scores(rows, g_idx, a_idx, np.arange(len(g_idx)), secs, fan)
             best = float(exact.max())
             for side, out in ((basis_side, regrets), (exact_side, own)):
                 side._rng.bit_generator.state = rs     # the same candidates

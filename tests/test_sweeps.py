@@ -118,7 +118,8 @@ def test_fan_gain_lies_between_its_best_beam_and_the_sum_of_its_beams():
         u = p.sigma_cov @ a
         single.append(float(u @ u / (a @ u + p._noise_var * mult)))
     rows = rows.tocsr()
-    joint = p._joint_gain(rows, p.sigma_cov @ rows.toarray().T, p._noise_var * np.r_[1.0, noise])
+    us = p.sigma_cov @ rows.toarray().T
+    joint = p._joint_gain(np.asarray(rows @ us), us, p._noise_var * np.r_[1.0, noise])
     assert single[0] < joint <= sum(single) * (1 + 1e-9)
 
 

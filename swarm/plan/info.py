@@ -177,6 +177,11 @@ class InfoPlanner:
         posterior covariance."""
         self._zb = self._z
         """The probes in :attr:`sigma_cov`'s unknowns: ``Z B`` with a basis, else ``Z``."""
+        self._quad_cache = np.full((len(self.ground), len(self.air)), np.nan)
+        """``a^T Sigma a`` of the beam from each rover cell to each candidate drone voxel
+        under the dense :attr:`sigma_cov` without the low-rank correction (NaN: not yet
+        computed). Sigma's dense part changes only at a fold or a rebuild, so a pick reuses
+        what earlier picks computed for the same beams (:meth:`_quadratic`)."""
 
     # -- the posterior ----------------------------------------------------------------
     def _rebuild(self, state: PlanState) -> None:
@@ -215,6 +220,7 @@ class InfoPlanner:
         self._noise_var = sigma ** 2
         self._built_beams = recon.n_beams + len(state.pending)
         self.rebuilds += 1
+        self._quad_cache.fill(np.nan)
 
     def condition(self, row: sp.csr_matrix, noise_var: float | None = None) -> None:
         """Condition Sigma on one more (planned) beam (Sherman-Morrison).
@@ -240,6 +246,7 @@ class InfoPlanner:
             dgemm(-1.0, self._low, self._low, beta=1.0, c=self.sigma_cov.T, trans_a=1,
                   overwrite_c=True)
             self._low = np.empty((0, self.sigma_cov.shape[0]))
+            self._quad_cache.fill(np.nan)
 
     def _sigma_rows(self, rows: sp.csr_matrix) -> np.ndarray:
         """``Sigma a`` of every row ``a`` of ``rows`` (n, K), low-rank correction included.
@@ -341,14 +348,29 @@ class InfoPlanner:
         np.cumsum(lens, out=indptr[1:])
         return sp.csr_matrix((vals, cols, indptr), shape=(len(lens), self.world.n_state))
 
-    def _quadratic(self, rows: sp.csr_matrix) -> np.ndarray:
-        """Exact ``a^T Sigma a`` of every row (K,), from Sigma's entries among its voxels:
-        the diagonal once and each pair below it twice (Sigma is symmetric), which halves the
-        scattered reads of Sigma (5 times faster than every ordered pair, 1024 rows). With an
-        aggregation basis, ``b^T S b`` of the aggregates' rows ``b = a B``."""
-        return self._quadratic_of(self._in_aggregates(rows))
+    def _quadratic(self, rows: sp.csr_matrix, g_idx: np.ndarray, a_idx: np.ndarray) -> np.ndarray:
+        """Exact ``a^T Sigma a`` of every row (K,): the beams from rover cells
+        ``ground[g_idx]`` to drone voxels ``air[a_idx]``. The dense part comes from
+        :attr:`_quad_cache` where an earlier pick computed it, else from Sigma's entries among
+        the row's voxels (:meth:`_dense_quadratic`); the low-rank correction is subtracted
+        here. With an aggregation basis, ``b^T S b`` of the aggregates' rows ``b = a B``."""
+        quad = self._quad_cache[g_idx, a_idx]
+        todo = np.flatnonzero(np.isnan(quad))
+        if len(todo):
+            key, first, back = np.unique(g_idx[todo] * len(self.air) + a_idx[todo], return_index=True,
+                                         return_inverse=True)
+            fresh = self._dense_quadratic(self._in_aggregates(rows[todo[first]]))
+            self._quad_cache.flat[key] = fresh
+            quad[todo] = fresh[back.ravel()]
+        if len(self._low):
+            quad -= np.sum(np.asarray(self._in_aggregates(rows) @ self._low.T) ** 2, axis=1)
+        return quad
 
-    def _quadratic_of(self, rows: sp.csr_matrix) -> np.ndarray:
+    def _dense_quadratic(self, rows: sp.csr_matrix) -> np.ndarray:
+        """``a^T Sigma a`` of every row (K,) under the dense :attr:`sigma_cov` alone, from its
+        entries among the row's voxels: the diagonal once and each pair below it twice
+        (Sigma is symmetric), which halves the scattered reads of Sigma (5 times faster than
+        every ordered pair, 1024 rows)."""
         indptr, cols, vals = rows.indptr, rows.indices, rows.data
         counts = np.diff(indptr)
         owner = np.repeat(np.arange(len(counts)), counts)
@@ -359,8 +381,6 @@ class InfoPlanner:
         second = first + 1 + np.arange(len(first)) - np.repeat(np.cumsum(later) - later, later)
         w = vals[first] * vals[second] * self.sigma_cov[cols[first], cols[second]]
         quad += 2.0 * np.bincount(owner[first], w, minlength=len(counts))
-        if len(self._low):
-            quad -= np.sum(np.asarray(rows @ self._low.T) ** 2, axis=1)
         return quad
 
     FAN_BEAMS = 3
@@ -371,8 +391,8 @@ class InfoPlanner:
         """The fans of sweeps from rover cell ``gi`` while the drone flies from ``uav_m``
         straight to each voxel ``air[a_idx]`` (K,): for each of up to :attr:`FAN_BEAMS`
         points evenly along the way (snapped to drone voxels, with line of sight, within
-        the tracking limit), the candidate it belongs to, its row's CSR parts and its noise
-        variance as a multiple of one reading's.
+        the tracking limit), the candidate it belongs to, its row's CSR parts, its noise
+        variance as a multiple of one reading's and its drone voxel (an index of ``air``).
 
         The sweep gives one reading per window of the flight (the time at cruise speed,
         acceleration included); its fan's beams are nearly parallel, so a few stand for
@@ -405,7 +425,7 @@ class InfoPlanner:
         ok = (row >= 0) & (rate <= self.track_rate_dps)
         owner, row = owner[ok], row[ok]
         noise = share[owner] / readings[owner]
-        return owner, _gather_rows(indptr, cols, vals, row), noise
+        return owner, _gather_rows(indptr, cols, vals, row), noise, air[ok]
 
     def _pick(self, ugv_m: np.ndarray, uav_m: np.ndarray):
         """The best candidate by gain per second: probes screen every candidate, the exact
@@ -422,67 +442,71 @@ class InfoPlanner:
         secs = self._seconds(ugv_m, uav_m, g_idx, a_idx)
         if fan is None:
             screen = np.argsort(numer / secs)[-self.screen:]
-            delta = self._quadratic(rows[screen]) + self._noise_var
+            delta = self._quadratic(rows[screen], g_idx[screen], a_idx[screen]) + self._noise_var
             top = screen[np.argsort(numer[screen] / delta / secs[screen])[-self.shortlist:]]
         else:
-            owner, fan_rows, fan_noise = fan
+            owner, fan_rows, fan_noise, here, fan_air = fan
             fan_numer = np.mean((fan_rows @ self._zs.T) ** 2, axis=1)
             screen = np.argsort((numer + np.bincount(owner, fan_numer, k)) / secs)[-self.screen:]
-            delta = self._quadratic(rows[screen]) + self._noise_var
+            delta = self._quadratic(rows[screen], g_idx[screen], a_idx[screen]) + self._noise_var
             inside = np.flatnonzero(np.isin(owner, screen))
-            fan_delta = self._quadratic(fan_rows[inside]) + self._noise_var * fan_noise[inside]
+            fan_delta = self._quadratic(fan_rows[inside], np.full(len(inside), here), fan_air[inside]) + \
+                self._noise_var * fan_noise[inside]
             fan_gain = np.bincount(owner[inside], fan_numer[inside] / fan_delta, k)
             score = (numer[screen] / delta + fan_gain[screen]) / secs[screen]
             top = screen[np.argsort(score)[-self.shortlist:]]
-        exact = self._exact_scores(rows, top, secs, fan)
+        exact = self._exact_scores(rows, g_idx, a_idx, top, secs, fan)
         t = top[int(np.argmax(exact))]
         picked = [(rows[t], self._noise_var)]
         if fan is not None:
             picked += [(fan_rows[j], self._noise_var * fan_noise[j]) for j in np.flatnonzero(owner == t)]
         return float(exact.max()), int(g_idx[t]), int(a_idx[t]), picked
 
-    def _exact_scores(self, rows: sp.csr_matrix, top: np.ndarray, secs: np.ndarray, fan) -> np.ndarray:
+    def _exact_scores(self, rows: sp.csr_matrix, g_idx: np.ndarray, a_idx: np.ndarray, top: np.ndarray,
+                      secs: np.ndarray, fan) -> np.ndarray:
         """Exact gain per second of candidates ``top`` (len(top),): ``||Sigma a||^2 /
         (a^T Sigma a + sigma^2) / seconds``, and for a candidate with a fan the joint gain of
-        its beam and its fan's (:meth:`_joint_gain`). ``fan`` as from :meth:`_fan_rows`."""
+        its beam and its fan's (:meth:`_joint_gain`). ``rows``, ``g_idx``, ``a_idx`` as from
+        :meth:`_candidates`, ``fan`` as from :meth:`_fan_rows`."""
         sub = rows[top]
-        delta = self._quadratic(sub) + self._noise_var
+        delta = self._quadratic(sub, g_idx[top], a_idx[top]) + self._noise_var
         if fan is None:
             u = self._sigma_rows(sub)
             return np.sum(u * u, axis=0) / delta / secs[top]
-        owner, fan_rows, fan_noise = fan
+        owner, fan_rows, fan_noise = fan[:3]
         mine = [np.flatnonzero(owner == c) for c in top]
         both = sp.vstack([sub, fan_rows[np.concatenate(mine)]], format="csr")
         u = self._sigma_rows(both)                                # Sigma a, exact
         exact = np.sum(u[:, :len(top)] ** 2, axis=0) / delta / secs[top]
+        gram = np.asarray(both @ u)                               # A Sigma A^T, every pair
         at = len(top)
         for i, c in enumerate(top):
             if len(mine[i]):
                 cols = np.r_[i, at:at + len(mine[i])]
                 noise = self._noise_var * np.r_[1.0, fan_noise[mine[i]]]
-                exact[i] = self._joint_gain(both[cols], u[:, cols], noise) / secs[c]
+                exact[i] = self._joint_gain(gram[np.ix_(cols, cols)], u[:, cols], noise) / secs[c]
                 at += len(mine[i])
         return exact
 
     def _fan_rows(self, ugv_m, uav_m, g_idx, a_idx):
         """The fan beams of the candidates whose rover stays (:meth:`_fans`), as (owner,
-        rows, noise multiple), or None (no sweeps, or the rover is off the ground grid)."""
+        rows, noise multiple, the rover's cell, drone voxels), or None (no sweeps, or the
+        rover is off the ground grid)."""
         if self.sweep_window_s is None:
             return None
         here = np.flatnonzero(np.all(np.abs(self.ground - ugv_m[None]) < 1e-6, axis=1))
         if not len(here):
             return None
         stay = np.flatnonzero(g_idx == here[0])
-        owner, (lens, cols, vals), noise = self._fans(int(here[0]), uav_m, a_idx[stay])
-        return stay[owner], self._csr(lens, cols, vals), noise
+        owner, (lens, cols, vals), noise, air = self._fans(int(here[0]), uav_m, a_idx[stay])
+        return stay[owner], self._csr(lens, cols, vals), noise, int(here[0]), air
 
     @staticmethod
-    def _joint_gain(rows: sp.csr_matrix, us: np.ndarray, noise_var: np.ndarray) -> float:
+    def _joint_gain(gram: np.ndarray, us: np.ndarray, noise_var: np.ndarray) -> float:
         """A-optimal gain of beams measured together, ``tr(S^-1 U^T U)`` with
-        ``U = Sigma A^T`` (``us``, (n, r)) and ``S = A Sigma A^T + diag(noise_var)``: a beam
-        and its fan."""
-        smat = np.asarray(rows @ us)
-        smat = 0.5 * (smat + smat.T) + np.diag(noise_var)
+        ``U = Sigma A^T`` (``us``, (n, r)), ``gram = A Sigma A^T`` (r, r) and
+        ``S = gram + diag(noise_var)``: a beam and its fan."""
+        smat = 0.5 * (gram + gram.T) + np.diag(noise_var)
         return float(np.trace(np.linalg.solve(smat, us.T @ us)))
 
     def plan(self, state: PlanState, rng: np.random.Generator, limit: int) -> list[PlannedBeam]:
