@@ -88,6 +88,7 @@ US EPA (1995). User's Guide for the Industrial Source Complex (ISC3) Dispersion 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -143,10 +144,15 @@ def sigmas_m(x_m, stability: str) -> tuple[np.ndarray, np.ndarray]:
 
 def virtual_distances_m(leak: Leak) -> tuple[float, float]:
     """Distances upwind of the source at which the spreads reach the source's initial size."""
-    s0 = leak.source_size_m / 4.3
+    return _virtual_distances_m(leak.source_size_m, leak.stability)
+
+
+@functools.lru_cache(maxsize=64)
+def _virtual_distances_m(source_size_m: float, stability: str) -> tuple[float, float]:
+    s0 = source_size_m / 4.3
     from scipy.optimize import brentq  # here: agent processes that import this module need no scipy
 
-    return tuple(brentq(lambda x, k=k: float(sigmas_m(x, leak.stability)[k]) - s0, 0.0, 1e5, xtol=1e-12)
+    return tuple(brentq(lambda x, k=k: float(sigmas_m(x, stability)[k]) - s0, 0.0, 1e5, xtol=1e-12)
                  for k in (0, 1))
 
 
@@ -179,15 +185,18 @@ def cell_average(leak: Leak, shape: tuple[int, int, int], cell_m: float, sub: in
                  reflect: bool = True) -> np.ndarray:
     """C / Q averaged over each cubic cell of ``cell_m`` (midpoint rule, ``sub``^3 points), [z, y, x].
 
-    One pass per sub-cell offset keeps the memory at a few grids whatever ``sub`` is.
+    One pass per sub-cell offset in z and y, all the x offsets at once, keeps the memory at
+    ``sub`` grids whatever ``sub`` is; the offsets are summed one by one, in order.
     """
     z, y, x = np.meshgrid(*[np.arange(n, dtype=np.float64) * cell_m for n in shape], indexing="ij")
     offsets = (np.arange(sub) + 0.5) / sub * cell_m
+    xs = x[None] + offsets[:, None, None, None]                    # (sub, *shape)
     total = np.zeros(shape)
     for oz in offsets:
         for oy in offsets:
-            for ox in offsets:
-                total += concentration_per_emission(np.stack([x + ox, y + oy, z + oz], axis=-1), leak, reflect)
+            pts = np.stack(np.broadcast_arrays(xs, y + oy, z + oz), axis=-1)
+            for c in concentration_per_emission(pts, leak, reflect):
+                total += c
     return total / sub ** 3
 
 

@@ -124,15 +124,20 @@ class Reconstruction:
         """Diagonal of the covariance ``(M^T M + r^2 I)^-1`` (n_state,).
 
         Dense Cholesky: O(n_state^3); the thesis found this term too slow for its benefit,
-        and so it is optional (cost weight ``v``).
+        and so it is optional (cost weight ``v``). With ``L L^T`` the normal matrix, the
+        diagonal of its inverse is the column sums of ``(L^-1)^2``: a triangular inverse
+        (a third of the flops of solving for every column of the identity).
         """
-        from scipy.linalg import cho_factor, cho_solve
+        from scipy.linalg.lapack import dpotrf, dtrtri
 
         m = self.matrix()
         normal = (m.T @ m).toarray() + self.r ** 2 * np.eye(self.n_state)
-        factor = cho_factor(normal, lower=True, check_finite=False)
-        inv = cho_solve(factor, np.eye(self.n_state), check_finite=False)
-        return np.diag(inv).copy()
+        chol, info = dpotrf(normal, lower=1, clean=1, overwrite_a=1)
+        if info == 0:
+            chol, info = dtrtri(chol, lower=1, overwrite_c=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"normal matrix not positive definite (LAPACK info {info})")
+        return np.einsum("ij,ij->j", chol, chol)
 
 
 def plume_error(x_hat: np.ndarray, x_true: np.ndarray) -> float:
