@@ -598,9 +598,12 @@ class SmoothReconstruction:
 
     ``lambda`` is chosen from the data by maximum marginal likelihood (type-II maximum likelihood, empirical Bayes) of the
     linear-Gaussian model ``y = M x + e``, ``x ~ N(0, D A^-1 D / lambda)``,
-    ``e ~ N(0, sigma^2 I)``, evaluated in beam space from one eigendecomposition. They
-    are re-chosen each time the number of beams has grown by a quarter (on at most
-    ``ml_beams`` beams, a random subset beyond that).
+    ``e ~ N(0, sigma^2 I)``, evaluated in beam space from one eigendecomposition. ``sigma``
+    is the sensor's noise and a model error (:attr:`NOISE_FLOOR`) unless the readings
+    disagree with each other by more: where the marginal likelihood still rises with the
+    noise variance at that level, sigma is chosen with lambda by the same likelihood, never
+    below it (:meth:`_marginal_ml_noise`). They are re-chosen each time the number of beams
+    has grown by a quarter (on at most ``ml_beams`` beams, a random subset beyond that).
 
     Parameters
     ----------
@@ -718,7 +721,9 @@ class SmoothReconstruction:
         With ``S = M D A^-1 D M^T = U diag(s) U^T`` and ``z = U^T y``, the negative log
         evidence is ``sum log(sigma^2 + s_i / lambda) + sum z_i^2 / (sigma^2 + s_i/lambda)``.
         sigma combines the sensor noise and a model error of :attr:`NOISE_FLOOR` of the
-        RMS reading, in quadrature.
+        RMS reading, in quadrature; it rises above that only where the evidence's derivative
+        in ``sigma^2`` is negative there (Karush-Kuhn-Tucker: otherwise the floor is the
+        constrained optimum, and lambda is the 1-D search's).
         """
         n = md.shape[0]
         if n > self.ml_beams:
@@ -743,7 +748,33 @@ class SmoothReconstruction:
         lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
         best = minimize_scalar(lambda t: float(nll(t)[0]), bounds=(lo, hi), method="bounded",
                                options={"xatol": 1e-8})
-        return float(np.exp(-best.x)), float(np.sqrt(var))
+        k = var + s * np.exp(best.x)
+        if float(np.sum(1.0 / k) - np.sum(z2 / k ** 2)) >= 0.0:
+            return float(np.exp(-best.x)), float(np.sqrt(var))
+        return self._marginal_ml_noise(s, z2, var, grid)
+
+    def _marginal_ml_noise(self, s: np.ndarray, z2: np.ndarray, floor: float,
+                           grid: np.ndarray) -> tuple[float, float]:
+        """(lambda, sigma) when the evidence rises with the noise variance above ``floor``:
+        both by maximum marginal likelihood, sigma^2 >= floor. The readings disagree with
+        the model by more than the sensor's noise (poses off by metres, a plume that moved
+        between readings of one line): fitting them to the floor's noise would fit the
+        disagreement. Both weights of the evidence framework (MacKay, Neural Computation 4,
+        1992: alpha and beta); a grid of sigma^2 / floor (0 to 12 decades, quarter decades)
+        by ``grid`` in p = 1 / lambda, then L-BFGS-B from the grid's best."""
+        from scipy.optimize import minimize
+
+        def nll(t):                       # t = (log p, log sigma^2 / floor)
+            k = floor * np.exp(t[1]) + s * np.exp(t[0])
+            return float(np.sum(np.log(k)) + np.sum(z2 / k))
+
+        noise = np.linspace(0.0, 12.0, 49) * np.log(10.0)
+        kk = floor * np.exp(noise)[:, None, None] + s[None, None, :] * np.exp(grid)[None, :, None]
+        table = np.sum(np.log(kk), axis=2) + np.sum(z2[None, None, :] / kk, axis=2)
+        j, i = np.unravel_index(int(np.argmin(table)), table.shape)
+        best = minimize(nll, np.array([grid[i], noise[j]]), method="L-BFGS-B",
+                        bounds=[(grid[0], grid[-1]), (0.0, noise[-1])])
+        return float(np.exp(-best.x[0])), float(np.sqrt(floor * np.exp(best.x[1])))
 
     def std(self) -> np.ndarray:
         """Posterior standard deviation of every voxel (n_state,), concentration.

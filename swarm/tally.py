@@ -161,6 +161,7 @@ class RunTally:
             "wall_time_s": wall_s,
             "time_model": cfg.time.model,
             "coverage_2std": coverage,
+            "noise_sigma": _finite(getattr(m.recon, "sigma", None)),
             "readings_invalid": dict(sorted(self.readings_invalid.items())),
             "sensor_spec": cfg.sensor.spec,
             "background_ppm": m.background.ppm,
@@ -168,3 +169,7 @@ class RunTally:
             **extra,
             "interrupted": interrupted,
         }
+
+
+def _finite(v) -> float | None:
+    return float(v) if v is not None and np.isfinite(v) else None

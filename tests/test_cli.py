@@ -61,6 +61,7 @@ def test_sim_end_to_end_writes_the_thesis_run_folder(tmp_path):
     assert summary["plume_error"] == pytest.approx(float(rows[-1]["plume_error"]), abs=1e-6)
     assert summary["mission_time_s"] == pytest.approx(times[-1], abs=1e-3)
     assert set(summary["time_to_error_s"]) == {"0.5", "0.37", "0.3", "0.2", "0.1"}
+    assert summary["noise_sigma"] is None        # the thesis' Tikhonov estimate assumes none
     assert "beams: 60" in (out / "config.yaml").read_text()
     assert "beam 60/60" in (out / "messages.log").read_text()
 

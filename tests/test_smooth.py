@@ -113,6 +113,31 @@ def test_lambda_follows_the_data_not_the_scale(open_world):
     assert np.linalg.norm(out[0] - out[1]) <= 1e-3 * np.linalg.norm(out[0])
 
 
+def test_sigma_rises_to_the_scatter_of_repeated_lines_and_not_below_the_sensors(open_world):
+    """Lines read three times each whose readings scatter by far more than the sensor's
+    stated noise (poses metres off, a plume that moved between readings of one line) get
+    their scatter as sigma by marginal likelihood: no field explains two readings of one
+    line that differ. Readings with the stated noise keep the stated sigma exactly."""
+    rng = np.random.default_rng(5)
+    truth = 1000.0 * open_world.truth_state(plume("centred"))
+    lines = _random_beams(open_world, rng, 200)
+    m = sp.vstack([lines] * 3, format="csr")
+    clean = np.asarray(m @ truth).ravel()
+    stated, scatter = 5.0, 100.0
+    sigmas = {}
+    for noise in (stated, scatter):
+        rec = SmoothReconstruction(open_world, noise_std=stated, weighted=False)
+        for i, y in enumerate(clean + rng.normal(0.0, noise, len(clean))):
+            rec.add(m[i], float(y))
+        rec.solve()
+        # the sensor's noise and the model error of NOISE_FLOOR of the RMS reading
+        floor = np.hypot(stated, rec.NOISE_FLOOR * np.sqrt(np.mean(rec.values() ** 2)))
+        sigmas[noise] = (rec.sigma, floor)
+    assert sigmas[stated][0] == pytest.approx(sigmas[stated][1], rel=1e-12)
+    sigma, floor = sigmas[scatter]
+    assert sigma > 2 * floor and sigma == pytest.approx(scatter, rel=0.2)
+
+
 def test_std_shrinks_where_beams_cross(small_world):
     rng = np.random.default_rng(3)
     truth = _blob(small_world, (2.0, 2.0, 1.5), 3.0)
