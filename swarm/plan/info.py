@@ -164,7 +164,9 @@ class InfoPlanner:
         self._rng = np.random.default_rng(seed)
         self._z = self._rng.standard_normal((probes, n))
         self.sigma_cov: np.ndarray | None = None
-        self._zs: np.ndarray | None = None
+        self._sz: np.ndarray | None = None
+        """``Sigma Z^T`` (n, probes), the probes' products, kept in the order the screen's
+        sparse products read (a transposed view would be copied by each of them)."""
         self._noise_var = 1.0
         self._built_beams = -1
         self._rows_cache: dict[int, tuple] = {}
@@ -216,7 +218,7 @@ class InfoPlanner:
         self.sigma_cov = cov
         self._low = np.empty((0, cov.shape[0]))
         zs = self._zb @ cov
-        self._zs = zs if self._basis is None else np.asarray(self._basis @ zs.T).T
+        self._sz = np.ascontiguousarray(zs.T) if self._basis is None else np.asarray(self._basis @ zs.T)
         self._noise_var = sigma ** 2
         self._built_beams = recon.n_beams + len(state.pending)
         self.rebuilds += 1
@@ -234,7 +236,7 @@ class InfoPlanner:
         delta = float(b.data @ u[b.indices]) + (self._noise_var if noise_var is None else noise_var)
         v = u / np.sqrt(delta)
         self._low = np.vstack([self._low, v[None]])
-        self._zs -= np.outer(self._zb @ v, v if self._basis is None else np.asarray(self._basis @ v))
+        self._sz -= np.outer(v if self._basis is None else np.asarray(self._basis @ v), self._zb @ v)
         if len(self._low) >= _FOLD:
             self._fold()
 
@@ -438,7 +440,7 @@ class InfoPlanner:
         g_idx, a_idx, rows = cand
         k = len(g_idx)
         fan = self._fan_rows(ugv_m, uav_m, g_idx, a_idx)
-        numer = np.mean((rows @ self._zs.T) ** 2, axis=1)        # ~ ||Sigma a||^2
+        numer = np.mean((rows @ self._sz) ** 2, axis=1)          # ~ ||Sigma a||^2
         secs = self._seconds(ugv_m, uav_m, g_idx, a_idx)
         if fan is None:
             screen = np.argsort(numer / secs)[-self.screen:]
@@ -446,7 +448,7 @@ class InfoPlanner:
             top = screen[np.argsort(numer[screen] / delta / secs[screen])[-self.shortlist:]]
         else:
             owner, fan_rows, fan_noise, here, fan_air = fan
-            fan_numer = np.mean((fan_rows @ self._zs.T) ** 2, axis=1)
+            fan_numer = np.mean((fan_rows @ self._sz) ** 2, axis=1)
             screen = np.argsort((numer + np.bincount(owner, fan_numer, k)) / secs)[-self.screen:]
             delta = self._quadratic(rows[screen], g_idx[screen], a_idx[screen]) + self._noise_var
             inside = np.flatnonzero(np.isin(owner, screen))
