@@ -317,7 +317,13 @@ def _cmd_study(args) -> int:
                      cluster=args.cluster)
     print((out / "results.md").read_text(), end="")
     print(f"{len(rows)} runs in {out} ({time.perf_counter() - t0:.0f} s): results.csv, results.md, plots/")
-    return 0
+    failed = [r for r in rows if r["failed"]]
+    for r in failed:
+        print(f"swarm study: run {r['run']} failed: {r['failed']}", file=sys.stderr)
+    if failed:
+        print(f"swarm study: {len(failed)} of {len(rows)} runs failed (the failed column; delete a run's "
+              f"folder to run it again)", file=sys.stderr)
+    return 1 if failed else 0
 
 
 def _scale_sim(setup, n, seed) -> dict:

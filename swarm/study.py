@@ -39,7 +39,7 @@ from swarm.report import write_table
 
 RESULT_COLUMNS = ("run", "plume_error", "time_to_0.5_s", "time_to_0.37_s", "time_to_0.3_s",
                   "time_to_0.2_s", "time_to_0.1_s", "coverage_2std",
-                  "mission_time_s", "ugv_distance_m", "uav_distance_m", "beams", "wall_time_s")
+                  "mission_time_s", "ugv_distance_m", "uav_distance_m", "beams", "wall_time_s", "failed")
 
 
 class StudyConfig(BaseModel):
@@ -99,7 +99,13 @@ def _run_one(rid: str, cfg, simulate) -> tuple[dict, dict[str, bytes]]:
     tmp = Path(tempfile.mkdtemp(prefix="swarm-run-"))
     try:
         folder = tmp / rid
-        summary = simulate(build(cfg), RunFolder(folder, dump(cfg), columns=csv_columns(cfg)))
+        try:
+            summary = simulate(build(cfg), RunFolder(folder, dump(cfg), columns=csv_columns(cfg)))
+        except RuntimeError as exc:
+            # a mission that cannot go on (no target can be measured): the run is over, and
+            # the study goes on; its summary says why, and its beams so far are kept
+            summary = {"failed": f"{type(exc).__name__}: {exc}", "interrupted": False}
+            (folder / "summary.json").write_text(json.dumps(summary, indent=2))
         files = {p.relative_to(folder).as_posix(): p.read_bytes()
                  for p in sorted(folder.rglob("*")) if p.is_file()}
     finally:
@@ -186,11 +192,12 @@ def run_study(path: Path, out: Path, simulate, jobs: int = 1, on_progress=None,
     write_results(rows, out, varying)
     from swarm.report import load_run, plot_comparison, plot_method_bands
 
-    loaded = [load_run(out / "runs" / rid) for rid in ids]
-    plot_comparison(loaded, out / "plots")
+    loaded = [None if "failed" in results[rid] else load_run(out / "runs" / rid) for rid in ids]
+    plot_comparison([r for r in loaded if r is not None], out / "plots")
     if len(study.list) > 1:   # methods: the median and range of each list entry over the grid
         n = len(study.list)   # expand(): each grid point runs the entries in order
-        plot_method_bands({", ".join(f"{k}={_flat(v)}" for k, v in e.items()) or "base": loaded[j::n]
+        plot_method_bands({", ".join(f"{k}={_flat(v)}" for k, v in e.items()) or "base":
+                           [r for r in loaded[j::n] if r is not None]
                            for j, e in enumerate(study.list)}, out / "plots")
     return rows
 
@@ -199,13 +206,15 @@ def _row(rid, overrides, s, varying) -> dict:
     t = s.get("time_to_error_s", {})
     row = {"run": rid}
     row.update({k: _flat(overrides.get(k)) for k in varying})
+    if "failed" in s:
+        return {**row, **{k: None for k in RESULT_COLUMNS[1:-1]}, "failed": s["failed"]}
     row.update({"plume_error": round(s["plume_error"], 4), "time_to_0.5_s": t.get("0.5"),
                 "time_to_0.37_s": t.get("0.37"), "time_to_0.3_s": t.get("0.3"),
                 "time_to_0.2_s": t.get("0.2"), "time_to_0.1_s": t.get("0.1"),
                 "coverage_2std": s.get("coverage_2std"),
                 "mission_time_s": round(s["mission_time_s"], 1), "ugv_distance_m": round(s["ugv_distance_m"], 1),
                 "uav_distance_m": round(s["uav_distance_m"], 1), "beams": s["beams"],
-                "wall_time_s": round(s["wall_time_s"], 2)})
+                "wall_time_s": round(s["wall_time_s"], 2), "failed": None})
     return row
 
 

@@ -120,6 +120,27 @@ def test_a_tiny_study_with_two_jobs_writes_its_table_and_resumes(tmp_path):
         assert (dask_out / "runs" / run.name / "estimate.npy").read_bytes() == (run / "estimate.npy").read_bytes()
 
 
+def test_a_run_that_cannot_go_on_is_a_failed_row_and_the_study_finishes(tmp_path):
+    """A run whose mission stops with an error (here: no beam within a 0.5 m range) does not
+    end the study: its row names the error, the other runs finish and are plotted, the
+    command exits 1 and says which run failed; resumed, nothing runs again."""
+    study = tmp_path / "fails.yaml"
+    study.write_text(f"name: fails\nbase: {REPO / 'configs/sim/random.yaml'}\nset: {{beams: 20}}\n"
+                     "list:\n  - {sensor.max_range_m: 100}\n  - {sensor.max_range_m: 0.5}\n")
+    out = tmp_path / "study"
+    cmd = [sys.executable, "-m", "swarm.cli", "study", str(study), "--jobs", "1", "--out", str(out)]
+    p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 1, p.stderr
+    rows = {r["sensor.max_range_m"]: r for r in csv.DictReader(open(out / "results.csv"))}
+    assert rows["100"]["failed"] == "" and int(rows["100"]["beams"]) == 20
+    assert rows["0.5"]["failed"].startswith("RuntimeError: no random beam with line of sight")
+    assert rows["0.5"]["plume_error"] == ""
+    assert "1 of 2 runs failed" in p.stderr and rows["0.5"]["run"] in p.stderr
+    assert (out / "plots" / "error_vs_time_by_method.png").exists()
+    p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 1 and "2 already done" in p.stderr
+
+
 def _without_wall_times(results_csv):
     return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in csv.DictReader(open(results_csv))]
 
