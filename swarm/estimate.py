@@ -580,6 +580,16 @@ def nonneg_quadratic(matvec, b: np.ndarray, x0: np.ndarray, diag: np.ndarray,
     return x, products
 
 
+def _neg_log_evidence(noise_var, p, s: np.ndarray, z2: np.ndarray) -> np.ndarray:
+    """``sum log(noise_var + s_i p) + sum z_i^2 / (noise_var + s_i p)``: twice the negative
+    log marginal likelihood, up to a constant, of readings whose prior covariance in beam
+    space has eigenvalues ``s`` (m,) and projections ``z2`` (m,), at prior variance scale
+    ``p`` (1 / lambda) and noise variance ``noise_var``; those two broadcast against each
+    other, and the result has their shape."""
+    k = np.asarray(noise_var)[..., None] + s * np.asarray(p)[..., None]
+    return np.sum(np.log(k), axis=-1) + np.sum(z2 / k, axis=-1)
+
+
 class SmoothReconstruction:
     """Non-negative estimate under a smoothness (Gaussian Markov random field) prior.
 
@@ -739,9 +749,8 @@ class SmoothReconstruction:
         var = self.noise_std ** 2 + (self.NOISE_FLOOR * max(reading_rms, rms)) ** 2
         from scipy.optimize import minimize_scalar
 
-        def nll(log_p):
-            k = var + s[None, :] * np.exp(np.atleast_1d(log_p))[:, None]   # p = 1 / lambda
-            return np.sum(np.log(k), axis=1) + np.sum(z2[None, :] / k, axis=1)
+        def nll(log_p):                   # p = 1 / lambda
+            return _neg_log_evidence(var, np.exp(np.atleast_1d(log_p)), s, z2)
 
         grid = np.log(rms ** 2 / top) + np.linspace(-9, 9, 181) * np.log(10.0)  # s p ~ y^2
         i = int(np.argmin(nll(grid)))
@@ -765,12 +774,10 @@ class SmoothReconstruction:
         from scipy.optimize import minimize
 
         def nll(t):                       # t = (log p, log sigma^2 / floor)
-            k = floor * np.exp(t[1]) + s * np.exp(t[0])
-            return float(np.sum(np.log(k)) + np.sum(z2 / k))
+            return float(_neg_log_evidence(floor * np.exp(t[1]), np.exp(t[0]), s, z2))
 
         noise = np.linspace(0.0, 12.0, 49) * np.log(10.0)
-        kk = floor * np.exp(noise)[:, None, None] + s[None, None, :] * np.exp(grid)[None, :, None]
-        table = np.sum(np.log(kk), axis=2) + np.sum(z2[None, None, :] / kk, axis=2)
+        table = _neg_log_evidence((floor * np.exp(noise))[:, None], np.exp(grid)[None, :], s, z2)
         j, i = np.unravel_index(int(np.argmin(table)), table.shape)
         best = minimize(nll, np.array([grid[i], noise[j]]), method="L-BFGS-B",
                         bounds=[(grid[0], grid[-1]), (0.0, noise[-1])])
