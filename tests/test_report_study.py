@@ -81,12 +81,18 @@ def test_report_on_a_folder_that_is_not_a_run(tmp_path, capsys):
     assert "no beams.csv" in capsys.readouterr().err
 
 
-def test_a_tiny_study_with_two_jobs_writes_its_table_and_resumes(tmp_path):
-    study = tmp_path / "tiny.yaml"
-    study.write_text(f"name: tiny\nbase: {REPO / 'configs/sim/random.yaml'}\nset: {{beams: 25}}\n"
-                     "grid:\n  reconstruction.r: [0.5, 1]\nlist:\n  - {seed: 1}\n  - {seed: 2}\n")
+def _random_study(tmp_path, name: str, beams: int, body: str, *flags: str) -> tuple[list[str], Path]:
+    """A study of configs/sim/random.yaml with ``body`` (its grid and list) written into
+    ``tmp_path``: the ``swarm study`` command with ``flags``, and its study folder."""
+    study = tmp_path / f"{name}.yaml"
+    study.write_text(f"name: {name}\nbase: {REPO / 'configs/sim/random.yaml'}\nset: {{beams: {beams}}}\n{body}")
     out = tmp_path / "study"
-    cmd = [sys.executable, "-m", "swarm.cli", "study", str(study), "--jobs", "2", "--out", str(out)]
+    return [sys.executable, "-m", "swarm.cli", "study", str(study), *flags, "--out", str(out)], out
+
+
+def test_a_tiny_study_with_two_jobs_writes_its_table_and_resumes(tmp_path):
+    cmd, out = _random_study(tmp_path, "tiny", 25, "grid:\n  reconstruction.r: [0.5, 1]\nlist:\n  - {seed: 1}\n"
+                             "  - {seed: 2}\n", "--jobs", "2")
     p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     rows = list(csv.DictReader(open(out / "results.csv")))
@@ -124,11 +130,8 @@ def test_a_run_that_cannot_go_on_is_a_failed_row_and_the_study_finishes(tmp_path
     """A run whose mission stops with an error (here: no beam within a 0.5 m range) does not
     end the study: its row names the error, the other runs finish and are plotted, the
     command exits 1 and says which run failed; resumed, nothing runs again."""
-    study = tmp_path / "fails.yaml"
-    study.write_text(f"name: fails\nbase: {REPO / 'configs/sim/random.yaml'}\nset: {{beams: 20}}\n"
-                     "list:\n  - {sensor.max_range_m: 100}\n  - {sensor.max_range_m: 0.5}\n")
-    out = tmp_path / "study"
-    cmd = [sys.executable, "-m", "swarm.cli", "study", str(study), "--jobs", "1", "--out", str(out)]
+    cmd, out = _random_study(tmp_path, "fails", 20, "list:\n  - {sensor.max_range_m: 100}\n"
+                             "  - {sensor.max_range_m: 0.5}\n", "--jobs", "1")
     p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
     assert p.returncode == 1, p.stderr
     rows = {r["sensor.max_range_m"]: r for r in csv.DictReader(open(out / "results.csv"))}
@@ -154,13 +157,11 @@ def test_a_worker_killed_mid_study_loses_only_its_run(tmp_path):
 
     import psutil
 
-    study = tmp_path / "twins.yaml"
-    study.write_text(f"name: twins\nbase: {REPO / 'configs/sim/random.yaml'}\nset: {{beams: 250}}\n"
-                     "list:\n  - {name: a}\n  - {name: b}\n")
-    out, scratch = tmp_path / "study", tmp_path / "scratch"
+    cmd, out = _random_study(tmp_path, "twins", 250, "list:\n  - {name: a}\n  - {name: b}\n",
+                             "--cluster", "local:2")
+    scratch = tmp_path / "scratch"
     scratch.mkdir()  # the workers' temporary run folders, where the test can see them
-    proc = subprocess.Popen([sys.executable, "-m", "swarm.cli", "study", str(study), "--cluster", "local:2",
-                             "--out", str(out)], cwd=REPO, stderr=subprocess.PIPE, text=True,
+    proc = subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "TMPDIR": str(scratch)})
     victim = None
     try:
