@@ -4,7 +4,7 @@
 # cores). Add `sensor.noise_std` to `set` for a noisy repeat.
 name: methods
 base: ../sim/info.yaml
-set: {beams: 20000, max_mission_time_s: 10800}
+set: {beams: 100000, max_mission_time_s: 10800}   # beams: a cap the 3 hours reach first (sweeps read 3-4 a second)
 grid:
   scenario.map: [M0-0, M1-1, M0-2, M2-0, M2-2]
   scenario.plume: [centred, side, double, layered, layered_double, leak_unstable, leak_neutral, leak_stable]
