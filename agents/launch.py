@@ -34,7 +34,7 @@ from swarm.bus import LEASE_MS, Bus, open_session, zenoh_config
 from swarm.config import MissionConfig, dump, validate
 from swarm.errors import InputError
 from swarm.runlog import RunFolder, csv_columns
-from swarm.threads import child_blas_threads
+from swarm.threads import child_blas_threads, end_with_launcher
 
 ROLES = ("allocator", "ugv", "uav", "sensor")
 SIMULATED_SENSORS = "swarm run (its sensors are simulated)"
@@ -70,33 +70,6 @@ async def start_emulators(setup: Setup, speedup: float) -> list:
     from sim.autopilot import Px4Emulator
 
     return [await Px4Emulator(**spec).start() for spec in emulator_specs(setup, speedup)]
-
-
-def end_with_launcher(launcher_pid: int) -> None:
-    """Have this process sent SIGTERM when its launcher (process ``launcher_pid``) dies,
-    however it dies (SIGKILL, a test's timeout), so that no agent lives on as an orphan.
-
-    Linux: the kernel sends it (``prctl(PR_SET_PDEATHSIG)``; strictly, when the launcher's
-    thread that started this process ends, and ``run_processes`` starts them all from the
-    thread it runs in). Elsewhere a daemon thread polls the parent's pid twice a second.
-    SIGTERM, not SIGKILL: the agent stops as on Ctrl-C, its run folder completed."""
-    if sys.platform == "linux":
-        import ctypes
-
-        PR_SET_PDEATHSIG = 1
-        if ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
-            raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG)")
-    else:
-        import threading
-
-        def watch():
-            while os.getppid() == launcher_pid:
-                time.sleep(0.5)
-            os.kill(os.getpid(), signal.SIGTERM)
-
-        threading.Thread(target=watch, name="launcher watch", daemon=True).start()
-    if os.getppid() != launcher_pid:  # it died before the signal was asked for
-        os.kill(os.getpid(), signal.SIGTERM)
 
 
 def _emulator_process(spec: dict, launcher_pid: int) -> None:

@@ -5,7 +5,8 @@ loop whichever is chosen:
 
 - ``--jobs N``: a :class:`~concurrent.futures.ProcessPoolExecutor` of N spawned processes
   on this machine (spawned, not forked: a forked child would inherit Zenoh's and OpenBLAS'
-  threads), one BLAS thread each (``swarm.threads``);
+  threads), one BLAS thread each, each ending when the study's process ends, however it
+  ends (``swarm.threads``: a ``kill`` of the study left its workers computing their runs);
 - ``--cluster local:N``: a ``dask.distributed.LocalCluster`` of N worker processes with one
   thread and one BLAS thread each;
 - ``--cluster tcp://HOST:8786``: the workers of a running Dask scheduler (a SLURM job
@@ -27,7 +28,7 @@ from dataclasses import dataclass
 from multiprocessing import get_context
 
 from swarm.errors import InputError, require
-from swarm.threads import BLAS_THREAD_VARS, child_blas_threads
+from swarm.threads import BLAS_THREAD_VARS, child_blas_threads, end_with_launcher
 
 CLUSTER_EXPECTED = "local:N (N worker processes here) or a Dask scheduler's address, e.g. tcp://HOST:8786"
 CONNECT_TIMEOUT_S = 20
@@ -78,7 +79,8 @@ def executor(jobs: int = 1, cluster: str | None = None):
     of them, built configs). Dask is imported only here, and only for ``cluster``."""
     if cluster is None:
         with child_blas_threads(1) if jobs > 1 else contextlib.nullcontext(), \
-                ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=get_context("spawn")) as pool:
+                ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=get_context("spawn"),
+                                    initializer=end_with_launcher, initargs=(os.getpid(),)) as pool:
             yield pool
         return
     spec = parse_cluster(cluster)

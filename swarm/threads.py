@@ -1,4 +1,5 @@
-"""How many BLAS threads the processes we start may use.
+"""The processes we start side by side: how many BLAS threads each may use, and that
+each ends with the process that started it (a mission's agents, a study's workers).
 
 OpenBLAS starts one thread per core in every process that imports numpy, and its threads
 spin while they wait for work. Several such processes on a small machine (a study's jobs,
@@ -12,6 +13,9 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
+import sys
+import time
 
 BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
@@ -35,3 +39,32 @@ def child_blas_threads(n: int = 1):
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def end_with_launcher(launcher_pid: int) -> None:
+    """Have this process sent SIGTERM when its launcher (process ``launcher_pid``) dies,
+    however it dies (SIGKILL, ``kill``, a test's timeout), so that no agent and no study
+    worker lives on as an orphan.
+
+    Linux: the kernel sends it (``prctl(PR_SET_PDEATHSIG)``; strictly, when the launcher's
+    thread that started this process ends: ``agents.launch.run_processes`` starts the agents
+    from the thread it runs in, a ProcessPoolExecutor its workers from the thread that
+    submits). Elsewhere a daemon thread polls the parent's pid twice a second. SIGTERM,
+    not SIGKILL: an agent stops as on Ctrl-C, its run folder completed."""
+    if sys.platform == "linux":
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        if ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG)")
+    else:
+        import threading
+
+        def watch():
+            while os.getppid() == launcher_pid:
+                time.sleep(0.5)
+            os.kill(os.getpid(), signal.SIGTERM)
+
+        threading.Thread(target=watch, name="launcher watch", daemon=True).start()
+    if os.getppid() != launcher_pid:  # it died before the signal was asked for
+        os.kill(os.getpid(), signal.SIGTERM)

@@ -144,6 +144,38 @@ def test_a_run_that_cannot_go_on_is_a_failed_row_and_the_study_finishes(tmp_path
     assert p.returncode == 1 and "2 already done" in p.stderr
 
 
+def test_a_killed_study_leaves_no_worker_running(tmp_path):
+    """`kill -9` of `swarm study --jobs 2` while both workers are in a run: the workers end
+    with it, instead of computing their runs for nobody (they did, minutes each)."""
+    import os
+    import signal
+
+    import psutil
+
+    cmd, out = _random_study(tmp_path, "killed", 100000, "list:\n  - {seed: 1}\n  - {seed: 2}\n", "--jobs", "2")
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()  # the workers' temporary run folders: one each once both are in a run
+    proc = subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.DEVNULL, env={**os.environ, "TMPDIR": str(scratch)})
+    workers = []
+    try:
+        deadline = time.monotonic() + 120
+        while len(list(scratch.glob("swarm-run-*/*/beams.csv"))) < 2 and time.monotonic() < deadline:
+            assert proc.poll() is None, "the study ended before both runs started"
+            time.sleep(0.05)
+        workers = [p for p in psutil.Process(proc.pid).children()
+                   if "--multiprocessing-fork" in " ".join(p.cmdline())]
+        assert len(workers) == 2
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+        _, alive = psutil.wait_procs(workers, timeout=10)
+        assert not alive, f"workers still running after their study was killed: {alive}"
+    finally:
+        for p in [proc, *workers]:
+            with contextlib.suppress(psutil.Error, ProcessLookupError):
+                p.kill()
+    assert not (out / "results.csv").exists()
+
+
 def _without_wall_times(results_csv):
     return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in csv.DictReader(open(results_csv))]
 
