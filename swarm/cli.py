@@ -314,7 +314,7 @@ def _cmd_study(args) -> int:
     out = Path(args.out) if args.out else Path("runs") / f"study-{Path(args.study).stem}"
     t0 = time.perf_counter()
     rows = run_study(Path(args.study), out, fast_sim, args.jobs or 2, _count_progress("runs", args.quiet),
-                     cluster=args.cluster)
+                     cluster=args.cluster, sets=args.set or [])
     print((out / "results.md").read_text(), end="")
     print(f"{len(rows)} runs in {out} ({time.perf_counter() - t0:.0f} s): results.csv, results.md, plots/")
     failed = [r for r in rows if r["failed"]]
@@ -638,6 +638,10 @@ def parser() -> argparse.ArgumentParser:
     st.add_argument("--jobs", type=int, default=None, help="parallel runs, as spawned processes here (default 2)")
     st.add_argument("--cluster", metavar="ADDRESS", help=CLUSTER_HELP)
     st.add_argument("--out", metavar="DIR", help="study folder (default runs/study-<name>)")
+    st.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="override a config key in every run, as the study's own set does, e.g. "
+                         "--set sensor.spec=rlgd100 --set ugv.gnss=rtk; repeatable; give --out too, "
+                         "to keep such a study apart from the plain one")
     st.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     st.set_defaults(func=_cmd_study)
 

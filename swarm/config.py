@@ -348,18 +348,24 @@ class MissionConfig(_Strict):
         return v
 
 
+def parse_override(item: str) -> tuple[str, Any]:
+    """``key.sub=value`` as its dotted key and its value, parsed as a YAML scalar or list."""
+    key, sep, raw = item.partition("=")
+    if not sep or not key.strip():
+        raise InputError(f"--set {item!r}: expected KEY=VALUE, e.g. scenario.map=M1-1")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    return key.strip(), value
+
+
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
-    """Apply ``key.sub=value`` overrides; values are parsed as YAML scalars or lists."""
+    """Apply ``key.sub=value`` overrides (:func:`parse_override`)."""
     for item in overrides:
-        key, sep, raw = item.partition("=")
-        if not sep or not key.strip():
-            raise InputError(f"--set {item!r}: expected KEY=VALUE, e.g. scenario.map=M1-1")
-        try:
-            value = yaml.safe_load(raw) if raw.strip() else ""
-        except yaml.YAMLError:
-            value = raw
+        key, value = parse_override(item)
         node = data
-        parts = key.strip().split(".")
+        parts = key.split(".")
         for part in parts[:-1]:
             child = node.get(part)
             if child is None:

@@ -32,7 +32,7 @@ from typing import Any, Dict, List
 import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
-from swarm.config import config_path, load_mission_config, load_yaml, validate
+from swarm.config import config_path, load_mission_config, load_yaml, parse_override, validate
 from swarm.errors import InputError
 from swarm.pool import executor
 from swarm.report import write_table
@@ -150,8 +150,12 @@ def run_all(pool, fn, jobs: dict, on_result) -> None:
 
 
 def run_study(path: Path, out: Path, simulate, jobs: int = 1, on_progress=None,
-              cluster: str | None = None) -> list[dict]:
+              cluster: str | None = None, sets: list[str] = ()) -> list[dict]:
     """Run (or resume) a study (a path or a shipped study's name); returns one result row per run.
+
+    ``sets`` (``KEY=VALUE``, as ``swarm study --set``) are added to the study's ``set``:
+    the same study under other conditions (a sensor, GNSS), its runs named apart from the
+    plain study's (:func:`run_id`). A key the grid or the list varies is refused.
 
     ``simulate(setup, run_folder) -> summary`` runs one mission into its run folder, in a
     worker process (so a module-level function); the composition root (``swarm.cli``)
@@ -159,13 +163,19 @@ def run_study(path: Path, out: Path, simulate, jobs: int = 1, on_progress=None,
     ``cluster`` named (``swarm.pool``); either gives the same run folders and results."""
     path = config_path(path)
     study, base = load_study(path)
-    runs = expand(study)
     varying = [k for k in {**study.grid, **{k: 0 for e in study.list for k in e}}]
+    extra = dict(parse_override(item) for item in sets)
+    for k in extra:
+        if k in varying:
+            raise InputError(f"--set {k}: the study {path} varies {k} itself (its grid or list); "
+                             f"expected a key it keeps fixed")
+    study = study.model_copy(update={"set": {**study.set, **extra}})
+    runs = expand(study)
     # validate every run's config before starting anything; the workers get them built
     cfgs = [load_mission_config(base, [f"{k}={_flat(v)}" for k, v in o.items()]) for o in runs]
     ids = [run_id(o, varying) for o in runs]
     out.mkdir(parents=True, exist_ok=True)
-    (out / "study.yaml").write_text(Path(path).read_text())
+    (out / "study.yaml").write_text(Path(path).read_text() + "".join(f"# with --set {item}\n" for item in sets))
     results: dict[str, dict] = {}
     todo = {}
     for rid, cfg in zip(ids, cfgs):

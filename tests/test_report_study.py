@@ -144,6 +144,23 @@ def test_a_run_that_cannot_go_on_is_a_failed_row_and_the_study_finishes(tmp_path
     assert p.returncode == 1 and "2 already done" in p.stderr
 
 
+def test_study_set_runs_the_study_under_other_conditions(tmp_path, capsys):
+    """`--set` adds to the study's set in every run (and names the runs apart from the plain
+    study's); a key the study varies itself is a one-line error before anything runs."""
+    cmd, out = _random_study(tmp_path, "noisy", 20, "list:\n  - {seed: 1}\n  - {seed: 2}\n", "--jobs", "1")
+    args = cmd[3:]
+    assert main([*args, "--set", "sensor.noise_std=7.5"]) == 0
+    runs = sorted((out / "runs").iterdir())
+    assert len(runs) == 2
+    for run in runs:
+        assert "noise_std: 7.5" in (run / "config.yaml").read_text()
+    assert "# with --set sensor.noise_std=7.5" in (out / "study.yaml").read_text()
+    assert main([*args, "--set", "seed=3"]) == 2
+    err = capsys.readouterr().err
+    assert "--set seed: the study" in err and "varies seed itself" in err
+    assert len(list((out / "runs").iterdir())) == 2
+
+
 def test_a_killed_study_leaves_no_worker_running(tmp_path):
     """`kill -9` of `swarm study --jobs 2` while both workers are in a run: the workers end
     with it, instead of computing their runs for nobody (they did, minutes each)."""
