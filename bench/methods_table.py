@@ -151,6 +151,11 @@ def main() -> int:
         print(f"- {label}: {len(rs)} scenarios, median ratio {np.median(vals):.3f}, largest {max(vals):.3f},"
               f" {args.default} slower in {sum(r > 1 for r in vals)}")
 
+    from swarm.report import plot_method_bands
+
+    png = plot_method_bands({m: [r for s in scenarios for r in runs.get((s, m), [])] for m in methods},
+                            args.study / "methods_table", log_time=True)
+    print(f"\nplot: {png} (random: its seeds pooled)")
     print(f"\n{args.default}'s time to 0.37 over the best thesis method's:\n")
     summary("all", lambda s: True)
     summary("the issue's 28 (the 25 thesis scenarios and the 3 leaks on M0-0)",

@@ -222,14 +222,15 @@ def error_at(run: dict, times_s: np.ndarray) -> np.ndarray:
     return np.where(at >= 0, e[np.maximum(at, 0)], 1.0)
 
 
-def plot_method_bands(groups: dict[str, list[dict]], out: Path) -> Path:
+def plot_method_bands(groups: dict[str, list[dict]], out: Path, log_time: bool = False) -> Path:
     """Plume error against mission time per method: the median over its runs (scenarios,
-    seeds) and the range, min to max, shaded (``<out>/error_vs_time_by_method.png``)."""
+    seeds) and the range, min to max, shaded (``<out>/error_vs_time_by_method.png``).
+    ``log_time``: a logarithmic time axis, from one minute (methods minutes and hours apart)."""
     plt = pyplot()
     out.mkdir(parents=True, exist_ok=True)
     end = max((float(np.nanmax(r["cols"]["time_s"])) for rs in groups.values() for r in rs if r["rows"]),
               default=1.0)
-    grid = np.linspace(0.0, end, 400)
+    grid = np.geomspace(60.0, max(end, 120.0), 400) if log_time else np.linspace(0.0, end, 400)
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for label, runs in groups.items():
         curves = np.array([error_at(r, grid) for r in runs if r["rows"]])
@@ -239,7 +240,7 @@ def plot_method_bands(groups: dict[str, list[dict]], out: Path) -> Path:
         ax.fill_between(grid / 60.0, curves.min(axis=0), curves.max(axis=0), color=line.get_color(), alpha=0.15)
     _thresholds(ax)
     ax.set(title="plume error over mission time: median and range per method", xlabel="mission time (min)",
-           ylabel="plume error (NRMSE, unitless)", ylim=(0, 1.05))
+           ylabel="plume error (NRMSE, unitless)", ylim=(0, 1.05), xscale="log" if log_time else "linear")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return _save(fig, out / "error_vs_time_by_method.png")
