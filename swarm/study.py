@@ -63,6 +63,12 @@ def expand(study: StudyConfig) -> list[dict[str, Any]]:
     return [{**study.set, **c, **e} for c in combos for e in entries]
 
 
+def run_configs(base: Path, runs: list[dict[str, Any]]) -> list:
+    """Each run's validated mission config: ``base`` with the run's overrides (as from
+    :func:`expand`); the first invalid one is an InputError naming its key."""
+    return [load_mission_config(base, [f"{k}={_flat(v)}" for k, v in o.items()]) for o in runs]
+
+
 def run_id(overrides: dict[str, Any], varying: list[str]) -> str:
     parts = [f"{k.split('.')[-1]}={_flat(overrides[k])}" for k in varying if k in overrides]
     slug = re.sub(r"[^A-Za-z0-9_.=+-]+", "_", "_".join(parts) or "base")[:80]
@@ -171,8 +177,7 @@ def run_study(path: Path, out: Path, simulate, jobs: int = 1, on_progress=None,
                              f"expected a key it keeps fixed")
     study = study.model_copy(update={"set": {**study.set, **extra}})
     runs = expand(study)
-    # validate every run's config before starting anything; the workers get them built
-    cfgs = [load_mission_config(base, [f"{k}={_flat(v)}" for k, v in o.items()]) for o in runs]
+    cfgs = run_configs(base, runs)   # every one valid before anything starts
     ids = [run_id(o, varying) for o in runs]
     out.mkdir(parents=True, exist_ok=True)
     (out / "study.yaml").write_text(Path(path).read_text() + "".join(f"# with --set {item}\n" for item in sets))

@@ -74,6 +74,17 @@ def test_every_shipped_sim_config_runs(name, tmp_path):
     assert summary["beams"] == 12 and 0 < summary["plume_error"] <= 1.0
 
 
+@pytest.mark.parametrize("study", sorted(p.name for p in (REPO / "configs" / "studies").glob("*.yaml")))
+def test_every_shipped_study_expands_into_valid_configs(study):
+    """Every run of every shipped study is a valid mission config (a study checks them all
+    before it starts, but only when it is run: a study of hours is where a typo hurts)."""
+    from swarm.study import expand, load_study, run_configs
+
+    cfg, base = load_study(REPO / "configs" / "studies" / study)
+    runs = expand(cfg)
+    assert len(run_configs(base, runs)) == len(runs) > 0
+
+
 def test_same_config_and_seed_give_identical_beams_csv(tmp_path):
     args = ["sim", "configs/sim/random.yaml", "--set", "beams=40", "-q",
             "--set", "sensor.noise_std=0.05"]
