@@ -20,6 +20,7 @@ stopped. Results: ``results.csv``,
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import itertools
 import json
@@ -146,6 +147,33 @@ def _done(folder: Path) -> dict | None:
     return None if s.get("interrupted") else s
 
 
+def _older_names(runs_dir: Path, ids: list[str], cfgs: list) -> dict[str, Path]:
+    """Run folders of this study under another name: the same digest and the same config
+    (``config.yaml`` byte for byte), where the name's readable part differs because the
+    study's keys came in another order (an entry of its list removed or reordered). So a
+    resume finds them; ``{run id: its folder now}``."""
+    if not runs_dir.is_dir():
+        return {}
+    by_digest: dict[str, list[Path]] = {}
+    for d in runs_dir.iterdir():
+        if d.is_dir() and not d.name.startswith("."):
+            by_digest.setdefault(d.name.rsplit("-", 1)[-1], []).append(d)
+    from swarm.config import dump
+
+    out = {}
+    for rid, cfg in zip(ids, cfgs):
+        if (runs_dir / rid).exists():
+            continue
+        text = None
+        for d in by_digest.get(rid.rsplit("-", 1)[-1], []):
+            text = text or dump(cfg)
+            with contextlib.suppress(OSError):
+                if d.name not in ids and (d / "config.yaml").read_text() == text:
+                    out[rid] = d
+                    break
+    return out
+
+
 def run_all(pool, fn, jobs: dict, on_result) -> None:
     """Submit ``fn(*args)`` for every ``key: args`` in ``jobs`` to ``pool`` (an Executor)
     and call ``on_result(key, result)`` in this process as each one finishes: the one job
@@ -183,7 +211,10 @@ def run_study(path: Path, out: Path, simulate, jobs: int = 1, on_progress=None,
     (out / "study.yaml").write_text(Path(path).read_text() + "".join(f"# with --set {item}\n" for item in sets))
     results: dict[str, dict] = {}
     todo = {}
+    renamed = _older_names(out / "runs", ids, cfgs)
     for rid, cfg in zip(ids, cfgs):
+        if rid in renamed:
+            renamed[rid].rename(out / "runs" / rid)
         s = _done(out / "runs" / rid)
         if s is not None:
             results[rid] = s

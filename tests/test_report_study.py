@@ -161,6 +161,24 @@ def test_study_set_runs_the_study_under_other_conditions(tmp_path, capsys):
     assert len(list((out / "runs").iterdir())) == 2
 
 
+def test_a_resume_finds_runs_whose_names_follow_another_key_order(tmp_path, capsys):
+    """A run's folder name lists the study's keys in the order its list first names them; an
+    entry removed or reordered changes that order. A resume still finds the finished runs
+    (same digest, same config.yaml) and runs only what is new."""
+    cmd, out = _random_study(tmp_path, "order", 15, "list:\n  - {seed: 1, name: a}\n  - {seed: 2}\n", "--jobs", "1")
+    assert main(cmd[3:]) == 0
+    before = sorted(d.name for d in (out / "runs").iterdir())
+    (tmp_path / "order.yaml").write_text((tmp_path / "order.yaml").read_text().replace(
+        "  - {seed: 1, name: a}\n  - {seed: 2}\n", "  - {name: a, seed: 1}\n  - {seed: 2}\n  - {seed: 3}\n"))
+    assert main(cmd[3:]) == 0
+    assert "2 already done" in capsys.readouterr().err
+    after = sorted(d.name for d in (out / "runs").iterdir())
+    renamed = [b for b in before if b.startswith("seed=1_name=a-")]
+    assert len(after) == 3 and renamed and renamed[0] not in after
+    assert "name=a_seed=1-" + renamed[0].rsplit("-", 1)[1] in after   # the same run, its keys in the new order
+    assert len(list(csv.DictReader(open(out / "results.csv")))) == 3
+
+
 def test_a_killed_study_leaves_no_worker_running(tmp_path):
     """`kill -9` of `swarm study --jobs 2` while both workers are in a run: the workers end
     with it, instead of computing their runs for nobody (they did, minutes each)."""
