@@ -98,8 +98,8 @@ def main() -> int:
           f" ({missing} failed or not finished, left out)\n")
 
     print("| scenario | " + " | ".join(f"{m}: to 0.37" for m in methods)
-          + " | best thesis method | ratio | " + f"{args.default}: error after 1 h | at the end |")
-    print("|---" * (len(methods) + 5) + "|")
+          + " | best thesis method | ratio | " + f"{args.default}: error after 1 h | at the end | coverage (2 std) |")
+    print("|---" * (len(methods) + 6) + "|")
     ratios = {}
     for scen in scenarios:
         cells, best = [], None
@@ -119,9 +119,11 @@ def main() -> int:
             ratio = f"{t / best[1]:.3f}" + (" (at most)" if not best[2] else "")
             best_cell = best[0] if best[2] else "none in the budget"
             end = budget_s(d[0])
-            errs = f"{error_after(d, 3600):.3f} | {error_after(d, end):.3f}"
+            cover = [r["summary"].get("coverage_2std") for r in d]
+            cover = "" if None in cover else f"{np.median(cover):.3f}"
+            errs = f"{error_after(d, 3600):.3f} | {error_after(d, end):.3f} | {cover}"
         else:
-            ratio, best_cell, errs = "", "", " | "
+            ratio, best_cell, errs = "", "", " | | "
         print(f"| {scen} | " + " | ".join(cells) + f" | {best_cell} | {ratio} | {errs} |")
 
     print("\nOver the scenarios (median, with the range; a threshold not reached counts the budget):\n")
