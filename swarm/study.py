@@ -108,10 +108,13 @@ def _run_one(rid: str, cfg, simulate) -> tuple[dict, dict[str, bytes]]:
         folder = tmp / rid
         try:
             summary = simulate(build(cfg), RunFolder(folder, dump(cfg), columns=csv_columns(cfg)))
-        except RuntimeError as exc:
-            # a mission that cannot go on (no target can be measured): the run is over, and
-            # the study goes on; its summary says why, and its beams so far are kept
+        except (RuntimeError, InputError) as exc:
+            # a mission that cannot go on (no target can be measured), or a method this run's
+            # world does not admit (a pattern that fits nowhere in its free space; every
+            # config was valid before the study started): the run is over, and the study
+            # goes on; its summary says why, and its beams so far are kept
             summary = {"failed": f"{type(exc).__name__}: {exc}", "interrupted": False}
+            folder.mkdir(exist_ok=True)   # a run that could not be built has none yet
             (folder / "summary.json").write_text(json.dumps(summary, indent=2))
         files = {p.relative_to(folder).as_posix(): p.read_bytes()
                  for p in sorted(folder.rglob("*")) if p.is_file()}
@@ -179,8 +182,15 @@ def run_all(pool, fn, jobs: dict, on_result) -> None:
     and call ``on_result(key, result)`` in this process as each one finishes: the one job
     loop of studies and ``swarm scale``, whatever executes them."""
     futures = {pool.submit(fn, *args): key for key, args in jobs.items()}
-    for fut in as_completed(futures):
-        on_result(futures[fut], fut.result())
+    try:
+        for fut in as_completed(futures):
+            on_result(futures[fut], fut.result())
+    except BaseException:
+        # the study stops: the runs not started yet are not run for nobody (the executor's
+        # exit waits for those running)
+        for fut in futures:
+            fut.cancel()
+        raise
 
 
 def run_study(path: Path, out: Path, simulate, jobs: int = 1, on_progress=None,

@@ -131,17 +131,48 @@ def test_a_run_that_cannot_go_on_is_a_failed_row_and_the_study_finishes(tmp_path
     end the study: its row names the error, the other runs finish and are plotted, the
     command exits 1 and says which run failed; resumed, nothing runs again."""
     cmd, out = _random_study(tmp_path, "fails", 20, "list:\n  - {sensor.max_range_m: 100}\n"
-                             "  - {sensor.max_range_m: 0.5}\n", "--jobs", "1")
+                             "  - {sensor.max_range_m: 0.5}\n"
+                             "  - {strategy.kind: pattern, strategy.patterns: [cube_9_8_8], scenario.map: M1-1}\n",
+                             "--jobs", "1")
     p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
     assert p.returncode == 1, p.stderr
-    rows = {r["sensor.max_range_m"]: r for r in csv.DictReader(open(out / "results.csv"))}
+    rows = {"cube" if r["strategy.kind"] == "pattern" else r["sensor.max_range_m"]: r
+            for r in csv.DictReader(open(out / "results.csv"))}
     assert rows["100"]["failed"] == "" and int(rows["100"]["beams"]) == 20
     assert rows["0.5"]["failed"].startswith("RuntimeError: no random beam with line of sight")
     assert rows["0.5"]["plume_error"] == ""
-    assert "1 of 2 runs failed" in p.stderr and rows["0.5"]["run"] in p.stderr
+    # a pattern the map's free space cannot hold (the configs are valid; building this run is not)
+    assert rows["cube"]["failed"].startswith("InputError: strategy.patterns: no placement of cube_9_8_8")
+    assert "2 of 3 runs failed" in p.stderr and rows["0.5"]["run"] in p.stderr
     assert (out / "plots" / "error_vs_time_by_method.png").exists()
     p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
-    assert p.returncode == 1 and "2 already done" in p.stderr
+    assert p.returncode == 1 and "3 already done" in p.stderr
+
+
+def test_a_study_that_stops_cancels_the_runs_not_started():
+    """An error that stops a study (here: the first job's) cancels the jobs still queued
+    instead of running them for nobody."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from swarm.study import run_all
+
+    ran = []
+
+    def job(key):
+        ran.append(key)
+        if key == 0:
+            raise OSError("disk full")
+        time.sleep(0.05)
+        return key
+
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        try:
+            run_all(pool, job, {k: (k,) for k in range(20)}, lambda k, r: None)
+        except OSError:
+            pass
+        else:
+            raise AssertionError("the job's error was not raised")
+    assert ran[0] == 0 and len(ran) <= 2, ran
 
 
 def test_study_set_runs_the_study_under_other_conditions(tmp_path, capsys):
