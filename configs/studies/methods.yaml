@@ -1,7 +1,9 @@
 # The thesis' methods (as pinned in configs/sim/, with c = 30) against the default, on the
 # 25 thesis scenarios and the 3 leaks, 3 hours of mission time each, no sensor noise,
-# seeds 1-3 for the random method; info with and without sweeps: 8 runs x 40 scenarios = 320 runs (many hours on 2
-# cores). Add `sensor.noise_std` to `set` for a noisy repeat.
+# seeds 1-3 for the random method; info with and without sweeps: 8 runs x 40 scenarios = 320 runs
+# (hours of CPU: with other runs beside them, a 3-hour run of info took 3-4 minutes, the cube's
+# 1-3 at its 6000 beams, the others seconds). Read it with python bench/methods_table.py <folder>.
+# A noisy repeat: swarm study methods --set sensor.noise_std=... --out <another folder>.
 name: methods
 base: ../sim/info.yaml
 set: {beams: 100000, max_mission_time_s: 10800}   # beams: a cap the 3 hours reach first (sweeps read 3-4 a second)
