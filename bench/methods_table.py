@@ -115,8 +115,11 @@ def main() -> int:
         d = runs.get((scen, args.default))
         if d and best:
             t, ok = pooled_time(d, "0.37")
-            ratios[scen] = (t / best[1], not best[2])
-            ratio = f"{t / best[1]:.3f}" + (" (at most)" if not best[2] else "")
+            if not ok and not best[2]:
+                ratio = "neither reached 0.37"    # budgets apart: no ratio to speak of
+            else:
+                ratios[scen] = (t / best[1], not best[2])
+                ratio = f"{t / best[1]:.3f}" + (" (at most)" if not best[2] else "" if ok else " (at least)")
             best_cell = best[0] if best[2] else "none in the budget"
             end = budget_s(d[0])
             cover = [r["summary"].get("coverage_2std") for r in d]
@@ -150,7 +153,7 @@ def main() -> int:
         if not rs:
             return
         vals = [r for r, _ in rs]
-        print(f"- {label}: {len(rs)} scenarios, median ratio {np.median(vals):.3f}, largest {max(vals):.3f},"
+        print(f"- {label}: {len(rs)} scenarios with a ratio, median {np.median(vals):.3f}, largest {max(vals):.3f},"
               f" {args.default} slower in {sum(r > 1 for r in vals)}")
 
     from swarm.report import plot_method_bands
