@@ -30,11 +30,21 @@ def interrupt_when(proc, ready, timeout_s: float = 60.0):
     import signal
     import time
 
+    import subprocess
+
     deadline = time.time() + timeout_s
     while time.time() < deadline and not ready():
         time.sleep(0.1)
+    was_ready = ready()
     proc.send_signal(signal.SIGINT)
-    _, stderr = proc.communicate(timeout=60)
+    try:
+        _, stderr = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        # what the process said is what tells a slow start from a hang: keep it in the failure
+        proc.kill()
+        _, stderr = proc.communicate()
+        raise AssertionError(f"still running 60 s after Ctrl-C (ready before it: {was_ready}); "
+                             f"its stderr:\n{stderr}") from None
     return proc.returncode, stderr
 
 
