@@ -25,7 +25,7 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from swarm.report import error_at, load_run  # noqa: E402
+from swarm.report import error_at, load_run, plot_method_bands  # noqa: E402
 
 THRESHOLDS = ("0.5", "0.37", "0.3", "0.2", "0.1")
 THESIS_SCENARIO_PLUMES = ("centred", "side", "double", "layered", "layered_double")
@@ -155,8 +155,6 @@ def main() -> int:
         vals = [r for r, _ in rs]
         print(f"- {label}: {len(rs)} scenarios with a ratio, median {np.median(vals):.3f}, largest {max(vals):.3f},"
               f" {args.default} slower in {sum(r > 1 for r in vals)}")
-
-    from swarm.report import plot_method_bands
 
     png = plot_method_bands({m: [r for s in scenarios for r in runs.get((s, m), [])] for m in methods},
                             args.study / "methods_table", log_time=True)
