@@ -9,12 +9,14 @@ starts a router session here and each agent in its own spawned process as a clie
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import multiprocessing
 import os
 import signal
 import socket
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -92,6 +94,32 @@ def _emulator_process(spec: dict, launcher_pid: int) -> None:
         asyncio.run(main())
     except TaskCrashed:
         raise SystemExit(1) from None
+
+
+@contextlib.contextmanager
+def _sigint_deferred():
+    """A Ctrl-C during the block is raised at its end. Raised inside, it could cut the start
+    data a spawned child reads (the child dies with a traceback), or leave a started child
+    out of the launcher's list (it would outlive the router). Main thread only."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+    previous = signal.signal(signal.SIGINT, lambda *_: caught.append(True))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
+
+
+def _join_all(procs, timeout_s: float) -> list:
+    """Wait for ``procs`` to end, ``timeout_s`` in all (s); returns those still alive."""
+    deadline = time.monotonic() + timeout_s
+    for p in procs:
+        p.join(max(0.0, deadline - time.monotonic()))
+    return [p for p in procs if p.is_alive()]
 
 
 def agent_list(setup: Setup) -> list[tuple[str, str]]:
@@ -426,20 +454,23 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_
         return p
 
     restarts = {}
+    interrupted = False
     try:
         if route is not None:
             connect.update(route(endpoint, agent_list(setup)))
-        if cfg.runtime.driver == "mavlink" and cfg.runtime.emulate:
-            for spec in emulator_specs(setup, speedup or cfg.runtime.speedup):
-                p = ctx.Process(target=_emulator_process, args=(spec, os.getpid()), name=f"px4-emulator-{spec['instance']}")
-                with child_blas_threads():
-                    p.start()
-                emulators.append(p)
-        for role, aid in agent_list(setup):
-            procs[(role, aid)] = spawn(role, aid)
-        if on_start is not None:
-            on_start(procs)
         try:
+            with _sigint_deferred():
+                if cfg.runtime.driver == "mavlink" and cfg.runtime.emulate:
+                    for spec in emulator_specs(setup, speedup or cfg.runtime.speedup):
+                        p = ctx.Process(target=_emulator_process, args=(spec, os.getpid()),
+                                        name=f"px4-emulator-{spec['instance']}")
+                        with child_blas_threads():
+                            p.start()
+                        emulators.append(p)
+                for role, aid in agent_list(setup):
+                    procs[(role, aid)] = spawn(role, aid)
+            if on_start is not None:
+                on_start(procs)
             while True:
                 alloc = procs[("allocator", "allocator")]
                 alloc.join(0.2)
@@ -459,27 +490,31 @@ def run_processes(setup: Setup, out_dir: Path, speedup: float | None = None, on_
                                            f"(last exit code {p.exitcode}); see {out_dir}/agents/")
                     print(f"swarm run: {key[0]} {key[1]} exited with code {p.exitcode}; restarting it",
                           file=sys.stderr)
-                    procs[key] = spawn(*key, resume=key[0] == "allocator")
+                    with _sigint_deferred():
+                        procs[key] = spawn(*key, resume=key[0] == "allocator")
         except KeyboardInterrupt:
-            # a terminal's Ctrl-C reaches the children too; a lone SIGINT is passed on
+            # passed on as SIGTERM, which a started agent takes as it takes SIGINT and which
+            # ends one still importing without a traceback (a terminal's Ctrl-C reaches
+            # the children too)
+            interrupted = True
             for p in procs.values():
                 if p.is_alive():
-                    os.kill(p.pid, signal.SIGINT)
-            for p in procs.values():
-                p.join(10)
-        deadline = time.monotonic() + 10
-        for p in procs.values():
-            p.join(max(0.1, deadline - time.monotonic()))
+                    p.terminate()
+        _join_all(procs.values(), 10.0)
     finally:
-        for p in procs.values():
-            if p.is_alive():
-                p.terminate()
-                p.join(5)
-        for p in emulators:
-            p.terminate()
-            p.join(5)
+        # SIGTERM stops an agent as SIGINT does; one that does not stop is killed
+        for group in (list(procs.values()), emulators):
+            for p in group:
+                if p.is_alive():
+                    p.terminate()
+            for p in _join_all(group, 5.0):
+                print(f"swarm run: {p.name} did not stop within 5 s of SIGTERM; killed", file=sys.stderr)
+                p.kill()
+                p.join(1)
         router.close()
     summary_path = out_dir / "summary.json"
+    if not summary_path.exists() and interrupted:
+        raise KeyboardInterrupt  # before the allocator had a mission to summarise
     if not summary_path.exists():
         raise RuntimeError(f"the allocator wrote no summary; see {out_dir}/agents/allocator.log")
     summary = json.loads(summary_path.read_text())

@@ -282,6 +282,25 @@ def test_unreachable_endpoint_is_a_clear_error_within_5_s(mode_args):
     assert elapsed < 5.0 + 3.0  # + interpreter start-up; the connect itself gives up at 3 s
 
 
+def test_ctrl_c_while_agent_processes_start(tmp_path):
+    """Ctrl-C right after the launcher starts the agents, before any of them can stop
+    cleanly: the run ends as interrupted (130), with no agent's traceback, within seconds."""
+    import signal
+
+    proc = subprocess.Popen([sys.executable, "-m", "swarm.cli", "run", "configs/missions/pair.yaml",
+                             "--processes", "--out", str(tmp_path / "run")], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+    deadline = time.monotonic() + 60
+    while len(children.read_text().split()) < 4 and time.monotonic() < deadline:  # the 4 agents
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGINT)
+    t0 = time.monotonic()
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted" in stderr and "Traceback" not in stderr, stderr
+    assert time.monotonic() - t0 < 30
+
+
 def test_more_vehicles_than_the_map_can_place(tmp_path):
     p = subprocess.run([sys.executable, "-m", "swarm.cli", "run", "configs/missions/free_3x5.yaml",
                         "--set", "swarm.ugvs=300", "--out", str(tmp_path / "r")], cwd=REPO,
