@@ -52,8 +52,13 @@ class Setup:
     """The drones' flight-time budget as the mission core plans with it (None: unlimited)."""
 
 
-def start_cells(world: World, cfg: MissionConfig) -> list[np.ndarray]:
-    """Ground cells (ix, iy) to start from: one per rover, and one per drone pad."""
+def start_cells(world: World, cfg: MissionConfig, ground: np.ndarray | None = None) -> list[np.ndarray]:
+    """Ground cells (ix, iy) to start from: one per rover, and one per drone pad.
+
+    ``ground`` : (ny, nx) bool or None
+        Where the cells not given by ``swarm.ugv_starts_m`` may lie (:func:`build`: the
+        largest region of free ground a rover can drive around in, so that no default start
+        is a pocket walled in by obstacles)."""
     sw, layer = cfg.swarm, cfg.world.uav_min_layer
     ok = world.ugv_free & world.uav_free[layer]
     n = max(sw.ugvs, sw.uavs)
@@ -71,6 +76,8 @@ def start_cells(world: World, cfg: MissionConfig) -> list[np.ndarray]:
     else:
         cells = []
     ny, nx = ok.shape
+    if ground is not None:
+        ok = ok & ground
     # further cells from the south-west corner, every other cell, row by row
     spaced = [np.array((ix, iy)) for iy in range(1, ny, 2) for ix in range(1, nx, 2)
               if ok[iy, ix] and not any((c == (ix, iy)).all() for c in cells)]
@@ -147,13 +154,20 @@ def build(cfg: MissionConfig, planners: bool = True) -> Setup:
                          f"({', '.join(LEAK_PLUMES)}) meander; expected 0 for plume {sc.plume}")
     world = load_world(cfg)
     layer = cfg.world.uav_min_layer
-    cells = start_cells(world, cfg)
-    # restrict free space to what the vehicles can reach from their starts
     g0 = GridGraph(world.ugv_free, world.voxel_m)
+    cells = start_cells(world, cfg, g0.largest_region())
+    # restrict free space to what the vehicles can reach from their starts
     a0 = GridGraph(world.uav_free, world.voxel_m)
     c0 = cells[0]
     ugv_free = world.ugv_free & g0.reachable(g0.node((c0[1], c0[0])))
     uav_free = world.uav_free & a0.reachable(a0.node((layer, c0[1], c0[0])))
+    for i, (ix, iy) in enumerate(cells[1:cfg.swarm.ugvs], start=1):
+        if not ugv_free[iy, ix]:  # only given starts can be: the default ones are in one region
+            x0, y0 = world.centre_m([c0[0], c0[1], 0])[:2]
+            x, y = world.centre_m([ix, iy, 0])[:2]
+            raise InputError(f"swarm.ugv_starts_m: rover {i}'s start ({x:g}, {y:g}) cannot be reached from "
+                             f"rover 0's ({x0:g}, {y0:g}) over free ground; expected every start in one "
+                             f"connected region (the rovers plan over one)")
     world = replace(world, ugv_free=ugv_free, uav_free=uav_free)
     # all of it reachable (the usual case): the same graph, not built a second time
     ugv_graph = g0 if np.array_equal(ugv_free, g0.free) else GridGraph(ugv_free, world.voxel_m)

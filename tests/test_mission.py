@@ -61,6 +61,35 @@ def test_more_pairs_than_start_positions_is_a_clear_error():
         build(load_mission_config(None, [*THESIS, "swarm.ugvs=500", "swarm.uavs=500"]))
 
 
+def test_no_default_start_lies_in_a_pocket_walled_in_by_obstacles(tmp_path):
+    """A ring of boxes around the first default start cell (1, 1) (held-out map H09 had
+    one: its rover never left that cell, and every method mapped nothing): the rovers start
+    in the open, where they can drive over the whole rest of the ground."""
+    from PIL import Image
+
+    from sim.scenarios import map_heights
+    from swarm.world import MAP_PIXEL_M, image_from_heights
+
+    h = map_heights("M0-0")
+    px = int(round(1 / MAP_PIXEL_M))
+    h[0:3 * px, 0:3 * px] = 3.0
+    h[px:2 * px, px:2 * px] = 0.0          # cell (1, 1) free, its eight neighbours boxes
+    path = tmp_path / "pocket.png"
+    Image.fromarray(image_from_heights(h), mode="L").save(path)
+    setup = build(load_mission_config(None, [*THESIS, f"scenario.map={path}", "swarm.ugvs=2", "swarm.uavs=2"]))
+    pocket = setup.world.voxel_of([1.5, 1.5, 0.0])
+    assert not any(np.allclose(p[:2], (1.5, 1.5)) for p in setup.ugvs.values())
+    assert not setup.world.ugv_free[pocket[1], pocket[0]]      # unreachable, so not ground to plan on
+    # M0-0's 18 x 18 ground inside its border, less the block's three boxed cells and the pocket
+    assert setup.world.ugv_free.sum() == 18 * 18 - 3 - 1
+    from swarm.errors import InputError
+
+    with pytest.raises(InputError, match=r"rover 1's start \(10.5, 10.5\) cannot be reached from rover 0's "
+                                         r"\(1.5, 1.5\) over free ground"):
+        build(load_mission_config(None, [*THESIS, f"scenario.map={path}", "swarm.ugvs=2", "swarm.uavs=2",
+                                         "swarm.ugv_starts_m=[[1.5, 1.5], [10.5, 10.5]]"]))
+
+
 @pytest.mark.parametrize("strategy", ["random", "best_beam", "n_best", "pattern"])
 def test_every_strategy_is_deterministic(strategy):
     a = run("beams=20", f"strategy.kind={strategy}")[1]

@@ -101,6 +101,16 @@ class GridGraph:
                     todo.append(v)
         return seen.reshape(self.shape)
 
+    def largest_region(self) -> np.ndarray:
+        """The largest set of free cells connected by moves (a bool array of the grid's
+        shape; the first in cell order among equals)."""
+        from scipy.sparse.csgraph import connected_components
+
+        _, labels = connected_components(self.adj, directed=False)
+        labels = np.where(self.free.ravel(), labels, -1)
+        counts = np.bincount(labels[labels >= 0])
+        return (labels == int(np.argmax(counts))).reshape(self.shape)
+
     def node(self, idx) -> int:
         """Flat node number of an index tuple in array order ([iz,] iy, ix)."""
         return int(np.ravel_multi_index(tuple(int(i) for i in idx), self.shape))
