@@ -42,6 +42,12 @@ def method_of(cfg: dict) -> str:
     return s["kind"]
 
 
+def noise_of(cfg: dict) -> str:
+    """A scenario's noise, as a suffix of its name ("" without)."""
+    rel, std = cfg["sensor"].get("noise_rel", 0.0), cfg["sensor"].get("noise_std", 0.0)
+    return (f", noise {100 * rel:g} %" if rel else "") + (f", noise {std:g} ppm·m" if std else "")
+
+
 def load(study: Path) -> tuple[dict, int]:
     """{(scenario, method): [run, ...]} over the finished runs, and how many were left out."""
     out, missing = {}, 0
@@ -54,7 +60,7 @@ def load(study: Path) -> tuple[dict, int]:
             missing += 1
             continue
         cfg = yaml.safe_load((d / "config.yaml").read_text())
-        scen = f"{Path(cfg['scenario']['map']).stem}/{Path(cfg['scenario']['plume']).stem}"
+        scen = f"{Path(cfg['scenario']['map']).stem}/{Path(cfg['scenario']['plume']).stem}{noise_of(cfg)}"
         out.setdefault((scen, method_of(cfg)), []).append(load_run(d))
     return out, missing
 
@@ -83,6 +89,29 @@ def fmt_t(t: float, reached: bool) -> str:
     if not reached:
         return f"not in {t / 3600:.0f} h"
     return f"{t / 60:.1f} min" if t < 3600 else f"{t / 3600:.2f} h"
+
+
+def over_scenarios(runs: dict, scenarios: list[str], methods: list[str], label: str) -> None:
+    print(f"\nOver the scenarios, {label} (median, with the range; a threshold not reached counts the budget):\n")
+    print("| method | runs | " + " | ".join(f"to {t}" for t in THRESHOLDS)
+          + " | reached 0.37 | error after 1 h | at the end |")
+    print("|---" * (len(THRESHOLDS) + 5) + "|")
+    for m in methods:
+        per = [runs[(s, m)] for s in scenarios if (s, m) in runs]
+        if not per:
+            continue
+        cells = []
+        for thr in THRESHOLDS:
+            ts = [pooled_time(rs, thr) for rs in per]
+            med = float(np.median([t for t, _ in ts]))
+            reached = sum(ok for _, ok in ts)
+            cells.append(f"{fmt_t(med, True) if reached * 2 > len(ts) else 'not reached'} ({reached}/{len(ts)})")
+        r037 = sum(pooled_time(rs, "0.37")[1] for rs in per)
+        e1 = [error_after(rs, 3600) for rs in per]
+        ee = [error_after(rs, budget_s(rs[0])) for rs in per]
+        print(f"| {m} | {sum(len(rs) for rs in per)} | " + " | ".join(cells)
+              + f" | {r037}/{len(per)} | {np.median(e1):.3f} ({min(e1):.3f}-{max(e1):.3f})"
+              + f" | {np.median(ee):.3f} ({min(ee):.3f}-{max(ee):.3f}) |")
 
 
 def main() -> int:
@@ -129,24 +158,10 @@ def main() -> int:
             ratio, best_cell, errs = "", "", " | | "
         print(f"| {scen} | " + " | ".join(cells) + f" | {best_cell} | {ratio} | {errs} |")
 
-    print("\nOver the scenarios (median, with the range; a threshold not reached counts the budget):\n")
-    print("| method | runs | " + " | ".join(f"to {t}" for t in THRESHOLDS)
-          + " | reached 0.37 | error after 1 h | at the end |")
-    print("|---" * (len(THRESHOLDS) + 5) + "|")
-    for m in methods:
-        per = [runs[(s, m)] for s in scenarios if (s, m) in runs]
-        cells = []
-        for thr in THRESHOLDS:
-            ts = [pooled_time(rs, thr) for rs in per]
-            med = float(np.median([t for t, _ in ts]))
-            reached = sum(ok for _, ok in ts)
-            cells.append(f"{fmt_t(med, True) if reached * 2 > len(ts) else 'not reached'} ({reached}/{len(ts)})")
-        r037 = sum(pooled_time(rs, "0.37")[1] for rs in per)
-        e1 = [error_after(rs, 3600) for rs in per]
-        ee = [error_after(rs, budget_s(rs[0])) for rs in per]
-        print(f"| {m} | {sum(len(rs) for rs in per)} | " + " | ".join(cells)
-              + f" | {r037}/{len(per)} | {np.median(e1):.3f} ({min(e1):.3f}-{max(e1):.3f})"
-              + f" | {np.median(ee):.3f} ({min(ee):.3f}-{max(ee):.3f}) |")
+    levels = sorted({s.partition(",")[2] for s in scenarios})
+    for level in levels:
+        over_scenarios(runs, [s for s in scenarios if s.partition(",")[2] == level], methods,
+                       level.strip() or "no noise")
 
     def summary(label: str, keep) -> None:
         rs = [v for s, v in ratios.items() if keep(s)]
@@ -160,9 +175,13 @@ def main() -> int:
                             args.study / "methods_table", log_time=True)
     print(f"\nplot: {png} (random: its seeds pooled)")
     print(f"\n{args.default}'s time to 0.37 over the best thesis method's:\n")
-    summary("all", lambda s: True)
-    summary("the issue's 28 (the 25 thesis scenarios and the 3 leaks on M0-0)",
-            lambda s: s.split("/")[1] in THESIS_SCENARIO_PLUMES or s.startswith("M0-0/"))
+    for level in levels:
+        at = (lambda s, level=level: s.partition(",")[2] == level)
+        name = f", {level.strip()}" if level else ""
+        summary(f"all{name}", at)
+        summary(f"the issue's 28 (the 25 thesis scenarios and the 3 leaks on M0-0){name}",
+                lambda s, at=at: at(s) and (s.partition(",")[0].split("/")[1] in THESIS_SCENARIO_PLUMES
+                                           or s.startswith("M0-0/")))
     return 0
 
 

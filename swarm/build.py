@@ -123,17 +123,63 @@ def load_truth(setup: Setup, need: str | None = None) -> np.ndarray | None:
     plume (peak 1) times ``scenario.peak_ppm``; None when the config names none
     (``scenario.plume: null``, a field mission). ``need``: what cannot do without it (the
     error then names it)."""
-    cfg = setup.cfg
+    return _truth(setup.cfg, setup.world, need)
+
+
+def _truth(cfg: MissionConfig, world: World, need: str | None = None) -> np.ndarray | None:
     if cfg.scenario.plume is None:
         if need is not None:
             raise InputError(f"scenario.plume: null, but {need} measures a simulated plume: expected "
                              f"a plume name ({', '.join(PLUMES)}) or a .npy path")
         return None
-    world = setup.world
     truth = cfg.scenario.peak_ppm * world.truth_state(load_plume_npy(cfg.scenario.plume_path(), world.shape))
     if not np.any(truth > 0):
         raise InputError(f"plume {cfg.scenario.plume_path()}: no gas in any free voxel")
     return truth
+
+
+REFERENCE_BEAMS = 4000
+"""Random rover-to-drone beams drawn for :func:`median_beam_ppm_m`."""
+
+
+def median_beam_ppm_m(world: World, truth: np.ndarray, max_range_m: float) -> float:
+    """The scale of a scenario's readings, for noise given relative to it (sensor.noise_rel).
+
+    The median true value, ppm·m above the background, of the beams that cross the plume
+    among :data:`REFERENCE_BEAMS` random beams with line of sight from a free ground cell to
+    a free drone voxel (exact path lengths; a fixed random stream, the same for every
+    mission and method). "Cross the plume": at least 1 % of the largest of them. Beams that
+    miss it are left out, or a small leak's median would be 0, and a Gaussian leak's (whose
+    tails reach most beams) a few ppm·m.
+
+    Parameters
+    ----------
+    world : World
+    truth : (n_state,) float
+        The plume, ppm above the background (:func:`load_truth`).
+    max_range_m : float
+        The sensor's range, m.
+
+    Returns
+    -------
+    float
+        ppm·m.
+    """
+    from swarm.beams import beam_rows
+
+    rng = np.random.default_rng(20260101)
+    gy, gx = np.nonzero(world.ugv_free)
+    az, ay, ax = np.nonzero(world.uav_free)
+    g = rng.integers(len(gx), size=REFERENCE_BEAMS)
+    a = rng.integers(len(ax), size=REFERENCE_BEAMS)
+    rows = beam_rows(world, world.centre_m(np.stack([gx[g], gy[g], np.zeros_like(g)], axis=1)),
+                     world.centre_m(np.stack([ax[a], ay[a], az[a]], axis=1)), "exact", max_range_m)
+    values = (rows.rows @ truth)[rows.valid]
+    crossing = values[values >= 0.01 * values.max()] if len(values) else values
+    if not len(crossing) or crossing.max() <= 0:
+        raise InputError(f"sensor.noise_rel: none of {REFERENCE_BEAMS} random beams crosses the plume "
+                         f"{cfg_plume_hint(world)}; expected a plume the rovers' beams can reach")
+    return float(np.median(crossing))
 
 
 def vehicle_ids(cfg: MissionConfig) -> tuple[list[str], list[str]]:
@@ -169,6 +215,10 @@ def build(cfg: MissionConfig, planners: bool = True) -> Setup:
                              f"rover 0's ({x0:g}, {y0:g}) over free ground; expected every start in one "
                              f"connected region (the rovers plan over one)")
     world = replace(world, ugv_free=ugv_free, uav_free=uav_free)
+    if cfg.sensor.noise_rel > 0:
+        truth = _truth(cfg, world, need="sensor.noise_rel (a fraction of the simulated plume's median beam)")
+        noise = cfg.sensor.noise_std + cfg.sensor.noise_rel * median_beam_ppm_m(world, truth, cfg.sensor.beam_range_m)
+        cfg = cfg.model_copy(update={"sensor": cfg.sensor.model_copy(update={"noise_std": noise, "noise_rel": 0.0})})
     # all of it reachable (the usual case): the same graph, not built a second time
     ugv_graph = g0 if np.array_equal(ugv_free, g0.free) else GridGraph(ugv_free, world.voxel_m)
     uav_graph = a0 if np.array_equal(uav_free, a0.free) else GridGraph(uav_free, world.voxel_m)

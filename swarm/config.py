@@ -124,6 +124,10 @@ class SensorConfig(_Strict):
     noise_std: NonNegFloat = 0.0
     """Additive Gaussian noise on each reading, ppm·m, on top of the specification's own
     noise floor (spec ideal: the only noise)."""
+    noise_rel: NonNegFloat = 0.0
+    """Simulation only: more additive Gaussian noise, as a fraction of the scenario's median
+    beam value (swarm.build.median_beam_ppm_m), so that one study setting means the same on
+    every plume; build() adds it to noise_std, in ppm·m (summary.json: ``noise_std``)."""
     spec: Literal["ideal", "rlgd100", "ici", "u10"] = "ideal"
     """The device's datasheet (swarm.sensors.SPECS): ideal (no error but noise_std),
     rlgd100, ici or u10. The reconstruction's noise level follows from it."""

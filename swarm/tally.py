@@ -164,6 +164,7 @@ class RunTally:
             "noise_sigma": _finite(getattr(m.recon, "sigma", None)),
             "readings_invalid": dict(sorted(self.readings_invalid.items())),
             "sensor_spec": cfg.sensor.spec,
+            "noise_std": cfg.sensor.noise_std,
             "background_ppm": m.background.ppm,
             "units": UNITS,
             **extra,

@@ -104,3 +104,28 @@ def test_the_background_is_estimated_as_one_more_unknown(method):
     est, sim = run(*sets, "sensor.background=estimate", "sensor.background_ppm=5.0")
     assert est["background_ppm"] == pytest.approx(5.0, rel=0.1)
     assert est["plume_error"] < known["plume_error"] + 0.02
+
+
+def test_noise_relative_to_the_median_beam_is_resolved_to_ppm_m_by_build():
+    """sensor.noise_rel: 2 % of the median of the random beams that cross the plume. On
+    centred (a 4 m sphere of 1000 ppm: chords up to 8000 ppm·m) that median is some 5000;
+    on a leak, whose peak is as high but whose gas is thin, a tenth of that. build() adds it
+    to noise_std, and the readings then scatter by it."""
+    from swarm.build import median_beam_ppm_m
+    from swarm.errors import InputError
+
+    medians = {}
+    for plume in ("centred", "leak_neutral"):
+        setup = build(load_mission_config(None, [*THESIS, f"scenario.plume={plume}", "sensor.noise_std=5",
+                                                 "sensor.noise_rel=0.02"]))
+        medians[plume] = median_beam_ppm_m(setup.world, load_truth(setup), setup.cfg.sensor.beam_range_m)
+        assert setup.cfg.sensor.noise_std == pytest.approx(5 + 0.02 * medians[plume])
+        assert setup.cfg.sensor.noise_rel == 0.0        # resolved once: an agent's build adds nothing
+    assert 4000 < medians["centred"] < 6000 and 100 < medians["leak_neutral"] < 1000, medians
+    from agents.launch import sim_tdlas
+
+    tdlas = sim_tdlas(setup, load_truth(setup), 0)        # the last: leak_neutral
+    values = np.array([tdlas.read(UGV, UAV)[0] for _ in range(2000)])
+    assert values.std() == pytest.approx(setup.cfg.sensor.noise_std, rel=0.1)
+    with pytest.raises(InputError, match="scenario.plume: null, but sensor.noise_rel"):
+        build(load_mission_config(None, [*THESIS, "scenario.plume=null", "sensor.noise_rel=0.02"]))

@@ -1,15 +1,17 @@
 # The thesis' methods (as pinned in configs/sim/, with c = 30) against the default, on the
-# 25 thesis scenarios and the 3 leaks, 3 hours of mission time each, no sensor noise,
-# seeds 1-3 for the random method; info with and without sweeps: 8 runs x 40 scenarios = 320 runs
-# (hours of CPU: with other runs beside them, a 3-hour run of info took 3-4 minutes, the cube's
-# 1-3 at its 6000 beams, the others seconds). Read it with python bench/methods_table.py <folder>.
-# A noisy repeat: swarm study methods --set sensor.noise_std=... --out <another folder>.
+# 25 thesis scenarios and the 3 leaks (and the leaks on the other four maps), 3 hours of
+# mission time each, without sensor noise and with noise of 2 % of the scenario's median beam
+# (sensor.noise_rel), seeds 1-3 for the random method; info with and without sweeps:
+# 8 runs x 40 scenarios x 2 noise levels = 640 runs (a day of CPU: with other runs beside them,
+# a 3-hour run of info took 3-4 minutes, the cube's 1-3 at its 6000 beams, the others seconds).
+# Read it with python bench/methods_table.py <folder> (a table per noise level).
 name: methods
 base: ../sim/info.yaml
 set: {beams: 100000, max_mission_time_s: 10800}   # beams: a cap the 3 hours reach first (sweeps read 3-4 a second)
 grid:
   scenario.map: [M0-0, M1-1, M0-2, M2-0, M2-2]
   scenario.plume: [centred, side, double, layered, layered_double, leak_unstable, leak_neutral, leak_stable]
+  sensor.noise_rel: [0, 0.02]
 list:
   - {strategy.kind: info}
   - {strategy.kind: info, strategy.sweep: false}
