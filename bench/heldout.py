@@ -35,7 +35,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from sim.leaks import DECIMALS, FLOOR, Leak, cell_average  # noqa: E402
-from sim.scenarios import AREA_M, BORDER_M  # noqa: E402
+from sim.scenarios import AREA_M, bordered_area  # noqa: E402
 from swarm.world import MAP_PIXEL_M, image_from_heights  # noqa: E402
 
 SHAPE = tuple(int(round(a)) for a in AREA_M[::-1])   # (z, y, x) at 1 m
@@ -60,10 +60,7 @@ grid:
 
 def random_map(rng: np.random.Generator) -> tuple[np.ndarray, list[str]]:
     """Obstacle heights (200, 200), m, row 0 = south, and a description per obstacle."""
-    nx, ny = (int(round(a / MAP_PIXEL_M)) for a in AREA_M[:2])
-    h = np.zeros((ny, nx))
-    b = int(round(BORDER_M[0] / MAP_PIXEL_M))
-    h[:b, :] = h[-b:, :] = h[:, :b] = h[:, -b:] = BORDER_M[1]
+    h = bordered_area()
     boxes = []
     for _ in range(int(rng.integers(0, 5))):
         w, d = rng.uniform(1.0, 4.0, 2)

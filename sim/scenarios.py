@@ -46,12 +46,19 @@ RADIUS_M = 4.0
 CENTRE, FAR, NEAR = (10.0, 10.0, 5.0), (16.0, 16.0, 5.0), (4.0, 4.0, 5.0)
 
 
-def map_heights(name: str) -> np.ndarray:
-    """Obstacle heights (200, 200) in metres, row 0 = south, for a thesis map name."""
+def bordered_area() -> np.ndarray:
+    """Obstacle heights (200, 200) in metres, row 0 = south: the area with its border wall
+    (BORDER_M) and nothing else, what every map starts from."""
     nx, ny = (int(round(a / MAP_PIXEL_M)) for a in AREA_M[:2])
     h = np.zeros((ny, nx))
     b = int(round(BORDER_M[0] / MAP_PIXEL_M))
     h[:b, :] = h[-b:, :] = h[:, :b] = h[:, -b:] = BORDER_M[1]
+    return h
+
+
+def map_heights(name: str) -> np.ndarray:
+    """Obstacle heights (200, 200) in metres, row 0 = south, for a thesis map name."""
+    h = bordered_area()
     for key in _LAYOUT[name]:
         (x, y), (edge, height) = (SMALL[key], _SMALL_M) if key in SMALL else (TALL[key], _TALL_M)
         i0, j0 = int(round(y / MAP_PIXEL_M)), int(round(x / MAP_PIXEL_M))
