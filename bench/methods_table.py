@@ -161,7 +161,7 @@ def main() -> int:
     levels = sorted({s.partition(",")[2] for s in scenarios})
     for level in levels:
         over_scenarios(runs, [s for s in scenarios if s.partition(",")[2] == level], methods,
-                       level.strip() or "no noise")
+                       level.strip() or "no added noise")
 
     def summary(label: str, keep) -> None:
         rs = [v for s, v in ratios.items() if keep(s)]
