@@ -103,13 +103,18 @@ class GridGraph:
 
     def largest_region(self) -> np.ndarray:
         """The largest set of free cells connected by moves (a bool array of the grid's
-        shape; the first in cell order among equals)."""
-        from scipy.sparse.csgraph import connected_components
-
-        _, labels = connected_components(self.adj, directed=False)
-        labels = np.where(self.free.ravel(), labels, -1)
-        counts = np.bincount(labels[labels >= 0])
-        return (labels == int(np.argmax(counts))).reshape(self.shape)
+        shape; the first in cell order among equals). Breadth-first walks, without scipy:
+        a vehicle agent's process builds it and must not import scipy."""
+        best = np.zeros(self.shape, dtype=bool)
+        seen = ~self.free
+        for start in np.flatnonzero(self.free.ravel()):
+            if seen.flat[start]:
+                continue
+            region = self.reachable(int(start))
+            seen |= region
+            if region.sum() > best.sum():
+                best = region
+        return best
 
     def node(self, idx) -> int:
         """Flat node number of an index tuple in array order ([iz,] iy, ix)."""
