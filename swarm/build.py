@@ -177,8 +177,9 @@ def median_beam_ppm_m(world: World, truth: np.ndarray, max_range_m: float) -> fl
     values = (rows.rows @ truth)[rows.valid]
     crossing = values[values >= 0.01 * values.max()] if len(values) else values
     if not len(crossing) or crossing.max() <= 0:
-        raise InputError(f"sensor.noise_rel: none of {REFERENCE_BEAMS} random beams crosses the plume "
-                         f"{cfg_plume_hint(world)}; expected a plume the rovers' beams can reach")
+        raise InputError(f"sensor.noise_rel: none of {REFERENCE_BEAMS} random beams from the ground to the "
+                         f"drones' space crosses the plume; expected a plume the beams can reach, or "
+                         f"sensor.noise_std in ppm·m")
     return float(np.median(crossing))
 
 

@@ -127,5 +127,7 @@ def test_noise_relative_to_the_median_beam_is_resolved_to_ppm_m_by_build():
     tdlas = sim_tdlas(setup, load_truth(setup), 0)        # the last: leak_neutral
     values = np.array([tdlas.read(UGV, UAV)[0] for _ in range(2000)])
     assert values.std() == pytest.approx(setup.cfg.sensor.noise_std, rel=0.1)
+    with pytest.raises(InputError, match="sensor.noise_rel: none of 4000 random beams"):
+        median_beam_ppm_m(setup.world, np.zeros(setup.world.n_state), 100.0)
     with pytest.raises(InputError, match="scenario.plume: null, but sensor.noise_rel"):
         build(load_mission_config(None, [*THESIS, "scenario.plume=null", "sensor.noise_rel=0.02"]))
