@@ -249,7 +249,7 @@ class SwarmConfig(_Strict):
     uavs: PosInt = 1
     ugv_starts_m: list[tuple[float, float]] | None = None
     """Rover start positions (x, y); default: free ground cells from the south-west corner,
-    every other cell. Drone j launches below the hover point above start cell j."""
+    every other cell, in the largest region of free ground (never a pocket obstacles wall in). Drone j launches below the hover point above start cell j."""
 
     @model_validator(mode="after")
     def _pairs(self) -> "SwarmConfig":

@@ -105,15 +105,15 @@ class GridGraph:
         """The largest set of free cells connected by moves (a bool array of the grid's
         shape; the first in cell order among equals). Breadth-first walks, without scipy:
         a vehicle agent's process builds it and must not import scipy."""
-        best = np.zeros(self.shape, dtype=bool)
+        best, size = np.zeros(self.shape, dtype=bool), 0
         seen = ~self.free
         for start in np.flatnonzero(self.free.ravel()):
             if seen.flat[start]:
                 continue
             region = self.reachable(int(start))
             seen |= region
-            if region.sum() > best.sum():
-                best = region
+            if (n := int(region.sum())) > size:
+                best, size = region, n
         return best
 
     def node(self, idx) -> int:
