@@ -39,7 +39,7 @@ from swarm.pool import executor
 from swarm.report import write_table
 
 RESULT_COLUMNS = ("run", "plume_error", "time_to_0.5_s", "time_to_0.37_s", "time_to_0.3_s",
-                  "time_to_0.2_s", "time_to_0.1_s", "coverage_2std",
+                  "time_to_0.2_s", "time_to_0.1_s", "coverage_2std", "coverage_2std_plume",
                   "mission_time_s", "ugv_distance_m", "uav_distance_m", "beams", "wall_time_s", "failed")
 
 
@@ -267,7 +267,7 @@ def _row(rid, overrides, s, varying) -> dict:
     row.update({"plume_error": round(s["plume_error"], 4), "time_to_0.5_s": t.get("0.5"),
                 "time_to_0.37_s": t.get("0.37"), "time_to_0.3_s": t.get("0.3"),
                 "time_to_0.2_s": t.get("0.2"), "time_to_0.1_s": t.get("0.1"),
-                "coverage_2std": s.get("coverage_2std"),
+                "coverage_2std": s.get("coverage_2std"), "coverage_2std_plume": s.get("coverage_2std_plume"),
                 "mission_time_s": round(s["mission_time_s"], 1), "ugv_distance_m": round(s["ugv_distance_m"], 1),
                 "uav_distance_m": round(s["uav_distance_m"], 1), "beams": s["beams"],
                 "wall_time_s": round(s["wall_time_s"], 2), "failed": None})

@@ -26,6 +26,9 @@ ERROR_THRESHOLDS = (0.5, 0.37, 0.3, 0.2, 0.1)
 """Plume errors whose first crossing time summary.json reports (time_to_error_s)."""
 MARKED_THRESHOLDS = ERROR_THRESHOLDS[:3]
 """The ones the plots and the viewer mark with a line (0.5, 0.37, 0.3)."""
+PLUME_VOXEL = 0.01
+"""A voxel holds gas, for ``coverage_2std_plume``, where the truth exceeds this fraction of
+its peak: elsewhere the non-negative estimate is often exactly 0, which any std covers."""
 
 
 class RunTally:
@@ -137,9 +140,12 @@ class RunTally:
         std = m.recon.std() if hasattr(m.recon, "std") and m.measured else None
         if self.run is not None:
             self.run.save_estimate(m.world, m.estimate, truth, std)
-        coverage = None
+        coverage = coverage_plume = None
         if std is not None and truth is not None:
-            coverage = float(np.mean(np.abs(m.estimate - truth) <= 2.0 * std))
+            inside = np.abs(m.estimate - truth) <= 2.0 * std
+            coverage = float(np.mean(inside))
+            plume = truth > PLUME_VOXEL * float(truth.max())
+            coverage_plume = float(np.mean(inside[plume])) if plume.any() else None
         return {
             "name": cfg.name,
             "scenario": cfg.scenario.map if cfg.scenario.plume is None else f"{cfg.scenario.map}/{cfg.scenario.plume}",
@@ -161,6 +167,7 @@ class RunTally:
             "wall_time_s": wall_s,
             "time_model": cfg.time.model,
             "coverage_2std": coverage,
+            "coverage_2std_plume": coverage_plume,
             "noise_sigma": _finite(getattr(m.recon, "sigma", None)),
             "readings_invalid": dict(sorted(self.readings_invalid.items())),
             "sensor_spec": cfg.sensor.spec,

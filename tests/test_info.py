@@ -122,6 +122,9 @@ def test_noisy_beams_map_and_their_two_std_band_covers_the_truth(plume, noise_st
         f"sensor.noise_std={noise_std}"])), on_beam=rows.append).run()
     assert summary["plume_error"] < 0.5, summary["plume_error"]
     assert 0.85 <= summary["coverage_2std"] <= upper, summary["coverage_2std"]
+    # within the plume, where no exact 0 is covered for free, the band is neither
+    # overconfident nor vacuous (about 0.95 after an hour: docs/results.md)
+    assert 0.7 <= summary["coverage_2std_plume"] <= 0.99, summary["coverage_2std_plume"]
     assert summary["noise_sigma"] >= noise_std      # the sensor's noise is its floor
     # stalled, it measured one cheap beam again and again (1000 beams in 20 minutes)
     tasks = [r for r in rows if r["pattern"] == "info"]
