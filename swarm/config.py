@@ -342,6 +342,16 @@ class MissionConfig(_Strict):
         than none, or hover jitter."""
         return self.ugv.gnss != "none" or self.uav.gnss != "none" or self.uav.hover_jitter_m > 0
 
+    @property
+    def warnings(self) -> list[str]:
+        """What a run with this config should be told before it starts (one line each)."""
+        standard = [k for k, v in (("ugv.gnss", self.ugv.gnss), ("uav.gnss", self.uav.gnss)) if v == "standard"]
+        if not standard:
+            return []
+        return [f"{' and '.join(standard)} standard: positions about 1.5 m off (the drone's 3 m vertically) "
+                f"against {self.world.voxel_m:g} m voxels; no method mapped under them in the 28-scenario "
+                "study (error 0.76-1.14 after an hour, docs/results.md); use RTK fixes"]
+
     @field_validator("name")
     @classmethod
     def _name(cls, v: str) -> str:

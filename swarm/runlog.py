@@ -137,11 +137,12 @@ class RunFolder:
         while self.resumed and path.exists():  # a resumed run records into recording.2.rrd, ...
             k += 1
             path = self.path / f"recording.{k}.rrd"
-        def warn(message: str) -> None:  # a lost viewer: in the log, and one line on stderr
-            self.log.warning(message)
-            print(f"swarm: warning: {message}", file=sys.stderr, flush=True)
+        self.recorder = Recorder(path, world, truth, name, live_url=live_url, on_warning=self.warn)
 
-        self.recorder = Recorder(path, world, truth, name, live_url=live_url, on_warning=warn)
+    def warn(self, message: str) -> None:
+        """In messages.log, and one line on stderr (a lost viewer, a config that will not map)."""
+        self.log.warning(message)
+        print(f"swarm: warning: {message}", file=sys.stderr, flush=True)
 
     @staticmethod
     def prepare(path: Path, config_yaml: str) -> None:

@@ -53,6 +53,9 @@ class RunTally:
     def __init__(self, setup, mission, truth: np.ndarray | None = None, run=None, on_beam=None, plume=None):
         self.cfg, self.mission, self.truth, self.run, self.on_beam = setup.cfg, mission, truth, run, on_beam
         self.plume = plume if truth is not None else None
+        if run is not None and not run.resumed:
+            for message in setup.cfg.warnings:
+                run.warn(message)
         self.ugv_ids, self.uav_ids = list(setup.ugvs), list(setup.uavs)
         self.odometers = {vid: 0.0 for vid in self.ugv_ids + self.uav_ids}
         """Vehicle id -> distance travelled as last reported, m."""

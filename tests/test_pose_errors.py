@@ -94,7 +94,8 @@ def _check_sides(setup, rows, min_differ=None):
     assert differ >= (len(rows) // 2 if min_differ is None else min_differ), differ
 
 
-def test_the_fast_simulator_measures_along_the_truth_and_reports_the_gnss_poses(tmp_path):
+def test_the_fast_simulator_measures_along_the_truth_and_reports_the_gnss_poses(tmp_path, capsys):
+    """... and warns, on stderr and in messages.log, that standard fixes do not map."""
     from swarm.cli import main
 
     out = tmp_path / "run"
@@ -103,6 +104,10 @@ def test_the_fast_simulator_measures_along_the_truth_and_reports_the_gnss_poses(
     rows = read_beams(out / "beams.csv")
     assert len(rows) == 30 and set(TRUE_POSE_COLUMNS) <= set(rows[0])
     _check_sides(build(cfg_of("ugv.gnss=standard", "uav.gnss=standard")), rows)
+    warning = [line for line in capsys.readouterr().err.splitlines() if line.startswith("swarm: warning:")]
+    assert len(warning) == 1 and "ugv.gnss and uav.gnss standard" in warning[0] and "RTK" in warning[0]
+    assert "WARNING ugv.gnss and uav.gnss standard" in (out / "messages.log").read_text()
+    assert cfg_of("ugv.gnss=rtk", "uav.gnss=rtk").warnings == []
 
 
 async def test_the_runtime_measures_along_the_truth_and_reports_the_gnss_poses(tmp_path):
