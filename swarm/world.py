@@ -274,6 +274,20 @@ class World:
         """Ground-truth plume (nz, ny, nx) restricted to the state vector (n_state,)."""
         return plume.ravel()[self.voxel_of_state]
 
+    def neighbourhood_max(self, values: np.ndarray) -> np.ndarray:
+        """The largest of ``values`` (n_state,) over each state voxel's 3 x 3 x 3 neighbourhood
+        of state voxels (itself included; obstacles count as 0), (n_state,)."""
+        grid = np.zeros(self.shape)
+        grid.reshape(-1)[self.voxel_of_state] = values
+        pad = np.pad(grid, 1)
+        out = grid.copy()
+        nz, ny, nx = self.shape
+        for dz in range(3):
+            for dy in range(3):
+                for dx in range(3):
+                    np.maximum(out, pad[dz:dz + nz, dy:dy + ny, dx:dx + nx], out=out)
+        return out.reshape(-1)[self.voxel_of_state]
+
 
 def build_world(heights_m: np.ndarray, size_m: tuple[float, float, float], voxel_m: float,
                 uav_min_layer: int = 1) -> World:

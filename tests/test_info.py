@@ -176,3 +176,30 @@ def test_a_coarse_start_plans_in_2_m_aggregates_until_the_readings_number_them()
     planner.plan(_state(many, ugv, uav), np.random.default_rng(0), 4)
     n = setup.world.n_state
     assert planner.prior is many.prior and planner.sigma_cov.shape == (n, n)
+
+
+def test_a_voxel_no_beam_crossed_takes_its_neighbours_prior_scale_in_the_planner(open_world):
+    """The planner's scale of a voxel no beam has crossed is the largest in its 3 x 3 x 3
+    neighbourhood (a ground voxel beside a leak source reads as known otherwise); crossed
+    voxels, and every voxel once all are crossed, keep the estimate's scale."""
+    import scipy.sparse as sp
+
+    from swarm.beams import beam_rows
+    from swarm.plan.info import unseen_scaled
+
+    w = open_world
+    d = np.full(w.n_state, 0.05)
+    source = w.state_of_voxel[w.flat(np.array([10, 10, 1]))]
+    d[source] = 1.0
+    rows = beam_rows(w, w.centre_m(np.array([[10, 10, 0]])), w.centre_m(np.array([[10, 10, 9]])))
+    row = rows.rows[0]
+    out = unseen_scaled(w, d, row)
+    crossed = np.asarray(abs(row).sum(axis=0)).ravel() > 0
+    assert crossed[source] and out[source] == 1.0
+    beside = [w.state_of_voxel[w.flat(np.array(ijk))] for ijk in ([11, 10, 0], [9, 9, 2], [10, 11, 1])]
+    assert all(not crossed[k] and out[k] == 1.0 for k in beside)
+    far = w.state_of_voxel[w.flat(np.array([13, 10, 1]))]
+    assert out[far] == 0.05
+    assert np.array_equal(out[crossed], d[crossed])
+    everywhere = sp.csr_matrix(np.ones((1, w.n_state)))
+    assert np.array_equal(unseen_scaled(w, d, everywhere), d)

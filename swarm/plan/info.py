@@ -68,6 +68,28 @@ def move_s(distance_m: np.ndarray, speed_mps: float, accel_mps2: float) -> np.nd
     return np.where(d >= ramp, d / speed_mps + speed_mps / accel_mps2, 2.0 * np.sqrt(d / accel_mps2))
 
 
+def unseen_scaled(world, d: np.ndarray, rows: sp.csr_matrix) -> np.ndarray:
+    """The planner's prior scales: ``d`` (n_state,), with each voxel that no beam of
+    ``rows`` (measured and pending) has crossed raised to the largest scale in its 3 x 3 x 3
+    neighbourhood.
+
+    The amplitude-weighted prior takes a voxel's scale from the estimate, which in a voxel
+    no beam has crossed is only the smoothing's extrapolation, often 0: a ground voxel beside
+    a leak source is crossed only from a rover in its cell or by beams to a low drone, and
+    at the 5 % floor the posterior called it known, so the planner never bought it (held-out
+    H10: 0.162 after an hour, 99 % of the error in two such voxels; docs/results.md). An
+    unobserved voxel may hold as much gas as its neighbours; the estimate keeps its own
+    scales.
+    """
+    crossed = np.asarray(abs(rows).sum(axis=0)).ravel() > 0 if rows.shape[0] else np.zeros(len(d), bool)
+    if crossed.all():
+        return d
+    out = d.copy()
+    unseen = ~crossed
+    out[unseen] = np.maximum(d[unseen], world.neighbourhood_max(d)[unseen])
+    return out
+
+
 class InfoPlanner:
     """Greedy information-per-second beams for one rover-drone combination at a time.
 
@@ -202,6 +224,8 @@ class InfoPlanner:
         rows = [recon.matrix()] if recon.n_beams else []
         rows += [b.row for b in state.pending if b.row is not None]
         md = sp.vstack(rows, format="csr") if rows else sp.csr_matrix((0, self.world.n_state))
+        if recon.detected:
+            d = unseen_scaled(self.world, d, md)
         if self.prior.basis is None:
             self._basis, self._zb = None, self._z
             cov = posterior_covariance(self.prior, (md @ sp.diags(d)).tocsr(), d, lam, sigma, out=self.sigma_cov)
