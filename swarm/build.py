@@ -50,6 +50,9 @@ class Setup:
     """Rover id -> (ny, nx) bool ground mask of its section (sections mode only)."""
     battery: BatteryBudget | None
     """The drones' flight-time budget as the mission core plans with it (None: unlimited)."""
+    warnings: tuple[str, ...] = ()
+    """What a run should be told before it starts, one line each (the config's, and a rover
+    start in a pocket of the map)."""
 
 
 def start_cells(world: World, cfg: MissionConfig, ground: np.ndarray | None = None) -> list[np.ndarray]:
@@ -202,7 +205,8 @@ def build(cfg: MissionConfig, planners: bool = True) -> Setup:
     world = load_world(cfg)
     layer = cfg.world.uav_min_layer
     g0 = GridGraph(world.ugv_free, world.voxel_m)
-    cells = start_cells(world, cfg, g0.largest_region())
+    largest = g0.largest_region()
+    cells = start_cells(world, cfg, largest)
     # restrict free space to what the vehicles can reach from their starts
     a0 = GridGraph(world.uav_free, world.voxel_m)
     c0 = cells[0]
@@ -215,6 +219,12 @@ def build(cfg: MissionConfig, planners: bool = True) -> Setup:
             raise InputError(f"swarm.ugv_starts_m: rover {i}'s start ({x:g}, {y:g}) cannot be reached from "
                              f"rover 0's ({x0:g}, {y0:g}) over free ground; expected every start in one "
                              f"connected region (the rovers plan over one)")
+    warnings = list(cfg.warnings)
+    if ugv_free.sum() < largest.sum():   # only given starts can be
+        x0, y0 = world.centre_m([c0[0], c0[1], 0])[:2]
+        warnings.append(f"swarm.ugv_starts_m: the rovers start at ({x0:g}, {y0:g}) in a region of "
+                        f"{int(ugv_free.sum())} free ground cells; the map's largest has {int(largest.sum())}: "
+                        "the rovers can read only from their own")
     world = replace(world, ugv_free=ugv_free, uav_free=uav_free)
     if cfg.sensor.noise_rel > 0:
         truth = _truth(cfg, world, need="sensor.noise_rel (a fraction of the simulated plume's median beam)")
@@ -240,7 +250,7 @@ def build(cfg: MissionConfig, planners: bool = True) -> Setup:
     elif planners:
         made[None] = make_planner(cfg, world, travel)
     return Setup(cfg, world, ugv_graph, uav_graph, ugvs, uavs, pairs, made, travel,
-                 sections, battery_budget(cfg, uavs))
+                 sections, battery_budget(cfg, uavs), tuple(warnings))
 
 
 def make_planner(cfg: MissionConfig, world: World, travel: Travel, where: str = ""):

@@ -54,7 +54,7 @@ class RunTally:
         self.cfg, self.mission, self.truth, self.run, self.on_beam = setup.cfg, mission, truth, run, on_beam
         self.plume = plume if truth is not None else None
         if run is not None and not run.resumed:
-            for message in setup.cfg.warnings:
+            for message in setup.warnings:
                 run.warn(message)
         self.ugv_ids, self.uav_ids = list(setup.ugvs), list(setup.uavs)
         self.odometers = {vid: 0.0 for vid in self.ugv_ids + self.uav_ids}

@@ -81,7 +81,10 @@ def test_no_default_start_lies_in_a_pocket_walled_in_by_obstacles(tmp_path):
     assert not any(np.allclose(p[:2], (1.5, 1.5)) for p in setup.ugvs.values())
     assert not setup.world.ugv_free[pocket[1], pocket[0]]      # unreachable, so not ground to plan on
     # M0-0's 18 x 18 ground inside its border, less the block's three boxed cells and the pocket
-    assert setup.world.ugv_free.sum() == 18 * 18 - 3 - 1
+    assert setup.world.ugv_free.sum() == 18 * 18 - 3 - 1 and setup.warnings == ()
+    alone = build(load_mission_config(None, [f"scenario.map={path}", "swarm.ugv_starts_m=[[1.5, 1.5]]"]))
+    assert alone.warnings == ("swarm.ugv_starts_m: the rovers start at (1.5, 1.5) in a region of 1 free ground "
+                              "cells; the map's largest has 320: the rovers can read only from their own",)
     from swarm.errors import InputError
 
     with pytest.raises(InputError, match=r"rover 1's start \(10.5, 10.5\) cannot be reached from rover 0's "
