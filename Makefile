@@ -45,7 +45,7 @@ demo: $(RUN_STAMP)
 	$(BIN)/swarm run configs/missions/pairs2.yaml
 
 sim-demo: $(RUN_STAMP)
-	$(BIN)/swarm sim configs/sim/info.yaml --set max_mission_time_s=400
+	$(BIN)/swarm sim configs/sim/info.yaml --set max_mission_time_s=450
 
 # More workers than cores: part of the suite waits (missions at a fixed speedup, autopilot
 # timers), and tests/conftest.py hands out waiting and computing modules alternately, so
