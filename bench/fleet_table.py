@@ -45,6 +45,11 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("studies", type=Path, nargs="+", help="swarm study fleet output folders, one per seed")
     args = ap.parse_args()
+    for s in args.studies:
+        if not (s / "results.csv").is_file():
+            print(f"fleet_table: {s} has no results.csv; expected the folder of a finished `swarm study fleet`",
+                  file=sys.stderr)
+            return 2
     seeds = [load(s) for s in args.studies]
     keys = sorted(set().union(*seeds))
     scenarios = sorted({s for s, _ in keys})
