@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from methods_table import error_after, fmt_t, load, pooled_time  # noqa: E402
+from methods_table import error_after, fmt_t, load, not_a_study, pooled_time  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -27,11 +27,8 @@ def main(argv=None) -> int:
     ap.add_argument("--after", type=Path, nargs="+", required=True, help="study output folders after the change")
     ap.add_argument("--method", default="info", help="the method compared (default: info)")
     args = ap.parse_args(argv)
-    for folder in args.before + args.after:
-        if not (folder / "runs").is_dir():
-            print(f"compare_default: {folder} has no runs/ folder; expected a `swarm study` output folder",
-                  file=sys.stderr)
-            return 2
+    if any(not_a_study(folder, "compare_default") for folder in args.before + args.after):
+        return 2
     sides = [{s: r for f in folders for (s, m), r in load(f)[0].items() if m == args.method}
              for folders in (args.before, args.after)]
     common = sorted(set(sides[0]) & set(sides[1]))

@@ -20,7 +20,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from swarm.tally import PLUME_VOXEL  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from methods_table import not_a_study  # noqa: E402
+from swarm.tally import coverage_2std, plume_voxels  # noqa: E402
 
 
 def run_figures(folder: Path) -> tuple[str, float, float, float] | None:
@@ -30,12 +32,11 @@ def run_figures(folder: Path) -> tuple[str, float, float, float] | None:
         e, s, t = (np.load(folder / f"{n}.npy") for n in ("estimate", "std", "truth"))
     except FileNotFoundError:
         return None
-    known = np.isfinite(e) & np.isfinite(s) & np.isfinite(t)      # NaN: inside obstacles
-    inside = np.abs(e - t) <= 2.0 * s
-    plume = known & (t > PLUME_VOXEL * np.nanmax(t))
+    every, plume_share = coverage_2std(e, t, s)        # NaN in the arrays: inside obstacles
+    plume = plume_voxels(t) & np.isfinite(e) & np.isfinite(s)
     z = (e - t)[plume] / s[plume]
     scenario = json.loads((folder / "summary.json").read_text())["scenario"]
-    return scenario, float(inside[known].mean()), float(inside[plume].mean()), float(np.sqrt(np.mean(z ** 2)))
+    return scenario, every, plume_share, float(np.sqrt(np.mean(z ** 2)))
 
 
 def main(argv=None) -> int:
@@ -46,9 +47,7 @@ def main(argv=None) -> int:
     print("| study | runs | coverage_2std | coverage_2std_plume | z RMS in the plume |")
     print("|---|---|---|---|---|")
     for study in args.studies:
-        if not (study / "runs").is_dir():
-            print(f"coverage_table: {study} has no runs/ folder; expected a `swarm study` output folder",
-                  file=sys.stderr)
+        if not_a_study(study, "coverage_table"):
             return 2
         rows = [r for r in map(run_figures, sorted((study / "runs").iterdir())) if r is not None]
         if args.runs:

@@ -48,6 +48,15 @@ def noise_of(cfg: dict) -> str:
     return (f", noise {100 * rel:g} %" if rel else "") + (f", noise {std:g} ppm·m" if std else "")
 
 
+def not_a_study(folder: Path, tool: str) -> bool:
+    """True, after one line on stderr naming ``folder``, if it is not a `swarm study` output
+    folder (one with runs/)."""
+    if (folder / "runs").is_dir():
+        return False
+    print(f"{tool}: {folder} has no runs/ folder; expected a `swarm study` output folder", file=sys.stderr)
+    return True
+
+
 def load(study: Path) -> tuple[dict, int]:
     """{(scenario, method): [run, ...]} over the finished runs, and how many were left out."""
     out, missing = {}, 0
@@ -119,6 +128,8 @@ def main() -> int:
     ap.add_argument("study", type=Path, help="a swarm study output folder (with runs/)")
     ap.add_argument("--default", default="info", help="the method compared with the thesis' (default: info)")
     args = ap.parse_args()
+    if not_a_study(args.study, "methods_table"):
+        return 2
     runs, missing = load(args.study)
     scenarios = sorted({s for s, _ in runs})
     methods = sorted({m for _, m in runs}, key=lambda m: (not m.startswith("info"), m))

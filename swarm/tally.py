@@ -31,6 +31,24 @@ PLUME_VOXEL = 0.01
 its peak: elsewhere the non-negative estimate is often exactly 0, which any std covers."""
 
 
+
+def plume_voxels(truth: np.ndarray) -> np.ndarray:
+    """Where ``truth`` (any shape; NaN: inside obstacles) holds gas, above :data:`PLUME_VOXEL`
+    of its peak (bool, the same shape)."""
+    with np.errstate(invalid="ignore"):
+        return truth > PLUME_VOXEL * float(np.nanmax(truth))
+
+
+def coverage_2std(estimate: np.ndarray, truth: np.ndarray, std: np.ndarray) -> tuple[float, float | None]:
+    """The fractions of voxels whose estimate lies within 2 std of the truth: of all (the
+    voxels where all three are finite) and of those holding gas (:func:`plume_voxels`;
+    None without any). Arrays of one shape, concentration."""
+    known = np.isfinite(estimate) & np.isfinite(truth) & np.isfinite(std)
+    inside = np.abs(estimate - truth) <= 2.0 * std
+    plume = known & plume_voxels(truth)
+    return float(np.mean(inside[known])), float(np.mean(inside[plume])) if plume.any() else None
+
+
 class RunTally:
     """The figures of one run of ``mission``.
 
@@ -145,10 +163,7 @@ class RunTally:
             self.run.save_estimate(m.world, m.estimate, truth, std)
         coverage = coverage_plume = None
         if std is not None and truth is not None:
-            inside = np.abs(m.estimate - truth) <= 2.0 * std
-            coverage = float(np.mean(inside))
-            plume = truth > PLUME_VOXEL * float(truth.max())
-            coverage_plume = float(np.mean(inside[plume])) if plume.any() else None
+            coverage, coverage_plume = coverage_2std(m.estimate, truth, std)
         return {
             "name": cfg.name,
             "scenario": cfg.scenario.map if cfg.scenario.plume is None else f"{cfg.scenario.map}/{cfg.scenario.plume}",

@@ -81,7 +81,7 @@ def unseen_scaled(world, d: np.ndarray, rows: sp.csr_matrix) -> np.ndarray:
     unobserved voxel may hold as much gas as its neighbours; the estimate keeps its own
     scales.
     """
-    crossed = np.asarray(abs(rows).sum(axis=0)).ravel() > 0 if rows.shape[0] else np.zeros(len(d), bool)
+    crossed = np.asarray(abs(rows).sum(axis=0)).ravel() > 0
     if crossed.all():
         return d
     out = d.copy()
