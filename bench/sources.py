@@ -14,7 +14,6 @@ beams.csv (`swarm sim` and `swarm study` write them).
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 from pathlib import Path
 
@@ -27,6 +26,7 @@ from swarm.beams import beam_rows  # noqa: E402
 from swarm.build import build  # noqa: E402
 from swarm.config import load_mission_config  # noqa: E402
 from swarm.errors import InputError  # noqa: E402
+from swarm.runlog import read_beams  # noqa: E402
 
 MIN_SHARE = 0.02
 """Parts holding less of the plume's mass than this are left out."""
@@ -45,9 +45,7 @@ def parts(run: Path, above: float) -> tuple[float | None, list[dict]]:
     world = build(cfg).world
     grid = np.nan_to_num(np.load(run / "truth.npy"))
     truth = grid.reshape(-1)[world.voxel_of_state]
-    with open(run / "beams.csv", newline="") as f:
-        f.readline()   # the units line
-        rows = list(csv.DictReader(f))
+    rows = read_beams(run / "beams.csv")
     if not rows:
         return None, []
     ends = [np.array([[float(r[f"{k}_{c}"]) for c in "xyz"] for r in rows]) for k in ("ugv", "uav")]

@@ -31,7 +31,6 @@ PLUME_VOXEL = 0.01
 its peak: elsewhere the non-negative estimate is often exactly 0, which any std covers."""
 
 
-
 def plume_voxels(truth: np.ndarray) -> np.ndarray:
     """Where ``truth`` (any shape; NaN: inside obstacles) holds gas, above :data:`PLUME_VOXEL`
     of its peak (bool, the same shape)."""
