@@ -199,7 +199,29 @@ def test_a_voxel_no_beam_crossed_takes_its_neighbours_prior_scale_in_the_planner
     beside = [w.state_of_voxel[w.flat(np.array(ijk))] for ijk in ([11, 10, 0], [9, 9, 2], [10, 11, 1])]
     assert all(not crossed[k] and out[k] == 1.0 for k in beside)
     far = w.state_of_voxel[w.flat(np.array([13, 10, 1]))]
-    assert out[far] == 0.05
+    seen_rms = np.sqrt(np.mean(d[crossed] ** 2))
+    assert out[far] == pytest.approx(seen_rms) and seen_rms > 0.05
     assert np.array_equal(out[crossed], d[crossed])
     everywhere = sp.csr_matrix(np.ones((1, w.n_state)))
     assert np.array_equal(unseen_scaled(w, d, everywhere), d)
+
+
+def test_a_voxel_no_beam_crossed_is_worth_less_the_more_empty_voxels_were_crossed(open_world):
+    """Far from every crossed voxel, an uncrossed one takes the root-mean-square scale of the
+    crossed: the search for a second source fades as beams cross empty air."""
+    import scipy.sparse as sp
+
+    from swarm.beams import beam_rows
+    from swarm.plan.info import unseen_scaled
+
+    w = open_world
+    d = np.full(w.n_state, 0.05)
+    d[w.state_of_voxel[w.flat(np.array([10, 10, 1]))]] = 1.0
+    far = w.state_of_voxel[w.flat(np.array([2, 18, 1]))]
+    through_gas = beam_rows(w, w.centre_m(np.array([[10, 10, 0]])), w.centre_m(np.array([[10, 10, 9]]))).rows
+    empty = beam_rows(w, w.centre_m(np.array([[14, 2, 0]] * 5)),
+                      w.centre_m(np.array([[14, 17, z] for z in range(1, 6)]))).rows
+    one = unseen_scaled(w, d, through_gas)[far]
+    more = unseen_scaled(w, d, sp.vstack([through_gas, empty]).tocsr())[far]
+    assert 0.05 < more < one
+    assert one == pytest.approx(np.sqrt(np.mean(d[np.asarray(abs(through_gas).sum(axis=0)).ravel() > 0] ** 2)))

@@ -71,22 +71,34 @@ def move_s(distance_m: np.ndarray, speed_mps: float, accel_mps2: float) -> np.nd
 def unseen_scaled(world, d: np.ndarray, rows: sp.csr_matrix) -> np.ndarray:
     """The planner's prior scales: ``d`` (n_state,), with each voxel that no beam of
     ``rows`` (measured and pending) has crossed raised to the largest scale in its 3 x 3 x 3
-    neighbourhood.
+    neighbourhood, and at least to the root-mean-square scale of the crossed voxels.
 
     The amplitude-weighted prior takes a voxel's scale from the estimate, which in a voxel
-    no beam has crossed is only the smoothing's extrapolation, often 0: a ground voxel beside
-    a leak source is crossed only from a rover in its cell or by beams to a low drone, and
-    at the 5 % floor the posterior called it known, so the planner never bought it (held-out
-    H10: 0.162 after an hour, 99 % of the error in two such voxels; docs/results.md). An
-    unobserved voxel may hold as much gas as its neighbours; the estimate keeps its own
-    scales.
+    no beam has crossed is only the smoothing's extrapolation, often 0. Two things follow:
+
+    - a ground voxel beside a leak source is crossed only from a rover in its cell or by
+      beams to a low drone, and at the 5 % floor the posterior called it known, so the
+      planner never bought it (held-out H10: 0.162 after an hour, 99 % of the error in two
+      such voxels; docs/results.md). An unobserved voxel may hold as much gas as its
+      neighbours.
+    - a second source far from the first is never looked for: the thesis' doubles waited
+      10-13 minutes for the first beam through their second sphere (bench/sources.py). Before
+      a beam crosses it, a voxel is taken to be like the voxels beams have crossed: its
+      expected squared scale is their mean square (an empirical-Bayes moment estimate,
+      Robbins 1956; Efron & Morris, JASA 70, 1975). It rises as gas is found and falls as
+      crossed regions come up empty, so the search for more sources fades by itself once
+      the area has been crossed; for a compact plume it is about a quarter of the peak,
+      for a leak's narrow peak a few per cent.
+
+    The estimate keeps its own scales.
     """
     crossed = np.asarray(abs(rows).sum(axis=0)).ravel() > 0
     if crossed.all():
         return d
     out = d.copy()
     unseen = ~crossed
-    out[unseen] = np.maximum(d[unseen], world.neighbourhood_max(d)[unseen])
+    seen_rms = float(np.sqrt(np.mean(d[crossed] ** 2))) if crossed.any() else 0.0
+    out[unseen] = np.maximum(np.maximum(d[unseen], world.neighbourhood_max(d)[unseen]), seen_rms)
     return out
 
 
