@@ -56,7 +56,9 @@ class Setup:
 
 
 def start_cells(world: World, cfg: MissionConfig, ground: np.ndarray | None = None) -> list[np.ndarray]:
-    """Ground cells (ix, iy) to start from: one per rover, and one per drone pad.
+    """Ground cells (ix, iy) to start from: one per rover, and one per drone pad. Those
+    ``swarm.ugv_starts_m`` does not give are spread over the area: the first in the south-west
+    corner, each next one the free cell (of every other cell) farthest from those chosen.
 
     ``ground`` : (ny, nx) bool or None
         Where the cells not given by ``swarm.ugv_starts_m`` may lie (:func:`build`: the
@@ -81,10 +83,21 @@ def start_cells(world: World, cfg: MissionConfig, ground: np.ndarray | None = No
     ny, nx = ok.shape
     if ground is not None:
         ok = ok & ground
-    # further cells from the south-west corner, every other cell, row by row
-    spaced = [np.array((ix, iy)) for iy in range(1, ny, 2) for ix in range(1, nx, 2)
-              if ok[iy, ix] and not any((c == (ix, iy)).all() for c in cells)]
-    cells += spaced[:max(0, n - len(cells))]
+    # further cells on a lattice of every other cell: the first from the south-west corner,
+    # each next one as far as can be from those chosen (farthest-point order), so that a
+    # fleet's rovers see the area from several sides from the start instead of side by side
+    spaced = np.array([(ix, iy) for iy in range(1, ny, 2) for ix in range(1, nx, 2)
+                       if ok[iy, ix] and not any((c == (ix, iy)).all() for c in cells)]).reshape(-1, 2)
+    if len(spaced) and len(cells) < n:
+        chosen = np.array(cells, float).reshape(-1, 2)
+        if not len(chosen):
+            cells, chosen, spaced = [spaced[0]], spaced[:1].astype(float), spaced[1:]
+        gap = np.min(np.linalg.norm(spaced[:, None, :] - chosen[None], axis=2), axis=1)
+        while len(cells) < n and len(spaced):
+            k = int(np.argmax(gap))    # the first of equals: deterministic
+            cells.append(spaced[k])
+            gap = np.minimum(np.delete(gap, k), np.linalg.norm(np.delete(spaced, k, axis=0) - spaced[k], axis=1))
+            spaced = np.delete(spaced, k, axis=0)
     if len(cells) < n:
         raise InputError(f"swarm: {sw.ugvs} rovers and {sw.uavs} drones need {n} start cells, "
                          f"but the map has room for only {len(cells)}")

@@ -248,8 +248,10 @@ class SwarmConfig(_Strict):
     ugvs: PosInt = 1
     uavs: PosInt = 1
     ugv_starts_m: list[tuple[float, float]] | None = None
-    """Rover start positions (x, y); default: free ground cells from the south-west corner,
-    every other cell, in the largest region of free ground (never a pocket obstacles wall in). Drone j launches below the hover point above start cell j."""
+    """Rover start positions (x, y); default: spread over the largest region of free ground
+    (never a pocket obstacles wall in), the first in the south-west corner and each next one
+    the free cell (of every other cell) farthest from those before it. Drone j launches below
+    the hover point above start cell j."""
 
     @model_validator(mode="after")
     def _pairs(self) -> "SwarmConfig":

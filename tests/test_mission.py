@@ -93,6 +93,20 @@ def test_no_default_start_lies_in_a_pocket_walled_in_by_obstacles(tmp_path):
                                          "swarm.ugv_starts_m=[[1.5, 1.5], [10.5, 10.5]]"]))
 
 
+def test_default_starts_spread_a_fleet_over_the_area():
+    """The first rover starts in the south-west corner, as a single pair always did; each
+    further default start is the lattice cell farthest from those chosen: four rovers take
+    the four corners, and a given start pushes the defaults away from it."""
+    corners = {(1.5, 1.5), (17.5, 17.5), (17.5, 1.5), (1.5, 17.5)}
+    four = build(load_mission_config(None, [*THESIS, "swarm.ugvs=4", "swarm.uavs=4"]), planners=False)
+    starts = [tuple(float(c) for c in p[:2]) for p in four.ugvs.values()]
+    assert starts[0] == (1.5, 1.5) and set(starts) == corners
+    assert [tuple(float(c) for c in p[:2]) for p in four.uavs.values()] == starts   # each drone above its rover
+    free = build(load_mission_config(None, [*THESIS, "swarm.mode=free", "swarm.ugvs=1", "swarm.uavs=2",
+                                            "swarm.ugv_starts_m=[[1.5, 1.5]]"]), planners=False)
+    assert tuple(float(c) for c in free.uavs["uav1"][:2]) == (17.5, 17.5)
+
+
 @pytest.mark.parametrize("strategy", ["random", "best_beam", "n_best", "pattern"])
 def test_every_strategy_is_deterministic(strategy):
     a = run("beams=20", f"strategy.kind={strategy}")[1]
