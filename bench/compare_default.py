@@ -5,7 +5,9 @@
 Reads the runs of one method (``--method``, as bench/methods_table.py names methods) in the
 folders of each side, pairs them by scenario, and prints Markdown: per scenario the time to 0.37 and to 0.1
 and the error after one hour, before and after; then the medians and how many scenarios got
-faster or slower. A threshold not reached within a run counts its budget ("not in 1 h").
+faster or slower; then the error at fixed mission times (``--at``) over the scenarios: median,
+90th percentile, largest, and how many maps are still above 0.37. A threshold not reached
+within a run counts its budget ("not in 1 h").
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ def main(argv=None) -> int:
                     help="study output folders (with runs/) before the change")
     ap.add_argument("--after", type=Path, nargs="+", required=True, help="study output folders after the change")
     ap.add_argument("--method", default="info", help="the method compared (default: info)")
+    ap.add_argument("--at", type=float, nargs="+", default=[5, 10, 20, 30, 60], metavar="MIN",
+                    help="mission times, minutes, for the table of the error then (default: 5 10 20 30 60)")
     args = ap.parse_args(argv)
     if any(not_a_study(folder, "compare_default") for folder in args.before + args.after):
         return 2
@@ -51,6 +55,12 @@ def main(argv=None) -> int:
           f" (largest {f[:, 4].max():.3f} -> {f[:, 5].max():.3f}).")
     print(f"To 0.37 faster in {int(np.sum(f[:, 1] < f[:, 0]))}, slower in {int(np.sum(f[:, 1] > f[:, 0]))};"
           f" error after 1 h lower in {int(np.sum(f[:, 5] < f[:, 4]))}, higher in {int(np.sum(f[:, 5] > f[:, 4]))}.")
+    print("\n| after | median before -> after | p90 | largest | maps above 0.37 |\n|---|---|---|---|---|")
+    for minutes in args.at:
+        b, a = (np.array([error_after(side[scen], 60 * minutes) for scen in common]) for side in sides)
+        print(f"| {minutes:g} min | {np.median(b):.3f} -> {np.median(a):.3f} | {np.percentile(b, 90):.3f} -> "
+              f"{np.percentile(a, 90):.3f} | {b.max():.3f} -> {a.max():.3f} | {int(np.sum(b > 0.37))} -> "
+              f"{int(np.sum(a > 0.37))} |")
     return 0
 
 
