@@ -157,6 +157,26 @@ def test_a_free_swarm_keeps_each_planned_path_with_the_rover_and_drone_it_was_pl
     assert summary["plume_error"] < 0.9  # after one minute; 0.67 when written
 
 
+def test_a_free_swarms_rover_keeps_its_drone_while_that_drone_is_free_when_the_rover_is():
+    """A batch cannot start before its rover's queue ends; a drone idle sooner elsewhere
+    gains nothing, and taking it broke the sweeps of the drone the rover had (4 + 4 over 45
+    s: two rovers changed drones twice each). With no battery swap due, each rover plans
+    every batch with the drone that started above it."""
+    from sim.fastsim import FastSim
+
+    sim = FastSim(build(load_mission_config(None, ["beams=100000", "max_mission_time_s=45", "swarm.mode=free",
+                                                   "swarm.ugvs=4", "swarm.uavs=4"])))
+    queued, orig = [], sim.mission.fleet.queue
+
+    def queue(beam, ugv_id, uav_id, est):
+        queued.append((ugv_id, uav_id))
+        return orig(beam, ugv_id, uav_id, est)
+    sim.mission.fleet.queue = queue
+    summary = sim.run()
+    assert summary["battery_swaps"] == 0 and len(queued) >= 40
+    assert set(queued) == {(f"ugv{i}", f"uav{i}") for i in range(4)}
+
+
 def test_a_coarse_start_plans_in_2_m_aggregates_until_the_readings_number_them():
     """strategy.coarse_start: with 40 readings the planner's Sigma is over the aggregates of
     2 m cubes (one row each); once the readings outnumber the aggregates it is rebuilt over

@@ -315,11 +315,21 @@ class Mission:
                 left = len(v.queue) + (v.active is not None)
                 if not partners or left > self._lookahead or self._remaining() <= 0:
                     break
-                uav = min((f.vehicles[u] for u in partners), key=lambda a: a.plan_free_s)
+                uav = min((f.vehicles[u] for u in partners), key=self._drone_order(v))
                 batch = self._plan(self.allocation.planner(ugv_id), v.plan_pos_m, uav.plan_pos_m)
                 for beam in batch[:self._remaining()]:
                     self.allocation.assign(beam, ugv_id, uav.id if self._paths else None)
                 f.next_batch += 1
+
+    def _drone_order(self, rover):
+        """Which drone a rover's next batch is planned with (the first by this key): the one
+        that lets the batch start soonest, which cannot be before the rover's own queue
+        ends; among those, the drone the rover works with now (its sweeps go on from
+        where the last task left it), then the one free first."""
+        f = self.fleet
+        last = rover.queue[-1] if rover.queue else rover.active
+        mate = f.tasks[last].task.uav_id if last in f.tasks else None
+        return lambda a: (round(max(a.plan_free_s, rover.plan_free_s), 6), a.id != mate, a.plan_free_s)
 
     def _plan(self, planner, ugv_m, uav_m) -> list[PlannedBeam]:
         """A batch from the current estimate; beams planned and not yet measured count as
