@@ -511,16 +511,22 @@ class InfoPlanner:
         if fan is None:
             u = self._sigma_rows(sub)
             return np.sum(u * u, axis=0) / delta / secs[top]
-        owner, fan_rows, fan_noise = fan[:3]
+        owner, fan_rows, fan_noise, here, fan_air = fan
         mine = [np.flatnonzero(owner == c) for c in top]
-        both = sp.vstack([sub, fan_rows[np.concatenate(mine)]], format="csr")
-        u = self._sigma_rows(both)                                # Sigma a, exact
-        exact = np.sum(u[:, :len(top)] ** 2, axis=0) / delta / secs[top]
-        gram = np.asarray(both @ u)                               # A Sigma A^T, every pair
+        fans = np.concatenate(mine)
+        # the shortlist's fans cross each other's drone voxels (in a 20-minute mission 39 %
+        # of these rows were distinct): Sigma a once per beam
+        beam = np.r_[g_idx[top] * len(self.air) + a_idx[top], here * len(self.air) + fan_air[fans]]
+        _, first, at_beam = np.unique(beam, return_index=True, return_inverse=True)
+        at_beam = at_beam.ravel()
+        distinct = sp.vstack([sub, fan_rows[fans]], format="csr")[first]
+        u = self._sigma_rows(distinct)                            # Sigma a, exact
+        exact = np.sum(u[:, at_beam[:len(top)]] ** 2, axis=0) / delta / secs[top]
+        gram = np.asarray(distinct @ u)                           # A Sigma A^T, every pair
         at = len(top)
         for i, c in enumerate(top):
             if len(mine[i]):
-                cols = np.r_[i, at:at + len(mine[i])]
+                cols = at_beam[np.r_[i, at:at + len(mine[i])]]
                 noise = self._noise_var * np.r_[1.0, fan_noise[mine[i]]]
                 exact[i] = self._joint_gain(gram[np.ix_(cols, cols)], u[:, cols], noise) / secs[c]
                 at += len(mine[i])
