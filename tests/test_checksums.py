@@ -31,6 +31,10 @@ reproduced this way on an Intel Xeon, all 20::
 
     NPY_DISABLE_CPU_FEATURES="X86_V4 AVX512_ICL AVX512_SPR" OPENBLAS_CORETYPE=Zen \
         .venv/bin/python tests/test_checksums.py --record
+
+The emulation is not exact everywhere: the AVX2 sum of ``sim/info+free`` it recorded (e9b1828)
+failed on an AMD EPYC, which recorded its own. Check an emulated sum on a real AVX2 machine
+before relying on it.
 """
 
 from __future__ import annotations
