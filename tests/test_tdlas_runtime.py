@@ -57,14 +57,16 @@ async def test_a_device_sweeps_while_the_drone_flies_as_the_simulated_sensor_doe
     """strategy.sweep with runtime.sensor: device (TCP): while the rover stands, the sensor
     agent turns the lines the device sent during each sweep window into one reading at the
     window's middle; the emulator's gimbal tracks the flying drone. Against the same
-    runtime mission with the simulated sensor (90 s of mission time, speedup 10): both
-    complete, and the sweep readings and the plume error agree within 25 % and 0.1."""
+    runtime mission with the simulated sensor (90 s of mission time, speedup 5): both
+    complete, and the sweep readings and the plume error agree within 25 % and 0.1. At
+    speedup 10, on 6 workers of the suite (AMD EPYC, 2 cores), the device's lines came late
+    and the sensor agent read 12 sweep readings against the simulated sensor's 31."""
     sweeps = (*LIGHT, "strategy.sweep=true", "beams=100000", "max_mission_time_s=90")
     counts, errors = [], []
     for extra in ((), ("runtime.sensor=device",)):
         out = tmp_path / ("device" if extra else "simulated")
         kw = {"tdlas_over": "tcp:127.0.0.1:0"} if extra else {}
-        run = await run_local(setup_of(*sweeps, *extra), out, speedup=10, **kw)
+        run = await run_local(setup_of(*sweeps, *extra), out, speedup=5, **kw)
         assert not run["interrupted"] and run["vehicles_lost"] == 0
         counts.append(sum(r["pattern"] == "sweep" for r in read_beams(out / "beams.csv")))
         errors.append(run["plume_error"])
