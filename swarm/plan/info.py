@@ -395,7 +395,7 @@ class InfoPlanner:
         quad = self._quad_cache[g_idx, a_idx]
         todo = np.flatnonzero(np.isnan(quad))
         if len(todo):
-            key, first, back = np.unique(g_idx[todo] * len(self.air) + a_idx[todo], return_index=True,
+            key, first, back = np.unique(self._beam_key(g_idx[todo], a_idx[todo]), return_index=True,
                                          return_inverse=True)
             fresh = self._dense_quadratic(self._in_aggregates(rows[todo[first]]))
             self._quad_cache.flat[key] = fresh
@@ -403,6 +403,11 @@ class InfoPlanner:
         if len(self._low):
             quad -= np.sum(np.asarray(self._in_aggregates(rows) @ self._low.T) ** 2, axis=1)
         return quad
+
+    def _beam_key(self, g_idx, a_idx) -> np.ndarray:
+        """One integer per beam from rover cells ``ground[g_idx]`` to drone voxels
+        ``air[a_idx]``: its flat index in :attr:`_quad_cache`."""
+        return np.asarray(g_idx) * len(self.air) + np.asarray(a_idx)
 
     def _dense_quadratic(self, rows: sp.csr_matrix) -> np.ndarray:
         """``a^T Sigma a`` of every row (K,) under the dense :attr:`sigma_cov` alone, from its
@@ -516,7 +521,7 @@ class InfoPlanner:
         fans = np.concatenate(mine)
         # the shortlist's fans cross each other's drone voxels (in a 20-minute mission 39 %
         # of these rows were distinct): Sigma a once per beam
-        beam = np.r_[g_idx[top] * len(self.air) + a_idx[top], here * len(self.air) + fan_air[fans]]
+        beam = np.r_[self._beam_key(g_idx[top], a_idx[top]), self._beam_key(here, fan_air[fans])]
         _, first, at_beam = np.unique(beam, return_index=True, return_inverse=True)
         at_beam = at_beam.ravel()
         distinct = sp.vstack([sub, fan_rows[fans]], format="csr")[first]
