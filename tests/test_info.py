@@ -245,3 +245,23 @@ def test_a_voxel_no_beam_crossed_is_worth_less_the_more_empty_voxels_were_crosse
     more = unseen_scaled(w, d, sp.vstack([through_gas, empty]).tocsr())[far]
     assert 0.05 < more < one
     assert one == pytest.approx(np.sqrt(np.mean(d[np.asarray(abs(through_gas).sum(axis=0)).ravel() > 0] ** 2)))
+
+
+def test_gas_crossed_again_and_again_does_not_raise_what_an_uncrossed_voxel_is_worth(open_world):
+    """The crossed voxels are weighted by 1 / their crossings (Horvitz-Thompson): the same
+    crossed voxels, with the gas crossed five times instead of once, make a far uncrossed
+    voxel worth less, not the same as a plain mean over the crossed voxels would."""
+    import scipy.sparse as sp
+
+    from swarm.beams import beam_rows
+    from swarm.plan.info import unseen_scaled
+
+    w = open_world
+    d = np.full(w.n_state, 0.05)
+    d[w.state_of_voxel[w.flat(np.array([10, 10, 1]))]] = 1.0
+    far = w.state_of_voxel[w.flat(np.array([2, 18, 1]))]
+    through_gas = beam_rows(w, w.centre_m(np.array([[10, 10, 0]])), w.centre_m(np.array([[10, 10, 9]]))).rows
+    empty = beam_rows(w, w.centre_m(np.array([[14, 2, 0]])), w.centre_m(np.array([[14, 17, 3]]))).rows
+    once = unseen_scaled(w, d, sp.vstack([through_gas, empty]).tocsr())[far]
+    again = unseen_scaled(w, d, sp.vstack([through_gas] * 5 + [empty]).tocsr())[far]
+    assert 0.05 < again < 0.9 * once

@@ -71,7 +71,8 @@ def move_s(distance_m: np.ndarray, speed_mps: float, accel_mps2: float) -> np.nd
 def unseen_scaled(world, d: np.ndarray, rows: sp.csr_matrix) -> np.ndarray:
     """The planner's prior scales: ``d`` (n_state,), with each voxel that no beam of
     ``rows`` (measured and pending) has crossed raised to the largest scale in its 3 x 3 x 3
-    neighbourhood, and at least to the root-mean-square scale of the crossed voxels.
+    neighbourhood, and at least to the crossed voxels' root-mean-square scale, each
+    crossed voxel weighted by 1 / its number of crossing beams.
 
     The amplitude-weighted prior takes a voxel's scale from the estimate, which in a voxel
     no beam has crossed is only the smoothing's extrapolation, often 0. Two things follow:
@@ -87,17 +88,26 @@ def unseen_scaled(world, d: np.ndarray, rows: sp.csr_matrix) -> np.ndarray:
       expected squared scale is their mean square (an empirical-Bayes moment estimate,
       Robbins 1956; Efron & Morris, JASA 70, 1975). It rises as gas is found and falls as
       crossed regions come up empty, so the search for more sources fades by itself once
-      the area has been crossed; for a compact plume it is about a quarter of the peak,
-      for a leak's narrow peak a few per cent.
+      the area has been crossed.
+
+    The crossed voxels are not a random sample of the area: the planner crosses the gas
+    again and again, so their plain mean square overstates what the uncrossed rest holds
+    and the plume's detail waits. Each crossed voxel is therefore weighted by the inverse
+    of its inclusion propensity, taken as its number of crossings (Horvitz & Thompson,
+    JASA 47, 1952): the much-crossed plume counts for as much as air crossed once.
 
     The estimate keeps its own scales.
     """
-    crossed = np.asarray(abs(rows).sum(axis=0)).ravel() > 0
+    counts = np.bincount(rows.indices, minlength=rows.shape[1])
+    crossed = counts > 0
     if crossed.all():
         return d
     out = d.copy()
     unseen = ~crossed
-    seen_rms = float(np.sqrt(np.mean(d[crossed] ** 2))) if crossed.any() else 0.0
+    seen_rms = 0.0
+    if crossed.any():
+        w = 1.0 / counts[crossed]
+        seen_rms = float(np.sqrt(np.sum(w * d[crossed] ** 2) / np.sum(w)))
     out[unseen] = np.maximum(np.maximum(d[unseen], world.neighbourhood_max(d)[unseen]), seen_rms)
     return out
 
