@@ -16,12 +16,15 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import math
 import os
 from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import lsqr
+
+from swarm.errors import InputError
 
 
 class Reconstruction:
@@ -302,9 +305,13 @@ class SmoothPrior:
             path = prior_cache_dir() / f"a_inv-{a.shape[0]}-{key}.npy"
             try:
                 self._inv = np.load(path, mmap_mode="r")
+                with contextlib.suppress(OSError):
+                    os.utime(path)          # recently used: the last to be evicted
             except (OSError, ValueError):
+                cap = cache_cap_bytes()
                 self._inv = self._invert()
                 _save_quietly(path, self._inv)
+                _evict_beyond_cap(path.parent, keep=path, cap_bytes=cap)
         return self._inv
 
     def _invert(self) -> np.ndarray:
@@ -347,6 +354,43 @@ def prior_cache_dir() -> Path:
         return Path(os.environ["PLUME_SWARM_CACHE"])
     base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
     return Path(base) / "plume-swarm"
+
+
+CACHE_CAP_GB = 4.0
+"""Default size of the prior cache (``$PLUME_SWARM_CACHE_GB`` overrides): about 33 maps at
+1 m voxels. A held-out study over many maps would otherwise fill the disk at 120 MB a map."""
+
+
+def cache_cap_bytes() -> float:
+    """The prior cache's size limit, bytes: ``$PLUME_SWARM_CACHE_GB`` (GB), else
+    :data:`CACHE_CAP_GB`."""
+    raw = os.environ.get("PLUME_SWARM_CACHE_GB", "")
+    try:
+        cap = float(raw) if raw else CACHE_CAP_GB
+    except ValueError:
+        cap = math.nan
+    if not cap >= 0:
+        raise InputError(f"PLUME_SWARM_CACHE_GB={raw!r}, expected a size in GB of at least 0, e.g. 4")
+    return cap * 1e9
+
+
+def _evict_beyond_cap(cache: Path, keep: Path, cap_bytes: float) -> None:
+    """Delete the least recently used prior inverses of ``cache`` until it holds at most
+    ``cap_bytes``; never ``keep``, the one just written. A process that has a deleted file
+    memory-mapped keeps reading it (POSIX)."""
+    files = []
+    for f in cache.glob("a_inv-*.npy"):
+        with contextlib.suppress(OSError):
+            st = f.stat()
+            files.append((st.st_mtime, st.st_size, f))
+    total = sum(size for _, size, _ in files)
+    for _, size, f in sorted(files, key=lambda t: t[0]):
+        if total <= cap_bytes:
+            break
+        if f != keep:
+            with contextlib.suppress(OSError):
+                f.unlink()
+                total -= size
 
 
 def _save_quietly(path: Path, array: np.ndarray) -> None:

@@ -205,6 +205,31 @@ def test_the_prior_inverse_is_cached_on_disk_and_a_damaged_cache_is_recomputed(s
     assert np.array_equal(SmoothPrior(small_world, 4.0).a_inv, first)
 
 
+def test_the_prior_cache_evicts_the_least_recently_used_inverse_beyond_its_cap(small_world, tmp_path,
+                                                                               monkeypatch):
+    """``$PLUME_SWARM_CACHE_GB`` caps the cache: a new inverse that takes it over the cap
+    deletes the one used longest ago, not the one just read; a bad cap is a one-line error."""
+    import os
+
+    from swarm.errors import InputError
+    from swarm.estimate import SmoothPrior
+
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("PLUME_SWARM_CACHE", str(cache))
+    a = np.array(SmoothPrior(small_world, 4.0).a_inv)
+    b = np.array(SmoothPrior(small_world, 2.0).a_inv)
+    (fa,), (fb,) = ([f for f in cache.glob("a_inv-*.npy") if np.array_equal(np.load(f), x)] for x in (a, b))
+    os.utime(fa, (1, 1)), os.utime(fb, (2, 2))            # a used first, b after it
+    SmoothPrior(small_world, 4.0).a_inv                    # reading a makes b the oldest
+    monkeypatch.setenv("PLUME_SWARM_CACHE_GB", str(2.5 * fa.stat().st_size / 1e9))
+    SmoothPrior(small_world, 3.0).a_inv                    # a third: over the cap by one
+    left = sorted(cache.glob("a_inv-*.npy"))
+    assert len(left) == 2 and fa in left and fb not in left
+    monkeypatch.setenv("PLUME_SWARM_CACHE_GB", "lots")
+    with pytest.raises(InputError, match="PLUME_SWARM_CACHE_GB='lots', expected a size in GB"):
+        SmoothPrior(small_world, 1.0).a_inv
+
+
 def test_aggregates_lie_in_one_cube_each_and_never_reach_across_an_obstacle():
     """A one-voxel wall at x = 4 cuts 3 x 3 x 3 cubes (f = 3, forced by the column limit)
     in two: every aggregate is one face-connected piece of one cube's free voxels, none has
