@@ -62,7 +62,7 @@ def _cmd_sim(args) -> int:
         if prior.basis is not None:
             run.log.info("more than %d state voxels: covariances in %d aggregates of %d^3 voxels "
                          "(docs/architecture.md, fine voxels)", DENSE_MAX_STATE, prior.basis.shape[1], prior.cube)
-    with _progress(cfg.beams, quiet=args.quiet, log=run.log) as on_progress:
+    with _progress(cfg.beams, quiet=args.quiet, log=run.log, budget_s=cfg.max_mission_time_s) as on_progress:
         summary = fast_sim(setup, run, on_progress, interruptible=True, truth=truth)
     _print_summary(out, summary)
     if summary["interrupted"]:
@@ -115,31 +115,47 @@ class _stop_on_sigint:
 
 class _progress:
     """Progress of a run: a rich bar on stderr when it is a terminal, else a line every 10 %
-    (and into ``log`` if given). Yields ``callback(beam, target, plume_error, time_s)``."""
+    (and into ``log`` if given). Yields ``callback(beam, target, plume_error, time_s)``.
 
-    def __init__(self, total: int, quiet: bool, log=None):
-        self.total, self.quiet, self.log = total, quiet, log
+    The progress is the larger of the beams' share of ``total`` and the mission time's share
+    of ``budget_s`` (``max_mission_time_s``): the default configs cap the beams far above
+    what their hour of mission time measures."""
+
+    def __init__(self, total: int, quiet: bool, log=None, budget_s: float | None = None):
+        self.total, self.quiet, self.log, self.budget_s = total, quiet, log, budget_s
         self.bar = not quiet and sys.stderr.isatty()
+        self._step = 0
+
+    def fraction(self, beam: int, target: int, t_s: float) -> float:
+        """How far the run is, 0-1: beams of ``target`` or mission time of the budget."""
+        frac = beam / max(target, 1)
+        if self.budget_s:
+            frac = max(frac, t_s / self.budget_s)
+        return min(frac, 1.0)
 
     def __enter__(self):
         update = None
         if self.bar:
             from rich.console import Console
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+            from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
 
-            self._p = Progress(TextColumn("beams"), BarColumn(), MofNCompleteColumn(),
+            self._p = Progress(TextColumn("beam {task.fields[beam]}"), BarColumn(), TaskProgressColumn(),
                                TextColumn("plume error {task.fields[err]:.3f}"),
                                TextColumn("mission {task.fields[t]:.0f} s"), TimeElapsedColumn(),
                                console=Console(stderr=True), transient=True)
             self._p.start()
-            task = self._p.add_task("run", total=self.total, err=1.0, t=0.0)
-            update = lambda beam, err, t: self._p.update(task, completed=beam, err=err, t=t)  # noqa: E731
+            task = self._p.add_task("run", total=1.0, beam=0, err=1.0, t=0.0)
+            update = lambda beam, frac, err, t: self._p.update(task, completed=frac, beam=beam, err=err, t=t)  # noqa: E731
 
         def callback(beam, target, err, t_s):
+            frac = self.fraction(beam, target, t_s)
             if update:
-                update(beam, err, t_s)
-            if beam % max(1, target // 10) == 0:
-                line = f"beam {beam}/{target}  plume error {err:.4f}  mission time {t_s:.0f} s"
+                update(beam, frac, err, t_s)
+            step = int(frac * 10 + 1e-9)
+            if step > self._step:
+                self._step = step
+                budget = f"/{self.budget_s:.0f}" if self.budget_s else ""
+                line = f"beam {beam}/{target}  plume error {err:.4f}  mission time {t_s:.0f}{budget} s"
                 if self.log:
                     self.log.info(line)
                 if not self.quiet and not self.bar:
@@ -188,7 +204,7 @@ def _cmd_run(args) -> int:
     if args.processes:
         summary = run_processes(setup, out, speedup, secure=args.secure)
     else:
-        with _progress(cfg.beams, quiet=args.quiet) as on_progress:
+        with _progress(cfg.beams, quiet=args.quiet, budget_s=cfg.max_mission_time_s) as on_progress:
             summary = asyncio.run(run_local(setup, out, speedup, on_progress, view_url=view_url))
     _print_summary(out, summary)
     if summary.get("interrupted"):

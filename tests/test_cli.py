@@ -165,6 +165,18 @@ def test_progress_lines_when_not_a_terminal(tmp_path):
     assert "beam 50/50" in p.stderr and "beam 5/50" in p.stderr
 
 
+def test_a_run_that_ends_on_its_mission_time_shows_progress_by_that_time(tmp_path):
+    """The default configs cap the beams far above what their mission time measures: the
+    progress lines then follow the mission time, about one per tenth of it."""
+    p = swarm("sim", "configs/sim/random.yaml", "--set", "beams=100000", "--set", "max_mission_time_s=300",
+              "--out", str(tmp_path / "r"))
+    assert p.returncode == 0, p.stderr
+    times = [int(line.split("mission time ")[1].split("/")[0]) for line in p.stderr.splitlines()
+             if line.startswith("beam ") and line.endswith("/300 s")]
+    assert len(times) >= 7 and times == sorted(times) and times[0] <= 60
+    assert "beam" in (tmp_path / "r" / "messages.log").read_text().split("/300 s")[0]
+
+
 def test_version():
     p = swarm("--version")
     assert p.returncode == 0 and p.stdout.startswith("swarm ")
