@@ -296,12 +296,16 @@ def _cmd_report(args) -> int:
 
 
 def _count_progress(label: str, quiet: bool):
-    """A rich bar for 'done of total' counts on a terminal, else a line per step."""
-    state = {}
+    """A rich bar for 'done of total' counts on a terminal, else a line per step with the
+    time so far and, once a step is done here, the time left at this pace."""
+    import time
+
+    state = {"t0": time.monotonic(), "skipped": 0}
 
     def update(done, total, skipped=0):
         if quiet:
             return
+        state["skipped"] = max(state["skipped"], skipped)
         if sys.stderr.isatty():
             if "p" not in state:
                 from rich.console import Console
@@ -316,8 +320,17 @@ def _count_progress(label: str, quiet: bool):
                 state["p"].stop()
         else:
             extra = f" ({skipped} already done)" if skipped else ""
+            ran, elapsed = done - state["skipped"], time.monotonic() - state["t0"]
+            if ran > 0:
+                extra += f" ({_minutes(elapsed)}" + (f", about {_minutes(elapsed / ran * (total - done))} left)"
+                                                     if done < total else ")")
             print(f"{label} {done}/{total}{extra}", file=sys.stderr, flush=True)
     return update
+
+
+def _minutes(seconds: float) -> str:
+    """``42 s`` below two minutes, else ``14 min``."""
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.0f} min"
 
 
 def _cmd_study(args) -> int:

@@ -3,6 +3,7 @@
 import contextlib
 import csv
 import json
+import re
 import subprocess
 import sys
 import time
@@ -95,6 +96,9 @@ def test_a_tiny_study_with_two_jobs_writes_its_table_and_resumes(tmp_path):
                              "  - {seed: 2}\n", "--jobs", "2")
     p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
+    # each line: the runs done, the time so far and, until the last, the time left at this pace
+    assert re.search(r"^runs 1/4 \(\d+ (s|min), about \d+ (s|min) left\)$", p.stderr, re.M), p.stderr
+    assert re.search(r"^runs 4/4 \(\d+ (s|min)\)$", p.stderr, re.M), p.stderr
     rows = list(csv.DictReader(open(out / "results.csv")))
     assert len(rows) == 4 and {r["r"] if "r" in r else r["reconstruction.r"] for r in rows} == {"0.5", "1"}
     assert all(0 < float(r["plume_error"]) <= 1 for r in rows)
