@@ -391,7 +391,7 @@ class AllocatorAgent(Agent):
             self.tally.invalid(msg.cause or "no_line_of_sight")
             return
         self.readings += 1
-        reading = Reading(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s)
+        reading = Reading(msg.task_id, msg.ugv_m, msg.uav_m, msg.value, msg.time_s, uav_path_m=msg.uav_path_m)
         rec = self.mission.record(reading)
         if rec.valid and write_row:
             self._row(msg, reading, pattern, rec)

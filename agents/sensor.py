@@ -279,7 +279,7 @@ class SensorAgent(Agent):
 
     async def _sweep(self, t: protocol.Task) -> None:
         """Sweep readings while the drone flies task ``t`` and the rover stands (module)."""
-        from swarm.sensors import line_of_sight_rate_dps, sample_times
+        from swarm.sensors import line_of_sight_rate_dps, reported_path, sample_times
 
         window_s, spec, track_dps = self.sweep
         key = self.keys.state("uav", t.uav_id)
@@ -324,7 +324,8 @@ class SensorAgent(Agent):
                             t.ugv_id, t.uav_id, rover, at[1:-2], at[-1], end,
                             (wall - window_s / self.clock.speedup, wall))
                         if value is not None:
-                            self._publish(t, ugv_m, uav_m, value, end, sweep=True)
+                            self._publish(t, ugv_m, uav_m, value, end, sweep=True,
+                                          path=reported_path(at[1:-2], at[-1], uav_m))
                     end += window_s
                 del times[:-2], poses[:-2]   # the last two bracket the next window's start
                 if done:
@@ -335,13 +336,14 @@ class SensorAgent(Agent):
             self._read_at.pop(t.task_id, None)
 
     def _publish(self, t: protocol.Task, ugv_m, uav_m, value, time_s: float, sweep: bool = False,
-                 cause: str | None = None) -> None:
-        """Number a reading, put it on disk, then on the bus."""
+                 cause: str | None = None, path=()) -> None:
+        """Number a reading, put it on disk, then on the bus (``path``: a sweep reading's
+        drone positions at its device readings, (k, 3))."""
         self.seq += 1
         msg = protocol.Measurement(self.id, self.seq, t.task_id, t.ugv_id, t.uav_id,
                                    tuple(map(float, ugv_m)), tuple(map(float, uav_m)),
                                    0.0 if value is None else float(value), value is not None,
-                                   time_s, sweep, cause or "")
+                                   time_s, sweep, cause or "", tuple(path))
         payload = protocol.encode(msg)
         if self.journal is not None:
             self.journal.append(payload)  # on disk before anyone hears of it

@@ -27,7 +27,7 @@ from sim.leaks import plume_over_time
 from sim.tdlas import SimTDLAS
 from swarm.build import Setup, load_truth, make_mission, seeded_rngs
 from swarm.mission import Dispatch, Reading
-from swarm.sensors import SPECS, line_of_sight_rate_dps, sample_times, sweep_window_s, sweep_windows
+from swarm.sensors import SPECS, line_of_sight_rate_dps, reported_path, sample_times, sweep_window_s, sweep_windows
 from swarm.tally import RunTally
 
 
@@ -251,7 +251,8 @@ class FastSim:
         # reported at the GNSS poses (sim/gnss.py; a flying drone's jitter is left out)
         rep_rover = rover + self.poses.gnss_error(task.ugv_id, ev.time_s) if self.poses.enabled else rover
         rep_mid = mid + self.poses.gnss_error(task.uav_id, ev.time_s) if self.poses.enabled else mid
-        m = Reading(ev.task_id, tuple(rep_rover), tuple(rep_mid), value, ev.time_s)
+        m = Reading(ev.task_id, tuple(rep_rover), tuple(rep_mid), value, ev.time_s,
+                    uav_path_m=reported_path(samples, mid, rep_mid))
         rec = self.mission.record(m)
         if rec.valid:
             self.tally.beam(rec, m, "sweep", task.ugv_id, task.uav_id,

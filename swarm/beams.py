@@ -58,6 +58,17 @@ class BeamRows:
     n_voxels: np.ndarray
     length_m: np.ndarray
 
+    def mean(self) -> "BeamRows":
+        """The batch as one beam that averages them (a reading that is the mean of readings
+        along each): the mean row and length, valid only if every beam is; n_voxels the
+        voxels any of them crosses."""
+        import scipy.sparse as sp
+
+        valid = bool(self.valid.all())
+        row = sp.csr_matrix(self.rows.mean(axis=0)) if valid else sp.csr_matrix((1, self.rows.shape[1]))
+        crossed = row.nnz if valid else int(self.n_voxels.max())
+        return BeamRows(row, np.array([valid]), np.array([crossed]), np.array([float(self.length_m.mean())]))
+
 
 def bresenham_voxels(a_ijk: np.ndarray, b_ijk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """3-D Bresenham lines between voxel indices, vectorised over a batch.

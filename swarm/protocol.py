@@ -36,7 +36,7 @@ from typing import Any
 import msgpack
 
 from swarm.errors import InputError
-from swarm.sensors import INVALID_CAUSES
+from swarm.sensors import INVALID_CAUSES, MAX_PATH
 
 SCHEMA_VERSION = 4
 """4: positional arrays (3: msgpack maps with field names)."""
@@ -139,6 +139,12 @@ def _vec3(v, name):
     if not isinstance(v, (list, tuple)) or len(v) != 3:
         raise InputError(f"{name}: expected [x, y, z] in metres")
     return tuple(_num(c, f"{name}[{i}]", -MAX_COORD_M, MAX_COORD_M) for i, c in enumerate(v))
+
+
+def _vec3_list(v, name, most: int):
+    if not isinstance(v, (list, tuple)) or len(v) > most:
+        raise InputError(f"{name}: expected a list of at most {most} [x, y, z] in metres")
+    return tuple(_vec3(p, f"{name}[{i}]") for i, p in enumerate(v))
 
 
 def _opt(check):
@@ -270,11 +276,16 @@ class Measurement:
     does not finish the task, whose own reading follows at the goal."""
     cause: str = ""
     """Why the reading is invalid (``swarm.sensors.INVALID_CAUSES``); empty for a valid one."""
+    uav_path_m: tuple = ()
+    """A sweep reading's drone positions at the device readings it averages, as reported,
+    m (at most :data:`swarm.sensors.MAX_PATH`): its beam is the mean of the beams to them. Empty: the one
+    beam to ``uav_m``."""
 
     CHECKS = {"sensor": _vid, "seq": _int, "task_id": _int, "ugv_id": _vid, "uav_id": _vid,
               "ugv_m": _vec3, "uav_m": _vec3, "value": lambda v, n: _num(v, n, -1e9, 1e9),
               "valid": _bool, "time_s": lambda v, n: _num(v, n, 0), "sweep": _bool,
-              "cause": lambda v, n: _str(v, n, ("",) + INVALID_CAUSES)}
+              "cause": lambda v, n: _str(v, n, ("",) + INVALID_CAUSES),
+              "uav_path_m": lambda v, n: _vec3_list(v, n, MAX_PATH)}
 
 
 @dataclass(frozen=True)

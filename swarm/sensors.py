@@ -132,6 +132,21 @@ def sample_times(window_end_s: float, window_s: float, spec: SensorSpec) -> np.n
     return window_end_s - window_s + (np.arange(k) + 0.5) * (window_s / k)
 
 
+MAX_PATH = 80
+"""Most drone positions a sweep reading carries (``Measurement.uav_path_m``): 40 Hz, the
+fastest TDLAS of the market study, over a 2-s window."""
+
+
+def reported_path(samples_m: np.ndarray, mid_m: np.ndarray, reported_mid_m) -> tuple:
+    """A sweep reading's drone positions as reported, for its beam (the mean of the beams
+    to them): the true ``samples_m`` (k, 3) shifted by the middle pose's report error
+    (``reported_mid_m - mid_m``), at most :data:`MAX_PATH` of them, evenly chosen."""
+    path = np.asarray(samples_m, float).reshape(-1, 3) + (np.asarray(reported_mid_m, float) - mid_m)
+    if len(path) > MAX_PATH:
+        path = path[np.linspace(0, len(path) - 1, MAX_PATH).round().astype(int)]
+    return tuple(map(tuple, path.tolist()))
+
+
 def line_of_sight_rate_dps(ugv_m: np.ndarray, uav_a_m: np.ndarray, uav_b_m: np.ndarray,
                            dt_s: float) -> float:
     """How fast the line of sight from the rover turns while the drone moves from ``uav_a_m``

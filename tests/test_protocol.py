@@ -84,7 +84,7 @@ def test_foreign_version_unknown_and_missing_fields_are_rejected():
     body = _body(GOOD)
     for change, words in ((lambda b: b.__setitem__(0, protocol.SCHEMA_VERSION + 1), "schema version"),
                           (lambda b: b.__setitem__(0, 3), "schema version 3, expected 4"),
-                          (lambda b: b.append(1), "13 fields, expected at most 12"),
+                          (lambda b: b.append(1), "14 fields, expected at most 13"),
                           (lambda b: b.__delitem__(slice(_at(protocol.Measurement, "value"), None)),
                            "Measurement.value: missing"),
                           (lambda b: b.__setitem__(1, "Goal"), "expected Measurement")):
@@ -111,3 +111,20 @@ def test_keys_are_built_in_one_place():
     with pytest.raises(InputError):
         protocol.Keys("bad/name")
     assert math.isfinite(protocol.MAX_COORD_M)
+
+
+def test_a_sweep_readings_path_is_checked_like_every_position():
+    """``uav_path_m``: at most MAX_PATH finite [x, y, z]; anything else is rejected, naming it."""
+    from swarm.sensors import MAX_PATH
+
+    ok = protocol.Measurement(*[getattr(GOOD, f) for f in ("sensor", "seq", "task_id", "ugv_id", "uav_id",
+                                                           "ugv_m", "uav_m", "value", "valid", "time_s")],
+                              True, "", ((3.0, 4.0, 9.0), (3.0, 4.5, 9.0)))
+    assert protocol.decode(protocol.Measurement, protocol.encode(ok)) == ok
+    for bad, words in (([[1.0, 2.0]], r"uav_path_m\[0\]: expected \[x, y, z\]"),
+                       ([[1.0, 2.0, float("nan")]], r"uav_path_m\[0\]\[2\]"),
+                       ([[1.0, 2.0, 3.0]] * (MAX_PATH + 1), f"at most {MAX_PATH}"), (7, "uav_path_m")):
+        b = _body(ok)
+        b[_at(protocol.Measurement, "uav_path_m")] = bad
+        with pytest.raises(InputError, match=words):
+            protocol.decode(protocol.Measurement, msgpack.packb(b))

@@ -86,6 +86,23 @@ def test_fast_sim_sweep_readings_are_beams_between_the_true_poses():
     assert static and all(r["pattern"] != "sweep" for r in static)
 
 
+def test_the_estimate_models_a_sweep_reading_as_the_mean_of_its_device_readings_beams():
+    """Each recorded sweep beam is the mean of the beams to the drone's positions at the
+    device readings the reading averages, so the true plume fits every noise-free reading
+    to rounding. Modelled as the one beam to the window's middle they do not fit (held-out
+    H29: up to 558 ppm·m, a third of a reading; docs/results.md), and the estimate fitted
+    that error as gas."""
+    sim, summary, rows = _run("sensor.noise_std=0", "sensor.noise_rel=0")
+    assert sum(r["pattern"] == "sweep" for r in rows) > 100
+    recon = sim.mission.recon
+    truth_columns = recon.matrix() @ sim.truth
+    assert np.allclose(truth_columns, recon.values(), rtol=1e-9, atol=1e-6)
+    mid = beam_rows(sim.setup.world, np.array([[r["ugv_x"], r["ugv_y"], r["ugv_z"]] for r in rows]),
+                    np.array([[r["uav_x"], r["uav_y"], r["uav_z"]] for r in rows]), "exact")
+    off = np.abs(mid.rows @ sim.truth - recon.values())
+    assert off.max() > 1.0          # the window's middle alone does not fit them
+
+
 def test_a_pan_tilt_too_slow_to_follow_loses_the_sweep_readings_across_the_line_of_sight():
     """At 0.01 deg/s only a drone flying along the line of sight (no slew) can be read."""
     _, default, rows = _run()

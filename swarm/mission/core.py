@@ -257,9 +257,16 @@ class Mission:
     # -- internals --------------------------------------------------------------------
     def _record(self, m: Reading) -> Recorded:
         """The row is rebuilt from the actual poses; without line of sight there, the beam
-        counts as failed, not recorded."""
-        rows = beam_rows(self.world, np.asarray(m.ugv_m, float)[None], np.asarray(m.uav_m, float)[None],
+        counts as failed, not recorded. A sweep reading that names the drone's positions at
+        the device readings it averages (``uav_path_m``) is the mean of the beams to them:
+        modelled as the one beam to the window's middle, a sharp plume's readings were off
+        by up to a third, and the estimate fitted that error as gas (docs/results.md)."""
+        path = np.asarray(m.uav_path_m, float).reshape(-1, 3) if m.uav_path_m else \
+            np.asarray(m.uav_m, float)[None]
+        rows = beam_rows(self.world, np.repeat(np.asarray(m.ugv_m, float)[None], len(path), axis=0), path,
                          self.traversal, self.max_range_m)
+        if len(path) > 1:
+            rows = rows.mean()
         valid = bool(rows.valid[0])
         if valid:
             self.background.add(self.recon, rows.rows, m.value, float(rows.length_m[0]))

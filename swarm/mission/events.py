@@ -69,6 +69,9 @@ class Reading:
     time_s: float
     uav_battery_s: float | None = None
     """The drone's remaining flight time at the reading, s (None: not known)."""
+    uav_path_m: tuple = ()
+    """A sweep reading's drone positions at the device readings it averages ((k, 3), m, as
+    reported); empty: one beam to ``uav_m``."""
 
 
 @dataclass(frozen=True)
