@@ -62,7 +62,7 @@ def _cmd_sim(args) -> int:
         if prior.basis is not None:
             run.log.info("more than %d state voxels: covariances in %d aggregates of %d^3 voxels "
                          "(docs/architecture.md, fine voxels)", DENSE_MAX_STATE, prior.basis.shape[1], prior.cube)
-    with _progress(cfg.beams, quiet=args.quiet, log=run.log, budget_s=cfg.max_mission_time_s) as on_progress:
+    with _progress(quiet=args.quiet, log=run.log, budget_s=cfg.max_mission_time_s) as on_progress:
         summary = fast_sim(setup, run, on_progress, interruptible=True, truth=truth)
     _print_summary(out, summary)
     if summary["interrupted"]:
@@ -117,12 +117,12 @@ class _progress:
     """Progress of a run: a rich bar on stderr when it is a terminal, else a line every 10 %
     (and into ``log`` if given). Yields ``callback(beam, target, plume_error, time_s)``.
 
-    The progress is the larger of the beams' share of ``total`` and the mission time's share
-    of ``budget_s`` (``max_mission_time_s``): the default configs cap the beams far above
+    The progress is the larger of the beams' share of the callback's ``target`` and the
+    mission time's share of ``budget_s`` (``max_mission_time_s``): the default configs cap the beams far above
     what their hour of mission time measures."""
 
-    def __init__(self, total: int, quiet: bool, log=None, budget_s: float | None = None):
-        self.total, self.quiet, self.log, self.budget_s = total, quiet, log, budget_s
+    def __init__(self, quiet: bool, log=None, budget_s: float | None = None):
+        self.quiet, self.log, self.budget_s = quiet, log, budget_s
         self.bar = not quiet and sys.stderr.isatty()
         self._step = 0
 
@@ -204,7 +204,7 @@ def _cmd_run(args) -> int:
     if args.processes:
         summary = run_processes(setup, out, speedup, secure=args.secure)
     else:
-        with _progress(cfg.beams, quiet=args.quiet, budget_s=cfg.max_mission_time_s) as on_progress:
+        with _progress(quiet=args.quiet, budget_s=cfg.max_mission_time_s) as on_progress:
             summary = asyncio.run(run_local(setup, out, speedup, on_progress, view_url=view_url))
     _print_summary(out, summary)
     if summary.get("interrupted"):
