@@ -146,8 +146,11 @@ def test_lines_held_in_a_buffer_count_in_the_dwell_the_device_took_them():
         dev = await TdlasDevice(f"serial:{os.ttyname(slave)}:115200").start()
         try:
             await asyncio.sleep(0.1)
-            os.write(master, format_line(time.time(), 100.0))  # read at once: the offset
-            await asyncio.sleep(0.1)
+            # read at once: the clock offset, the least delayed of five (on a loaded machine
+            # one line read 40 ms late shifted the window by as much)
+            for _ in range(5):
+                os.write(master, format_line(time.time(), 100.0))
+                await asyncio.sleep(0.05)
             t0 = time.monotonic()
             for v in (10.0, 20.0, 30.0):  # the loop is blocked: nothing is read meanwhile
                 time.sleep(0.02)
