@@ -65,7 +65,15 @@ class BeamRows:
         import scipy.sparse as sp
 
         valid = bool(self.valid.all())
-        row = sp.csr_matrix(self.rows.mean(axis=0)) if valid else sp.csr_matrix((1, self.rows.shape[1]))
+        n = self.rows.shape[1]
+        if valid:
+            # each voxel's lengths summed in row order from 0, as scipy's mean of the rows
+            # (scaled, then summed down the columns) does, without a dense row per reading
+            cols, at = np.unique(self.rows.indices, return_inverse=True)
+            sums = np.bincount(at.ravel(), self.rows.data * (1.0 / self.rows.shape[0]), len(cols))
+            row = sp.csr_matrix((sums, cols, np.array([0, len(cols)])), shape=(1, n))
+        else:
+            row = sp.csr_matrix((1, n))
         crossed = row.nnz if valid else int(self.n_voxels.max())
         return BeamRows(row, np.array([valid]), np.array([crossed]), np.array([float(self.length_m.mean())]))
 
@@ -258,9 +266,27 @@ def _rows_chunk(world, ugv, uav, traversal, max_range_m):
     return rows, valid, n_vox, length
 
 
+_RECENT_BEAMS = 8
+"""Small batches whose entries :func:`_entries` keeps: a simulated sensor's reading and the
+mission core's row of it are the same beams, traversed one right after the other."""
+_recent: dict = {}
+
+
 def _entries(world, ugv, uav, traversal, max_range_m):
     """The CSR arrays (lengths, state columns, row pointers) of a batch of beams, and
-    their validity, voxel counts and lengths."""
+    their validity, voxel counts and lengths (copies: callers may own them)."""
+    if len(ugv) > 4:
+        return _traverse(world, ugv, uav, traversal, max_range_m)
+    key = (traversal, float(max_range_m), ugv.tobytes(), uav.tobytes())
+    hit = _recent.get(key)
+    if hit is None or hit[0] is not world:
+        if len(_recent) >= _RECENT_BEAMS:
+            _recent.clear()
+        hit = _recent[key] = (world, _traverse(world, ugv, uav, traversal, max_range_m))
+    return tuple(a.copy() for a in hit[1])
+
+
+def _traverse(world, ugv, uav, traversal, max_range_m):
     length = np.linalg.norm(uav - ugv, axis=1)
     if traversal == "bresenham":
         voxels, mask = bresenham_voxels(world.voxel_of(ugv), world.voxel_of(uav))

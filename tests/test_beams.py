@@ -194,3 +194,36 @@ def test_beam_columns_are_the_sparse_products_to_the_bit(busy_world):
             one = beam_columns(busy_world, ugv[i], uav[i], x, traversal, max_range_m=18.0)
             assert one.column[0] == ref[i] and one.valid[0] == rows.valid[i]
         assert 0 < rows.valid.sum() < len(ugv)  # both kinds were checked
+
+
+def test_a_batch_traversed_again_is_the_same_and_its_own(open_world, busy_world):
+    """A small batch traversed twice (a simulated sensor's reading, then the mission core's
+    row of it) gives equal rows, which the caller owns: changing one leaves the next alone;
+    the same ends in another world are traversed there."""
+    ugv, uav = np.array([[3.5, 9.5, 0.5]]), np.array([[8.5, 9.5, 2.5]])
+    first = beam_rows(open_world, ugv, uav, "exact")
+    first.rows.data[:] = -1.0
+    again = beam_rows(open_world, ugv, uav, "exact")
+    assert again.valid[0] and (again.rows.data > 0).all()
+    assert abs(again.rows.sum() - np.linalg.norm(uav - ugv)) < 1e-12
+    assert not beam_rows(busy_world, ugv, uav, "exact").valid[0]   # S1 blocks it there
+
+
+def test_a_sweep_readings_mean_row_is_scipys_mean_of_its_beams_to_the_bit(busy_world):
+    """BeamRows.mean sums each voxel's lengths without a dense row, and gives the floats
+    that scipy's mean of the rows gives, in sorted voxel order."""
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(3)
+    checked = 0
+    for _ in range(200):
+        k = int(rng.integers(2, 9))
+        ugv = np.repeat([[rng.uniform(0.5, 19.5), rng.uniform(0.5, 19.5), 0.5]], k, axis=0)
+        uav = rng.uniform([0.5, 0.5, 2.0], [19.5, 19.5, 9.5]) + np.cumsum(rng.normal(0, 0.3, (k, 3)), axis=0)
+        rows = beam_rows(busy_world, ugv, np.clip(uav, 0.5, [19.5, 19.5, 9.5]), "exact")
+        if not rows.valid.all():
+            continue
+        mean, ref = rows.mean().rows, sp.csr_matrix(rows.rows.mean(axis=0))
+        assert (mean.indices == ref.indices).all() and (mean.data == ref.data).all()
+        checked += 1
+    assert checked > 50

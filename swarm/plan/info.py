@@ -190,6 +190,7 @@ class InfoPlanner:
         az, ay, ax = az[on], ay[on], ax[on]
         self.air = world.centre_m(np.stack([ax, ay, az], axis=1))
         self.air_ijk = np.stack([ax, ay, az], axis=1)
+        self._ground_nodes, self._air_nodes = travel.nodes(True, self.ground), travel.nodes(False, self.air)
         self._air_at = np.full(world.shape, -1, np.int64)
         self._air_at[az, ay, ax] = np.arange(len(ax))
         self.sweep_window_s, self.track_rate_dps = sweep_window_s, track_rate_dps
@@ -320,7 +321,7 @@ class InfoPlanner:
 
     # -- candidates -------------------------------------------------------------------
     def _rover_options(self, ugv_m: np.ndarray) -> np.ndarray:
-        dist = self.travel.distance_m(True, ugv_m[None], self.ground)[0]
+        dist = self.travel.distance_to_nodes_m(True, ugv_m, self._ground_nodes)
         near = np.flatnonzero(dist <= self.rover_radius_m + 1e-9)
         reach = np.flatnonzero(np.isfinite(dist[self._lattice]))
         reach = self._lattice[reach] if len(reach) else np.flatnonzero(np.isfinite(dist))
@@ -352,10 +353,10 @@ class InfoPlanner:
         ``air[a_idx]`` (K,), s."""
         s = self.sp
         cells, at = np.unique(g_idx, return_inverse=True)
-        dg = self.travel.distance_m(True, ugv_m[None], self.ground[cells])[0]
+        dg = self.travel.distance_to_nodes_m(True, ugv_m, self._ground_nodes[cells])
         t_g = move_s(dg, s["ugv_speed_mps"], s["ugv_accel_mps2"])
         t_g = (t_g + np.where(dg > 0, 90.0 / s["ugv_turn_dps"], 0.0))[at]  # turn there, roughly
-        da = self.travel.distance_m(False, uav_m[None], self.air)[0][a_idx]
+        da = self.travel.distance_to_nodes_m(False, uav_m, self._air_nodes[a_idx])
         t_a = move_s(da, s["uav_speed_mps"], s["uav_accel_mps2"])
         # yaw to face the rover: bearing change from the old to the new line of sight
         g_pos, a_pos = self.ground[g_idx], self.air[a_idx]

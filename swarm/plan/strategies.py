@@ -91,6 +91,12 @@ class Travel:
         src, dst = self.nodes(ground, sources_m), self.nodes(ground, targets_m)
         return graph.distances(src.tolist())[:, dst]
 
+    def distance_to_nodes_m(self, ground: bool, source_m, nodes: np.ndarray) -> np.ndarray:
+        """Geodesic distances (T,) in metres from one point (3,) to graph nodes (T,) (from
+        :meth:`nodes`: a caller that asks for the same targets again and again keeps them)."""
+        graph = self.ugv_graph if ground else self.uav_graph
+        return graph.distances(self.nodes(ground, source_m).tolist())[0][nodes]
+
     def ugv_s(self, a_m, b_m) -> float:
         return float(self.distance_m(True, a_m, b_m)[0, 0]) / self.ugv_speed
 
