@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from swarm.sensors import MAX_PATH
 from swarm.world import World
 
 # scipy.sparse is imported where it is used: every agent process imports this module, and a
@@ -267,15 +268,16 @@ def _rows_chunk(world, ugv, uav, traversal, max_range_m):
 
 
 _RECENT_BEAMS = 8
-"""Small batches whose entries :func:`_entries` keeps: a simulated sensor's reading and the
-mission core's row of it are the same beams, traversed one right after the other."""
+"""Batches of at most ``MAX_PATH`` beams (a sweep reading's device readings) whose entries
+:func:`_entries` keeps, the last few: a simulated sensor's reading and the mission core's
+row of it are the same beams, traversed one right after the other."""
 _recent: dict = {}
 
 
 def _entries(world, ugv, uav, traversal, max_range_m):
     """The CSR arrays (lengths, state columns, row pointers) of a batch of beams, and
     their validity, voxel counts and lengths (copies: callers may own them)."""
-    if len(ugv) > 4:
+    if len(ugv) > MAX_PATH:
         return _traverse(world, ugv, uav, traversal, max_range_m)
     key = (traversal, float(max_range_m), ugv.tobytes(), uav.tobytes())
     hit = _recent.get(key)
