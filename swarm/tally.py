@@ -155,7 +155,10 @@ class RunTally:
         """summary.json: the figures both drivers report, then ``extra``, then whether the
         run was interrupted. Also saves the final estimate into the run folder."""
         cfg, m = self.cfg, self.mission
+        if m.measured:
+            m.solve()   # a run stopped by its time budget has readings since the last refresh
         self.plume_error = self.error()
+        self._at(self.mission_time_s, self.plume_error)
         truth = self.scored(self.mission_time_s)
         std = m.recon.std() if hasattr(m.recon, "std") and m.measured else None
         if self.run is not None:

@@ -27,17 +27,21 @@ def swarm(*args, cwd=REPO):
 
 def test_sim_with_the_default_method_writes_its_uncertainty(tmp_path):
     """configs/sim/info.yaml: std.npy beside the estimate, finite and positive in free
-    voxels, and the coverage figure in summary.json."""
+    voxels, and the coverage figure in summary.json. The run ends on its mission time, and
+    its summary's plume error is the saved estimate's, every reading included."""
     import numpy as np
 
     out = tmp_path / "run"
-    p = swarm("sim", "configs/sim/info.yaml", "--set", "beams=40", "--out", str(out))
+    p = swarm("sim", "configs/sim/info.yaml", "--set", "max_mission_time_s=30", "--out", str(out))
     assert p.returncode == 0, p.stderr
     std, est = np.load(out / "std.npy"), np.load(out / "estimate.npy")
     assert std.shape == est.shape and np.array_equal(np.isnan(std), np.isnan(est))
     assert (std[~np.isnan(std)] > 0).all() and np.nanmin(est) >= 0.0
     summary = json.loads((out / "summary.json").read_text())
     assert 0.5 < summary["coverage_2std"] <= 1.0 and summary["strategy"] == "info"
+    truth, free = np.load(out / "truth.npy"), ~np.isnan(est)
+    saved = np.sqrt(np.mean((est[free] - truth[free]) ** 2) / np.mean(truth[free] ** 2))
+    assert summary["time_limited"] and summary["plume_error"] == pytest.approx(saved, rel=1e-9)
 
 
 def test_sim_end_to_end_writes_the_thesis_run_folder(tmp_path):
