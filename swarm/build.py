@@ -286,7 +286,8 @@ def make_planner(cfg: MissionConfig, world: World, travel: Travel, where: str = 
 
             return InfoPlanner(world, travel, rc.traversal, cfg.sensor.beam_range_m, speeds,
                                rc.length_m, batch=s.n, seed=cfg.seed, sweep_window_s=sweep_window_s(cfg),
-                               track_rate_dps=cfg.sensor.track_rate_dps, coarse_start=s.coarse_start)
+                               track_rate_dps=cfg.sensor.track_rate_dps, coarse_start=s.coarse_start,
+                               search=s.search)
         if s.kind == "random":
             return RandomPlanner(world, rc.traversal, cfg.sensor.beam_range_m)
         if s.kind == "pattern":

@@ -265,3 +265,64 @@ def test_gas_crossed_again_and_again_does_not_raise_what_an_uncrossed_voxel_is_w
     once = unseen_scaled(w, d, sp.vstack([through_gas, empty]).tocsr())[far]
     again = unseen_scaled(w, d, sp.vstack([through_gas] * 5 + [empty]).tocsr())[far]
     assert 0.05 < again < 0.9 * once
+
+
+def _empty_readings(setup, n, seed=5):
+    """A smooth reconstruction fed ``n`` random beams that miss the plume, each reading 0."""
+    from swarm.beams import beam_rows
+    from swarm.build import load_truth, make_reconstruction
+
+    world, rng = setup.world, np.random.default_rng(seed)
+    truth = load_truth(setup)
+    rec = make_reconstruction(setup)
+    gy, gx = np.nonzero(world.ugv_free)
+    az, ay, ax = np.nonzero(world.uav_free)
+    while rec.n_beams < n:
+        i, j = rng.integers(len(gx)), rng.integers(len(ax))
+        rows = beam_rows(world, world.centre_m(np.array([[gx[i], gy[i], 0]])),
+                         world.centre_m(np.array([[ax[j], ay[j], az[j]]])))
+        if rows.valid[0] and float((rows.rows[0] @ truth)[0]) == 0.0:
+            rec.add(rows.rows[0], 0.0)
+    rec.solve()
+    return rec
+
+
+def test_before_any_gas_two_pairs_search_different_cells_and_none_an_empty_beam_crossed():
+    """No reading has shown gas: the first pair's leg crosses cells that neither the empty
+    readings nor any planned leg crossed; the second pair, planned after it with the same
+    planner, flies elsewhere and crosses other new cells. Sigma is not built meanwhile."""
+    from swarm.build import make_planner
+
+    cfg = load_mission_config(None, ["swarm.ugvs=2", "swarm.uavs=2"])
+    setup = build(cfg)
+    planner = make_planner(cfg, setup.world, setup.travel)
+    rec = _empty_readings(setup, 30)
+    assert not rec.detected
+    ugv, uav = setup.ugvs["ugv0"], setup.uavs["uav0"]
+    first = planner.plan(_state(rec, ugv, uav), np.random.default_rng(0), 4)
+    after_empty = planner._closed.copy()
+    empty = np.zeros_like(after_empty)
+    empty[planner._cell[rec.matrix().indices]] = True
+    assert (after_empty >= empty).all()
+    assert len(first) == 1 and planner._searching and planner.sigma_cov is None
+    assert planner.lookahead == 0       # a search leg is planned once the rover is done
+    closed_first = planner._closed.sum()
+    second = planner.plan(_state(rec, ugv, uav, first), np.random.default_rng(0), 4)
+    assert _key(second) != _key(first)
+    assert planner._closed.sum() > closed_first
+    # the first leg flies out across the area, not a short beam by the rover
+    assert np.linalg.norm(first[0].uav_m - np.asarray(uav)) > 4.0
+
+
+def test_the_search_ends_at_the_first_reading_that_shows_gas(setup):
+    """Once the reconstruction sees gas (a reading above 3 sigma), the planner builds Sigma
+    under the weighted prior and plans its usual batch of A-optimal beams."""
+    from swarm.build import make_planner
+
+    planner = make_planner(setup.cfg, setup.world, setup.travel)
+    ugv, uav = setup.ugvs["ugv0"], setup.uavs["uav0"]
+    rec = _recon_with_beams(setup, 40)
+    assert rec.detected
+    beams = planner.plan(_state(rec, ugv, uav), np.random.default_rng(0), 4)
+    assert not planner._searching and planner.sigma_cov is not None and len(beams) == 4
+    assert planner.lookahead == 1

@@ -64,9 +64,7 @@ class Mission:
         full_s = np.inf if setup.battery is None else setup.battery.flight_time_s
         self.fleet = Fleet(setup.ugvs, setup.uavs, full_s, setup.world.n_state, task_base)
         self.battery = battery_policy(setup.battery, self.fleet, setup.travel, cfg.time.dwell_s)
-        self._lookahead = max(getattr(p, "lookahead", 0) for p in setup.planners.values())
-        """Tasks a rover may still have when its next batch is planned (planners that set
-        ``lookahead`` plan while the vehicles work, so that they need not wait for it)."""
+        self._planners = tuple(setup.planners.values())
         self._solve_to_plan = any(getattr(p, "reads_estimate", True) for p in setup.planners.values())
         """Whether a planner reads the estimate at every decision (the thesis' do); if none
         does, the estimate is refreshed on the :data:`REFRESH_GROWTH` schedule instead."""
@@ -144,6 +142,13 @@ class Mission:
         if not self._lookahead:
             self._refill()
         return rec, self._dispatch_idle()
+
+    @property
+    def _lookahead(self) -> int:
+        """Tasks a rover may still have when its next batch is planned (planners that set
+        ``lookahead`` plan while the vehicles work, so that they need not wait for it; the
+        information planner does not while it searches)."""
+        return max(getattr(p, "lookahead", 0) for p in self._planners)
 
     def plan_ahead(self) -> list[Dispatch]:
         """With a planner that plans ahead (``lookahead``): plan the next batches, after the

@@ -155,9 +155,13 @@ class InfoPlanner:
     CANDIDATE_M = 1.0
     """Spacing of the candidate drone voxels, m: with voxels smaller than this they lie on a
     lattice of this spacing, so that a rover cell's candidate rows stay as many as at 1 m."""
-    lookahead = 1
-    """The mission core plans a rover's next batch when one task is left, so that in the
-    runtime the vehicles work while the planner computes."""
+    @property
+    def lookahead(self) -> int:
+        """The mission core plans a rover's next batch when one task is left, so that in the
+        runtime the vehicles work while the planner computes; while the planner searches,
+        only once the rover is done: a search leg planned ahead would still be flown after
+        the reading before it had found the gas."""
+        return 0 if self._searching else 1
     plans_paths = True
     """A batch is one path of the rover and the drone it was planned for: the mission core
     keeps it with them (swarm.mission.allocation)."""
@@ -170,7 +174,7 @@ class InfoPlanner:
                  rover_far: int = 4, drone_radius_m: float = 4.0, drone_sample: int = 300,
                  probes: int = 32, screen: int = 1024, shortlist: int = 32, seed: int = 0,
                  sweep_window_s: float | None = None, track_rate_dps: float = 60.0,
-                 coarse_start: bool = False):
+                 coarse_start: bool = False, search: bool = False):
         self.world, self.travel = world, travel
         self.traversal, self.max_range_m = traversal, max_range_m
         self.sp = speeds
@@ -224,6 +228,25 @@ class InfoPlanner:
         posterior covariance."""
         self._zb = self._z
         """The probes in :attr:`sigma_cov`'s unknowns: ``Z B`` with a basis, else ``Z``."""
+        self._searching = bool(search)
+        """Whether the planner still searches (:meth:`_search_pick`): until a reading shows
+        gas, or no candidate crosses a cell no beam has crossed."""
+        if search:
+            from swarm.estimate import aggregation_basis
+
+            cells, _ = aggregation_basis(world, cube=max(1, int(round(0.5 * length_m / world.voxel_m))))
+            self._cell = cells.tocsr().indices
+            """The search cell of each state voxel: half the prior's correlation length
+            across, the smallest blob the prior expects."""
+            z_m = (world.voxel_of_state // (world.shape[1] * world.shape[2]) + 0.5) * world.voxel_m
+            self._cell_size = np.bincount(self._cell, np.exp(-z_m / length_m))
+            """What crossing each cell is worth: its free voxels, each weighted by
+            ``exp(-height / length_m)``. Gas is released at or near the ground (a leak, a
+            landfill's surface), where its plume is narrowest and most easily missed; aloft
+            it has spread, and any beam crosses it (the Gaussian plume's spread grows with
+            the distance from its source: Pasquill 1961). Counted evenly, a 5-voxel leak at
+            a wall's foot was found after 396 s against 85 s (held-out H13, docs/results.md)."""
+            self._closed = np.zeros(len(self._cell_size), bool)
         self._quad_cache = np.full((len(self.ground), len(self.air)), np.nan)
         """``a^T Sigma a`` of the beam from each rover cell to each candidate drone voxel
         under the dense :attr:`sigma_cov` without the low-rank correction (NaN: not yet
@@ -441,10 +464,10 @@ class InfoPlanner:
     """Beams that stand for a sweep's fan in the planner's score, each for an equal share of
     its readings (their noise variance divided by that share)."""
 
-    def _fans(self, gi: int, uav_m: np.ndarray, a_idx: np.ndarray):
+    def _fans(self, gi: int, uav_m: np.ndarray, a_idx: np.ndarray, most: int = FAN_BEAMS):
         """The fans of sweeps from rover cell ``gi`` while the drone flies from ``uav_m``
-        straight to each voxel ``air[a_idx]`` (K,): for each of up to :attr:`FAN_BEAMS`
-        points evenly along the way (snapped to drone voxels, with line of sight, within
+        straight to each voxel ``air[a_idx]`` (K,): for each of up to ``most`` points
+        evenly along the way (snapped to drone voxels, with line of sight, within
         the tracking limit), the candidate it belongs to, its row's CSR parts, its noise
         variance as a multiple of one reading's and its drone voxel (an index of ``air``).
 
@@ -456,9 +479,9 @@ class InfoPlanner:
         p, q = uav_m[None], self.air[a_idx]
         legs = np.linalg.norm(q - p, axis=1)
         readings = np.floor(move_s(legs, s["uav_speed_mps"], s["uav_accel_mps2"]) / self.sweep_window_s)
-        share = np.minimum(readings, self.FAN_BEAMS)
+        share = np.minimum(readings, most)
         owner, frac = [], []
-        for j in range(self.FAN_BEAMS):
+        for j in range(int(share.max()) if len(share) else 0):
             has = np.flatnonzero(share > j)
             owner.append(has)
             frac.append((j + 0.5) / share[has])
@@ -515,6 +538,72 @@ class InfoPlanner:
         if fan is not None:
             picked += [(fan_rows[j], self._noise_var * fan_noise[j]) for j in np.flatnonzero(owner == t)]
         return float(exact.max()), int(g_idx[t]), int(a_idx[t]), picked
+
+    SEARCH_SHORTLIST = 64
+    """Search candidates whose whole fan is traversed (:meth:`_search_pick`)."""
+
+    def _open_crossed(self, rows: sp.csr_matrix) -> np.ndarray:
+        """Per row (K,): the state voxels it crosses (over a quarter of a voxel's edge)
+        whose search cell no beam has crossed."""
+        hit = rows.data > 0.25 * self.world.voxel_m
+        owner = np.repeat(np.arange(rows.shape[0]), np.diff(rows.indptr))[hit]
+        return np.bincount(owner, ~self._closed[self._cell[rows.indices[hit]]], rows.shape[0])
+
+    def _close(self, rows: sp.csr_matrix) -> None:
+        """Mark the search cells ``rows`` cross as crossed."""
+        self._closed[self._cell[rows.indices[rows.data > 0.25 * self.world.voxel_m]]] = True
+
+    def _search_pick(self, ugv_m: np.ndarray, uav_m: np.ndarray):
+        """The candidate that crosses the most volume no beam has crossed, per second.
+
+        Before any reading shows gas, the A-optimal gain under the Gaussian prior prefers
+        cheap local variance: a 1-m beam straight up from the rover buys 2.26 per second
+        against 0.64 for a flight across the area (docs/results.md). But the gas is
+        non-negative, so an empty reading says that every voxel it crosses is empty, not
+        only their sum. The search therefore buys coverage: the free voxels of the search
+        cells (:attr:`_cell`, weighted towards the ground: :attr:`_cell_size`) that the
+        beam, and with a sweep every reading of its fan, crosses for the first time, per
+        second (the detection-search view of Koopman, Oper.
+        Res. 4, 1956: effort where the target may still be). Probes of 3 fan beams, each
+        counted for its share of the readings, screen the candidates; the best
+        :attr:`SEARCH_SHORTLIST` are scored with every reading of their fans.
+
+        Returns
+        -------
+        (score, rover cell, drone voxel, rows to close) or None
+        """
+        cand = self._candidates(ugv_m, uav_m)
+        if cand is None:
+            return None
+        g_idx, a_idx, rows = cand
+        k = len(g_idx)
+        secs = self._seconds(ugv_m, uav_m, g_idx, a_idx)
+        rough = self._open_crossed(rows)
+        fan = self._fan_rows(ugv_m, uav_m, g_idx, a_idx)
+        if fan is not None:
+            owner, fan_rows, fan_noise, here, _ = fan
+            rough = rough + np.bincount(owner, self._open_crossed(fan_rows) / fan_noise, k)
+        top = np.argsort(rough / secs)[-self.SEARCH_SHORTLIST:]
+        parts = [rows[top]]
+        owners = [np.arange(len(top))]
+        if fan is not None:
+            stay = np.flatnonzero(g_idx[top] == here)
+            if len(stay):
+                f_owner, (lens, cols, vals), _, _ = self._fans(here, uav_m, a_idx[top[stay]], most=1 << 20)
+                parts.append(self._csr(lens, cols, vals))
+                owners.append(stay[f_owner])
+        every = sp.vstack(parts, format="csr")
+        owner = np.concatenate(owners)
+        hit = every.data > 0.25 * self.world.voxel_m
+        row_of = np.repeat(np.arange(every.shape[0]), np.diff(every.indptr))[hit]
+        cell = self._cell[every.indices[hit]]
+        n_cells = len(self._cell_size)
+        key = np.unique(owner[row_of] * n_cells + cell)
+        c_owner, c_cell = np.divmod(key, n_cells)
+        cover = np.bincount(c_owner, self._cell_size[c_cell] * ~self._closed[c_cell], len(top))
+        best = int(np.argmax(cover / secs[top]))
+        t = top[best]
+        return float(cover[best] / secs[t]), int(g_idx[t]), int(a_idx[t]), every[owner == best]
 
     def _exact_scores(self, rows: sp.csr_matrix, g_idx: np.ndarray, a_idx: np.ndarray, top: np.ndarray,
                       secs: np.ndarray, fan) -> np.ndarray:
@@ -575,13 +664,40 @@ class InfoPlanner:
             # coarse-to-fine: as many readings as coarse unknowns determine the coarse field;
             # from here on the detail is what the next beams can buy
             self.prior, self.sigma_cov = self._own_prior, None   # rebuilt below
+        if self._searching:
+            recon.solve()
+            self._searching = not recon.detected
+            if self._searching:
+                if recon.n_beams:
+                    self._close(recon.matrix())
+                for b in state.pending:
+                    if b.row is not None:
+                        self._close(b.row)
+            else:
+                self.sigma_cov = None    # gas: from here on the posterior under its prior
         beams = recon.n_beams + len(state.pending)
-        if self.sigma_cov is None or beams >= _REBUILD_GROWTH * max(self._built_beams, 16) or \
-                (self._built_beams == 0 and beams > 0):
+        if not self._searching and (self.sigma_cov is None or beams >= _REBUILD_GROWTH * max(self._built_beams, 16)
+                                    or (self._built_beams == 0 and beams > 0)):
             self._rebuild(state)
         ugv_m, uav_m = np.asarray(state.ugv_m, float), np.asarray(state.uav_m, float)
         out = []
-        for _ in range(min(self.batch, limit)):
+        # one search leg at a time: a batch of long search flights would still be flown
+        # after the first of them finds the gas
+        for _ in range(min(1 if self._searching else self.batch, limit)):
+            if self._searching:
+                best = self._search_pick(ugv_m, uav_m)
+                if best is not None and best[0] > 0:
+                    _, gi, ai, crossed = best
+                    self._close(crossed)
+                    ugv_m, uav_m = self.ground[gi], self.air[ai]
+                    out.append(PlannedBeam(ugv_m.copy(), uav_m.copy(), "info", crossed[0].indices.copy(),
+                                           crossed[0]))
+                    continue
+                # every cell in reach crossed and no gas: the A-optimal gain from here on
+                self._searching = False
+                self._rebuild(state)
+                for b in out:
+                    self.condition(b.row)
             best = self._pick(ugv_m, uav_m)
             if best is None:
                 break
