@@ -177,10 +177,11 @@ class StrategyConfig(_Strict):
     """Read during the drone's flight, not only at its goal: while its rover stands at the
     task's cell, the laser tracks the drone and every sweep window gives one more beam
     (swarm.sensors.sweep_window_s); the info planner scores the whole fan."""
-    search: bool = True
+    search: bool = False
     """info: until a reading shows gas, buy the most volume no beam has crossed per second
     (an empty reading of non-negative gas clears every cell it crosses), then the
-    A-optimal gain (swarm.plan.info)."""
+    A-optimal gain (swarm.plan.info). Off by default: a free swarm's rover then takes
+    other drones (docs/results.md)."""
     coarse_start: bool = False
     """info: plan for the plume's coarse shape first (aggregates of 2 m cubes at 1 m voxels)
     until the readings number those aggregates, then for its detail (swarm.plan.info)."""

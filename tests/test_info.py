@@ -293,7 +293,7 @@ def test_before_any_gas_two_pairs_search_different_cells_and_none_an_empty_beam_
     planner, flies elsewhere and crosses other new cells. Sigma is not built meanwhile."""
     from swarm.build import make_planner
 
-    cfg = load_mission_config(None, ["swarm.ugvs=2", "swarm.uavs=2"])
+    cfg = load_mission_config(None, ["swarm.ugvs=2", "swarm.uavs=2", "strategy.search=true"])
     setup = build(cfg)
     planner = make_planner(cfg, setup.world, setup.travel)
     rec = _empty_readings(setup, 30)
@@ -319,7 +319,9 @@ def test_the_search_ends_at_the_first_reading_that_shows_gas(setup):
     under the weighted prior and plans its usual batch of A-optimal beams."""
     from swarm.build import make_planner
 
-    planner = make_planner(setup.cfg, setup.world, setup.travel)
+    cfg = setup.cfg.model_copy(update={"strategy": setup.cfg.strategy.model_copy(update={"search": True})})
+    planner = make_planner(cfg, setup.world, setup.travel)
+    assert planner._searching
     ugv, uav = setup.ugvs["ugv0"], setup.uavs["uav0"]
     rec = _recon_with_beams(setup, 40)
     assert rec.detected

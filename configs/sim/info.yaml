@@ -10,4 +10,4 @@ beams: 100000
 max_mission_time_s: 3600
 scenario: {map: M0-0, plume: centred}
 reconstruction: {method: smooth, weighted: true, length_m: 4.0, traversal: exact}
-strategy: {kind: info, n: 4, sweep: true, search: true, coarse_start: false}
+strategy: {kind: info, n: 4, sweep: true, search: false, coarse_start: false}
