@@ -14,21 +14,25 @@ def setup():
     return build(cfg)
 
 
-def _recon_with_beams(setup, n, seed=3):
-    """A smooth reconstruction fed ``n`` random beams of the true plume."""
+def _random_rows(world, rng, n):
+    """``n`` beams from random free rover cells to random free drone voxels (BeamRows)."""
     from swarm.beams import beam_rows
-    from swarm.build import make_reconstruction
 
-    from swarm.build import load_truth
-
-    world, rng = setup.world, np.random.default_rng(seed)
-    truth = load_truth(setup)
-    rec = make_reconstruction(setup)
     gy, gx = np.nonzero(world.ugv_free)
     az, ay, ax = np.nonzero(world.uav_free)
     i, j = rng.integers(len(gx), size=n), rng.integers(len(ax), size=n)
-    rows = beam_rows(world, world.centre_m(np.c_[gx[i], gy[i], 0 * i]),
+    return beam_rows(world, world.centre_m(np.c_[gx[i], gy[i], 0 * i]),
                      world.centre_m(np.c_[ax[j], ay[j], az[j]]))
+
+
+def _recon_with_beams(setup, n, seed=3):
+    """A smooth reconstruction fed ``n`` random beams of the true plume."""
+    from swarm.build import load_truth, make_reconstruction
+
+    rng = np.random.default_rng(seed)
+    truth = load_truth(setup)
+    rec = make_reconstruction(setup)
+    rows = _random_rows(setup.world, rng, n)
     for k in np.flatnonzero(rows.valid):
         rec.add(rows.rows[k], float((rows.rows[k] @ truth)[0]))
     rec.solve()
@@ -269,18 +273,13 @@ def test_gas_crossed_again_and_again_does_not_raise_what_an_uncrossed_voxel_is_w
 
 def _empty_readings(setup, n, seed=5):
     """A smooth reconstruction fed ``n`` random beams that miss the plume, each reading 0."""
-    from swarm.beams import beam_rows
     from swarm.build import load_truth, make_reconstruction
 
-    world, rng = setup.world, np.random.default_rng(seed)
+    rng = np.random.default_rng(seed)
     truth = load_truth(setup)
     rec = make_reconstruction(setup)
-    gy, gx = np.nonzero(world.ugv_free)
-    az, ay, ax = np.nonzero(world.uav_free)
     while rec.n_beams < n:
-        i, j = rng.integers(len(gx)), rng.integers(len(ax))
-        rows = beam_rows(world, world.centre_m(np.array([[gx[i], gy[i], 0]])),
-                         world.centre_m(np.array([[ax[j], ay[j], az[j]]])))
+        rows = _random_rows(setup.world, rng, 1)
         if rows.valid[0] and float((rows.rows[0] @ truth)[0]) == 0.0:
             rec.add(rows.rows[0], 0.0)
     rec.solve()
@@ -300,10 +299,10 @@ def test_before_any_gas_two_pairs_search_different_cells_and_none_an_empty_beam_
     assert not rec.detected
     ugv, uav = setup.ugvs["ugv0"], setup.uavs["uav0"]
     first = planner.plan(_state(rec, ugv, uav), np.random.default_rng(0), 4)
-    after_empty = planner._closed.copy()
-    empty = np.zeros_like(after_empty)
-    empty[planner._cell[rec.matrix().indices]] = True
-    assert (after_empty >= empty).all()
+    after_first = planner._closed.copy()
+    empty = np.zeros_like(after_first)
+    empty[planner._crossed_cells(rec.matrix())[1]] = True
+    assert (after_first >= empty).all() and after_first.sum() > empty.sum()
     assert len(first) == 1 and planner._searching and planner.sigma_cov is None
     assert planner.lookahead == 0       # a search leg is planned once the rover is done
     closed_first = planner._closed.sum()

@@ -504,19 +504,28 @@ class InfoPlanner:
         noise = share[owner] / readings[owner]
         return owner, _gather_rows(indptr, cols, vals, row), noise, air[ok]
 
+    def _candidate_set(self, ugv_m: np.ndarray, uav_m: np.ndarray):
+        """What both picks score: the candidates (:meth:`_candidates`: rover cells, drone
+        voxels, rows), their seconds (:meth:`_seconds`) and the fans of those whose rover
+        stays (:meth:`_fan_rows`), or None without a candidate."""
+        cand = self._candidates(ugv_m, uav_m)
+        if cand is None:
+            return None
+        g_idx, a_idx, rows = cand
+        return (g_idx, a_idx, rows, self._seconds(ugv_m, uav_m, g_idx, a_idx),
+                self._fan_rows(ugv_m, uav_m, g_idx, a_idx))
+
     def _pick(self, ugv_m: np.ndarray, uav_m: np.ndarray):
         """The best candidate by gain per second: probes screen every candidate, the exact
         ``a^T Sigma a`` scores the best ``screen``, the exact gain the best ``shortlist``.
         With sweeps, a candidate whose rover stays where it is also buys its fan
         (:meth:`_fans`), and its gain is the joint gain of its beam and its fan's."""
-        cand = self._candidates(ugv_m, uav_m)
+        cand = self._candidate_set(ugv_m, uav_m)
         if cand is None:
             return None
-        g_idx, a_idx, rows = cand
+        g_idx, a_idx, rows, secs, fan = cand
         k = len(g_idx)
-        fan = self._fan_rows(ugv_m, uav_m, g_idx, a_idx)
         numer = np.mean((rows @ self._sz) ** 2, axis=1)          # ~ ||Sigma a||^2
-        secs = self._seconds(ugv_m, uav_m, g_idx, a_idx)
         if fan is None:
             screen = np.argsort(numer / secs)[-self.screen:]
             delta = self._quadratic(rows[screen], g_idx[screen], a_idx[screen]) + self._noise_var
@@ -542,16 +551,21 @@ class InfoPlanner:
     SEARCH_SHORTLIST = 64
     """Search candidates whose whole fan is traversed (:meth:`_search_pick`)."""
 
-    def _open_crossed(self, rows: sp.csr_matrix) -> np.ndarray:
-        """Per row (K,): the state voxels it crosses (over a quarter of a voxel's edge)
-        whose search cell no beam has crossed."""
+    def _crossed_cells(self, rows: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray]:
+        """Each state voxel a row crosses by over a quarter of a voxel's edge, as (row,
+        search cell) pairs: two (m,) int arrays."""
         hit = rows.data > 0.25 * self.world.voxel_m
-        owner = np.repeat(np.arange(rows.shape[0]), np.diff(rows.indptr))[hit]
-        return np.bincount(owner, ~self._closed[self._cell[rows.indices[hit]]], rows.shape[0])
+        row_of = np.repeat(np.arange(rows.shape[0]), np.diff(rows.indptr))[hit]
+        return row_of, self._cell[rows.indices[hit]]
+
+    def _open_crossed(self, rows: sp.csr_matrix) -> np.ndarray:
+        """Per row (K,): the state voxels it crosses whose search cell no beam has crossed."""
+        row_of, cell = self._crossed_cells(rows)
+        return np.bincount(row_of, ~self._closed[cell], rows.shape[0])
 
     def _close(self, rows: sp.csr_matrix) -> None:
         """Mark the search cells ``rows`` cross as crossed."""
-        self._closed[self._cell[rows.indices[rows.data > 0.25 * self.world.voxel_m]]] = True
+        self._closed[self._crossed_cells(rows)[1]] = True
 
     def _search_pick(self, ugv_m: np.ndarray, uav_m: np.ndarray):
         """The candidate that crosses the most volume no beam has crossed, per second.
@@ -572,14 +586,12 @@ class InfoPlanner:
         -------
         (score, rover cell, drone voxel, rows to close) or None
         """
-        cand = self._candidates(ugv_m, uav_m)
+        cand = self._candidate_set(ugv_m, uav_m)
         if cand is None:
             return None
-        g_idx, a_idx, rows = cand
+        g_idx, a_idx, rows, secs, fan = cand
         k = len(g_idx)
-        secs = self._seconds(ugv_m, uav_m, g_idx, a_idx)
         rough = self._open_crossed(rows)
-        fan = self._fan_rows(ugv_m, uav_m, g_idx, a_idx)
         if fan is not None:
             owner, fan_rows, fan_noise, here, _ = fan
             rough = rough + np.bincount(owner, self._open_crossed(fan_rows) / fan_noise, k)
@@ -594,9 +606,7 @@ class InfoPlanner:
                 owners.append(stay[f_owner])
         every = sp.vstack(parts, format="csr")
         owner = np.concatenate(owners)
-        hit = every.data > 0.25 * self.world.voxel_m
-        row_of = np.repeat(np.arange(every.shape[0]), np.diff(every.indptr))[hit]
-        cell = self._cell[every.indices[hit]]
+        row_of, cell = self._crossed_cells(every)
         n_cells = len(self._cell_size)
         key = np.unique(owner[row_of] * n_cells + cell)
         c_owner, c_cell = np.divmod(key, n_cells)
@@ -696,8 +706,6 @@ class InfoPlanner:
                 # every cell in reach crossed and no gas: the A-optimal gain from here on
                 self._searching = False
                 self._rebuild(state)
-                for b in out:
-                    self.condition(b.row)
             best = self._pick(ugv_m, uav_m)
             if best is None:
                 break
